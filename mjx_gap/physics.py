@@ -254,5 +254,9 @@ def surrogate_step(params: PlantParams, state: QuadState, action, dt: float = DT
 
 
 def align(x_sim: QuadState, x_full: QuadState) -> QuadState:
-    """State alignment x = x_sim + sg(x_full - x_sim): value of x_full, gradient of x_sim."""
-    return jax.tree.map(lambda s, f: s + jax.lax.stop_gradient(f - s), x_sim, x_full)
+    """State alignment x = x_sim + sg(x_full - x_sim): value of x_full, gradient of x_sim.
+
+    Written as sg(x_full) + (x_sim - sg(x_sim)), which is the same map in exact arithmetic and returns
+    x_full bit for bit in floating point (x_sim - x_sim is exactly 0)."""
+    sg = jax.lax.stop_gradient
+    return jax.tree.map(lambda s, f: sg(f) + (s - sg(s)), x_sim, x_full)

@@ -81,8 +81,8 @@ class InnerLoop:
 
     def step(self, rate_dot, rate, thrust, rate_ref, thrust_ref):
         """rate_dot, rate, rate_ref: (3,); thrust, thrust_ref: (). Returns the updated triple."""
-        ad = jnp.asarray(self.ad, rate.dtype)
-        bd = jnp.asarray(self.bd, rate.dtype)
+        ad = jnp.asarray(self.ad, jnp.float32)
+        bd = jnp.asarray(self.bd, jnp.float32)
         new_rate_dot = ad[0, 0] * rate_dot + ad[0, 1] * rate + bd[0] * rate_ref
         new_rate = ad[1, 0] * rate_dot + ad[1, 1] * rate + bd[1] * rate_ref
         a = self.thrust_decay

@@ -1,0 +1,335 @@
+"""The gap-traversal task: single-world reset/step, rewards, observations, success (SPEC §5-§7).
+
+``GapEnv(config).reset(key) -> State`` and ``.step(state, action) -> State`` act on ONE world; callers
+vmap and jit (``VecEnv`` does both and auto-resets). Each step evaluates the full model (MJX or pure JAX)
+under stop-gradient and the differentiable surrogate, and carries the aligned state
+``x = x_sim + sg(x_full - x_sim)``; rewards and observations are differentiable functions of it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from mjx_gap import math as qm
+from mjx_gap.geometry import SHAPES, Gate, obb_corners, point_in_opening
+from mjx_gap.physics import BACKENDS, QuadState, align, full_step, surrogate_step
+from mjx_gap.plant import GRAVITY, PlantParams
+from mjx_gap.render import FORWARD_CAMERA, TWO_CAMERAS, render_masks
+
+PRIVILEGED_DIM = 29
+LOWDIM_DIM = 12
+LOWDIM_GAIN = 10.0
+MARGIN_MODES = ("speed", "paper")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Task configuration; every default is SPEC's value (§4-§8) or a recorded deviation (docs/DEVIATIONS.md)."""
+
+    physics: str = "mjx"
+    """Full-model backend: "mjx" (MuJoCo MJX contacts) or "jax" (paper equations, analytic OBB test)."""
+    params: PlantParams = PlantParams()
+    """Plant parameters (nominal by default; PlantParams.revised() for the plant revision)."""
+    episode_steps: int = 500
+    """Control steps per episode (5 s at 100 Hz)."""
+    dt: float = 0.01
+    """Control interval Δt_c [s]."""
+    substeps: int = 10
+    """Physics substeps N per control step."""
+    gate_shape: str = "rectangle"
+    """Opening shape: rectangle, ellipse, trapezoid or triangle."""
+    gate_z: tuple[float, float] = (1.2, 1.6)
+    gate_roll_max: float = math.radians(90.0)
+    """Gate roll range ±[rad]; lower it for a training curriculum (evaluation uses the full range)."""
+    gate_roll_values: tuple[float, ...] = ()
+    """If set, gate roll is drawn from these values [rad] instead (the ``real`` suite: ±45/60/70/80°)."""
+    gate_yaw_max: float = math.radians(20.0)
+    start_distance: tuple[float, float] = (1.5, 2.5)
+    start_lateral: float = 0.5
+    start_vertical: float = 0.3
+    start_speed: float = 0.2
+    start_yaw_dev: float = math.radians(15.0)
+    start_tilt: float = math.radians(5.0)
+    goal_offset: float = 1.5
+    # reward (SPEC §6)
+    w_prog: float = 1.0
+    w_align: float = 8.0
+    w_margin: float = 12.0
+    w_hover: float = 10.0
+    w_action: float = 0.01
+    w_collision: float = 1000.0
+    """One-time terminal collision penalty (SPEC §6 deviation; value from the reward audit)."""
+    margin: str = "speed"
+    """"speed": paper margin × clip(v^g_x / v_ref, 0, 1) × sg(1 - P) (default); "paper": as written."""
+    v_ref: float = 5.0
+    sigma_x: float = 0.6
+    sigma_p: float = 0.25
+    sigma_v: float = 0.5
+    # termination / success (SPEC §5)
+    z_min: float = 0.05
+    max_distance: float = 4.0
+    goal_tolerance: float = 0.3
+    goal_hold_steps: int = 100
+    # observations (SPEC §7, §8)
+    accel_noise: float = 0.0
+    """Accelerometer noise σ [m/s²]."""
+    visual: bool = False
+    """Also compute the visual observation (mask + low-dim values)."""
+    cameras: str = "two"
+    """Visual rig: "two" (SPEC §8) or "forward" (single-camera ablation)."""
+
+    def __post_init__(self):
+        if self.physics not in BACKENDS:
+            raise ValueError(f"physics must be one of {BACKENDS}, got {self.physics!r}")
+        if self.gate_shape not in SHAPES:
+            raise ValueError(f"gate_shape must be one of {SHAPES}, got {self.gate_shape!r}")
+        if self.margin not in MARGIN_MODES:
+            raise ValueError(f"margin must be one of {MARGIN_MODES}, got {self.margin!r}")
+        if self.cameras not in ("two", "forward"):
+            raise ValueError(f"cameras must be 'two' or 'forward', got {self.cameras!r}")
+        if self.episode_steps < self.goal_hold_steps:
+            raise ValueError("episode_steps must be at least goal_hold_steps")
+
+    @property
+    def rig(self):
+        return TWO_CAMERAS if self.cameras == "two" else FORWARD_CAMERA
+
+
+@struct.dataclass
+class State:
+    """One world. Shapes are for a single environment (VecEnv adds a leading (E,))."""
+
+    quad: QuadState
+    gate: Gate
+    goal: jax.Array  # (3,) goal position
+    prev_action: jax.Array  # (4,) u_{k-1}
+    step: jax.Array  # () int32 control steps taken
+    passed: jax.Array  # () bool, latched traversal indicator P
+    clean_cross: jax.Array  # () bool, centroid inside the opening at the crossing
+    collided: jax.Array  # () bool, any collision so far
+    goal_streak: jax.Array  # () int32 consecutive steps within goal_tolerance
+    obs: dict  # "privileged" (29,), and with visual: "mask" (84, W) bool, "lowdim" (12,)
+    reward: jax.Array  # () reward of the last step
+    done: jax.Array  # () bool terminated | truncated
+    terminated: jax.Array  # () bool (value 0 after it)
+    truncated: jax.Array  # () bool (bootstrap with the critic)
+    metrics: dict  # per-step reward terms and episode outcomes
+    key: jax.Array  # (2,) uint32 PRNG key
+
+
+class GapEnv:
+    """Single-world environment. ``reset`` and ``step`` are pure; the caller vmaps and jits."""
+
+    def __init__(self, config: EnvConfig = EnvConfig()):
+        self.config = config
+
+    # ------------------------------------------------------------------ reset
+    def sample_gate(self, key):
+        c = self.config
+        kz, kr, ky = jax.random.split(key, 3)
+        z = jax.random.uniform(kz, (), minval=c.gate_z[0], maxval=c.gate_z[1])
+        if c.gate_roll_values:
+            vals = jnp.asarray(c.gate_roll_values, jnp.float32)
+            roll = vals[jax.random.randint(kr, (), 0, len(c.gate_roll_values))]
+        else:
+            roll = jax.random.uniform(kr, (), minval=-c.gate_roll_max, maxval=c.gate_roll_max)
+        yaw = jax.random.uniform(ky, (), minval=-c.gate_yaw_max, maxval=c.gate_yaw_max)
+        return Gate.shape(c.gate_shape, jnp.array([0.0, 0.0, 1.0]) * z, roll, yaw), yaw
+
+    def reset(self, key) -> State:
+        c = self.config
+        key, kg, kd, ky, kz, kv, ka, kn = jax.random.split(key, 8)
+        gate, yaw_g = self.sample_gate(kg)
+        u = lambda k, lo, hi, shape=(): jax.random.uniform(k, shape, minval=lo, maxval=hi)  # noqa: E731
+        d = u(kd, *c.start_distance)
+        offset = jnp.stack([-d, u(ky, -c.start_lateral, c.start_lateral), u(kz, -c.start_vertical, c.start_vertical)])
+        rz = qm.quat_to_rot(qm.axis_angle_quat(jnp.array([0.0, 0.0, 1.0]), yaw_g))
+        pos = gate.center + rz @ offset
+        vel = u(kv, -c.start_speed, c.start_speed, (3,))
+        ang = jax.random.uniform(ka, (3,), minval=-1.0, maxval=1.0)
+        quat = qm.euler_quat(ang[0] * c.start_tilt, ang[1] * c.start_tilt, yaw_g + ang[2] * c.start_yaw_dev)
+        quad = QuadState.at_rest(pos, quat, c.params).replace(vel=vel)
+        goal = gate.center + rz @ jnp.array([c.goal_offset, 0.0, 0.0])
+        hover = jnp.asarray(c.params.hover_action)
+        f = jnp.array(False)
+        zero = jnp.zeros(())
+        state = State(
+            quad=quad, gate=gate, goal=goal, prev_action=hover, step=jnp.zeros((), jnp.int32), passed=f,
+            clean_cross=f, collided=f, goal_streak=jnp.zeros((), jnp.int32), obs={}, reward=zero, done=f,
+            terminated=f, truncated=f, metrics=self._zero_metrics(), key=key,
+        )  # fmt: skip
+        return state.replace(obs=self.observe(state, kn))
+
+    def _zero_metrics(self):
+        names = ("r_prog", "r_align", "r_margin", "r_hover", "r_action", "r_collision", "speed")
+        flags = ("traversed", "clean", "collision", "crashed_floor", "out_of_bounds", "nonfinite", "success")
+        m = {k: jnp.zeros(()) for k in names}
+        m.update({k: jnp.array(False) for k in flags})
+        m["pass_step"] = jnp.full((), -1, jnp.int32)
+        return m
+
+    # -------------------------------------------------------------- observe
+    def observe(self, state: State, key) -> dict:
+        """Observations of ``state`` (differentiable in state.quad)."""
+        c = self.config
+        q = state.quad
+        r = qm.quat_to_rot(q.quat)
+        acc_b = jnp.stack([jnp.zeros_like(q.thrust), jnp.zeros_like(q.thrust), q.thrust / c.params.mass])
+        if c.accel_noise > 0:
+            acc_b = acc_b + c.accel_noise * jax.random.normal(key, (3,))
+        v_b = q.vel @ r
+        corners = _bounding_corners(state.gate)  # (4, 3) world
+        corners_b = (corners - q.pos) @ r
+        goal_b = (state.goal - q.pos) @ r
+        priv = jnp.concatenate([v_b, q.quat, acc_b, corners_b.reshape(-1), goal_b, state.prev_action])
+        obs = {"privileged": priv}
+        if c.visual:
+            roll, pitch = qm.roll_pitch(q.quat)
+            low = jnp.concatenate([jnp.stack([roll, pitch]), acc_b, goal_b, state.prev_action]) * LOWDIM_GAIN
+            obs["lowdim"] = low
+            obs["mask"] = render_masks(jax.lax.stop_gradient(q.pos), jax.lax.stop_gradient(q.quat), state.gate, c.rig)
+        return obs
+
+    # ----------------------------------------------------------------- reward
+    def reward_terms(self, quad: QuadState, gate: Gate, goal, passed, action, prev_action):
+        """The five reward terms of SPEC §6 on the post-step state. ``passed`` is P after the step."""
+        c = self.config
+        p_before = 1.0 - jax.lax.stop_gradient(passed.astype(jnp.float32))
+        p_after = 1.0 - p_before
+        target = jnp.where(passed, goal, gate.center)
+        to_target = qm.normalize(target - quad.pos)
+        r_prog = jnp.dot(quad.vel, jax.lax.stop_gradient(to_target))
+        p_g = gate.to_gate_frame(quad.pos)
+        gauss_x = jnp.exp(-((p_g[0] / c.sigma_x) ** 2))
+        z_g = gate.rot().T @ qm.quat_to_rot(quad.quat)[:, 2]
+        r_align = -(z_g[0] ** 2 + z_g[1] ** 2) * gauss_x * p_before
+        corners_g = gate.to_gate_frame(obb_corners(quad.pos, quad.quat))  # (8, 3)
+        half_w, half_h = _half_extent(gate)
+        m = jnp.minimum(half_w - jnp.abs(corners_g[:, 1]), half_h - jnp.abs(corners_g[:, 2]))
+        sigma_m = 0.5 * half_h
+        margin = jnp.sum(jnp.tanh(m / sigma_m) * jnp.exp(-((corners_g[:, 0] / c.sigma_x) ** 2)))
+        if c.margin == "speed":
+            v_gx = jnp.dot(gate.rot()[:, 0], quad.vel)
+            margin = margin * jnp.clip(v_gx / c.v_ref, 0.0, 1.0) * p_before
+        d_goal = qm.safe_norm(goal - quad.pos)
+        r_hover = jnp.exp(-((d_goal / c.sigma_p) ** 2) - (qm.safe_norm(quad.vel) / c.sigma_v) ** 2) * p_after
+        r_action = -jnp.sum(action**2) - jnp.sum((action - prev_action) ** 2)
+        return {"r_prog": r_prog, "r_align": r_align, "r_margin": margin, "r_hover": r_hover, "r_action": r_action}
+
+    def total_reward(self, terms, collided):
+        c = self.config
+        r = (c.w_prog * terms["r_prog"] + c.w_align * terms["r_align"] + c.w_margin * terms["r_margin"]
+             + c.w_hover * terms["r_hover"] + c.w_action * terms["r_action"])  # fmt: skip
+        return r - c.w_collision * collided.astype(r.dtype)
+
+    # ------------------------------------------------------------------- step
+    def step(self, state: State, action) -> State:
+        """Advance one control step. action: (4,) in [-1, 1] (differentiable through the surrogate)."""
+        c = self.config
+        if jnp.shape(action) != (4,):
+            raise ValueError(f"action must have shape (4,) for one world (vmap for batches), got {jnp.shape(action)}")
+        x = state.quad
+        x_sim = surrogate_step(c.params, x, action, c.dt)
+        sg = jax.lax.stop_gradient
+        x_full, hit = full_step(c.params, sg(x), sg(action), state.gate, c.physics, c.substeps, c.dt)
+        x_new = align(x_sim, x_full)
+
+        gate = state.gate
+        # traversal: first control step whose post-step centroid has p^g_x >= 0; crossing point interpolated
+        x0 = sg(gate.to_gate_frame(x.pos))
+        x1 = sg(gate.to_gate_frame(x_new.pos))
+        crossing = (~state.passed) & (x1[0] >= 0.0)
+        t = jnp.clip(-x0[0] / jnp.where(x1[0] - x0[0] > 1e-9, x1[0] - x0[0], 1.0), 0.0, 1.0)
+        inside = point_in_opening((x0 + t * (x1 - x0))[1:], gate)
+        passed = state.passed | crossing
+        clean_cross = jnp.where(crossing, inside, state.clean_cross)
+        collided = state.collided | hit
+
+        finite = x_new.is_finite() & jnp.all(jnp.isfinite(action))
+        x_new = jax.tree.map(lambda v: jnp.where(finite, v, sg(jnp.nan_to_num(v))), x_new)
+        terms = self.reward_terms(x_new, gate, state.goal, passed, action, state.prev_action)
+        reward = self.total_reward(terms, hit)
+        reward = jnp.where(finite, reward, 0.0)
+
+        dist_gate = qm.safe_norm(sg(x_new.pos) - gate.center)
+        floor = x_new.pos[2] < c.z_min
+        oob = dist_gate > c.max_distance
+        terminated = hit | floor | oob | ~finite
+        step = state.step + 1
+        truncated = (step >= c.episode_steps) & ~terminated
+        d_goal = qm.safe_norm(sg(x_new.pos) - state.goal)
+        streak = jnp.where(d_goal < c.goal_tolerance, state.goal_streak + 1, 0)
+        clean = passed & clean_cross & ~collided
+        success = truncated & clean & (streak >= c.goal_hold_steps)
+
+        metrics = dict(terms)
+        metrics.update(
+            r_collision=-c.w_collision * hit.astype(jnp.float32), speed=qm.safe_norm(sg(x_new.vel)),
+            traversed=passed, clean=clean, collision=collided, crashed_floor=floor, out_of_bounds=oob,
+            nonfinite=~finite, success=success,
+            pass_step=jnp.where(crossing, step, state.metrics["pass_step"]),
+        )  # fmt: skip
+        new = state.replace(
+            quad=x_new, prev_action=action, step=step, passed=passed, clean_cross=clean_cross, collided=collided,
+            goal_streak=streak, reward=reward, done=terminated | truncated, terminated=terminated,
+            truncated=truncated, metrics=metrics,
+        )  # fmt: skip
+        key, kn = jax.random.split(state.key)
+        return new.replace(key=key, obs=self.observe(new, kn))
+
+
+def _bounding_corners(gate: Gate):
+    """(4, 3) world corners of the opening's axis-aligned bounding rectangle in the gate plane (the
+    rectangle's own corners for the SPEC gate), ordered like Gate.rectangle's."""
+    hw, hh = _half_extent(gate)
+    yz = jnp.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]]) * jnp.stack([hw, hh])
+    local = jnp.concatenate([jnp.zeros((4, 1)), yz], -1)
+    return gate.center + local @ gate.rot().T
+
+
+def _half_extent(gate: Gate):
+    """Half width and half height of the opening (its bounding rectangle)."""
+    c = gate.corners_yz
+    return 0.5 * (jnp.max(c[:, 0]) - jnp.min(c[:, 0])), 0.5 * (jnp.max(c[:, 1]) - jnp.min(c[:, 1]))
+
+
+class VecEnv:
+    """A batch of E worlds with auto-reset. ``step`` returns (state after reset, pre-reset step state)."""
+
+    def __init__(self, env: GapEnv, num_envs: int):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be positive, got {num_envs}")
+        self.env = env
+        self.num_envs = num_envs
+
+    def reset(self, key) -> State:
+        return jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs))
+
+    def step(self, state: State, action):
+        """action: (E, 4). Returns (next, stepped): ``stepped`` holds the reward, done flags, metrics and the
+        pre-reset observation of this step; ``next`` is ``stepped`` with done worlds reset."""
+        if jnp.shape(action) != (self.num_envs, 4):
+            raise ValueError(f"action must have shape ({self.num_envs}, 4), got {jnp.shape(action)}")
+        stepped = jax.vmap(self.env.step)(state, action)
+        return auto_reset(self.env, stepped), stepped
+
+
+def auto_reset(env: GapEnv, stepped: State) -> State:
+    """Replace worlds whose episode ended by fresh resets (batched). Gradients do not cross a reset."""
+    keys = jax.vmap(lambda k: jax.random.split(k)[1])(stepped.key)
+    fresh = jax.vmap(env.reset)(keys)
+    done = stepped.done
+
+    def pick(a, b):
+        d = done.reshape(done.shape + (1,) * (a.ndim - done.ndim))
+        return jnp.where(d, a, b)
+
+    out = jax.tree.map(pick, fresh, stepped)
+    # keep the step's reward, flags and metrics visible on the returned state
+    return out.replace(reward=stepped.reward, done=stepped.done, terminated=stepped.terminated,
+                       truncated=stepped.truncated, metrics=stepped.metrics)  # fmt: skip
