@@ -16,9 +16,11 @@ above ``hover_start``, and every ``ram_v`` below ``hover_start`` (a crash never 
 
 from __future__ import annotations
 
-import numpy as np
+import functools
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjx_gap.env import EnvConfig, GapEnv
 from mjx_gap.geometry import Gate, box_gate_collision
@@ -49,33 +51,40 @@ def _profile(x_end: float, v: float, steps: int, dt: float, accel: float = 4.0):
     return np.array(xs), np.array(vs)
 
 
-def sequence_return(config: EnvConfig, x_end: float, v: float, z_offset: float = 0.0, gamma: float = GAMMA):
-    """Discounted return of one scripted sequence and whether it ended in a collision."""
+@functools.lru_cache(maxsize=32)
+def _batched_rewards(config: EnvConfig):
+    """Jitted (K,) rewards and collisions of K level, aligned states along the gate normal."""
     env = GapEnv(config)
     gate = Gate.rectangle(jnp.array([0.0, 0.0, GATE_Z]), 0.0, 0.0)
     goal = jnp.array([config.goal_offset, 0.0, GATE_Z])
-    xs, vs = _profile(x_end, v, config.episode_steps, config.dt)
     hover = jnp.asarray(config.params.hover_action)
     q = jnp.array([1.0, 0.0, 0.0, 0.0])
 
-    def quad(k):
-        return QuadState.at_rest(jnp.array([xs[k], 0.0, GATE_Z + z_offset]), q, config.params).replace(
-            vel=jnp.array([vs[k], 0.0, 0.0])
-        )
+    def one(pos, vel, passed):
+        s = QuadState.at_rest(pos, q, config.params).replace(vel=vel)
+        r = env.total_reward(env.reward_terms(s, gate, goal, passed, hover, hover), jnp.array(False))
+        return r, box_gate_collision(pos, q, gate)
 
-    terms_fn = jax.jit(lambda s, p: env.total_reward(env.reward_terms(s, gate, goal, p, hover, hover), jnp.array(False)))
-    total, passed, collided = 0.0, False, False
-    for k in range(config.episode_steps):
-        s = quad(k + 1)
-        hit = bool(box_gate_collision(s.pos, s.quat, gate))
-        passed = passed or xs[k + 1] >= 0.0
-        r = float(terms_fn(s, jnp.array(passed)))
-        if hit:
-            total += gamma**k * (r - config.w_collision)
-            collided = True
-            break
-        total += gamma**k * r
-    return total, collided
+    return jax.jit(jax.vmap(one))
+
+
+def sequence_return(config: EnvConfig, x_end: float, v: float, z_offset: float = 0.0, gamma: float = GAMMA):
+    """Discounted return of one scripted sequence and whether it ended in a collision."""
+    xs, vs = _profile(x_end, v, config.episode_steps, config.dt)
+    xs, vs = xs[1:], vs[1:]  # R_k is evaluated on the state after step k
+    n = len(xs)
+    pos = np.stack([xs, np.zeros(n), np.full(n, GATE_Z + z_offset)], 1)
+    vel = np.stack([vs, np.zeros(n), np.zeros(n)], 1)
+    passed = np.maximum.accumulate(xs >= 0.0)
+    r, hit = (np.asarray(a, np.float64) for a in _batched_rewards(config)(jnp.asarray(pos, jnp.float32),
+                                                                           jnp.asarray(vel, jnp.float32),
+                                                                           jnp.asarray(passed)))  # fmt: skip
+    hit = hit.astype(bool)
+    steps = n if not hit.any() else int(np.argmax(hit)) + 1  # terminated at the first collision
+    r = r[:steps]
+    if hit.any():
+        r[-1] -= config.w_collision
+    return float(np.sum(gamma ** np.arange(steps) * r)), bool(hit.any())
 
 
 def audit(config: EnvConfig = EnvConfig(), speeds=(1.0, 2.0, 4.0)) -> dict:

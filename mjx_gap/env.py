@@ -18,7 +18,7 @@ from flax import struct
 from mjx_gap import math as qm
 from mjx_gap.geometry import SHAPES, Gate, obb_corners, point_in_opening
 from mjx_gap.physics import BACKENDS, QuadState, align, full_step, surrogate_step
-from mjx_gap.plant import GRAVITY, PlantParams
+from mjx_gap.plant import PlantParams
 from mjx_gap.render import FORWARD_CAMERA, TWO_CAMERAS, render_masks
 
 PRIVILEGED_DIM = 29

@@ -12,9 +12,9 @@ to say how far from touching a pose is.
 
 from __future__ import annotations
 
-import numpy as np
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from mjx_gap import math as qm

@@ -80,7 +80,14 @@ def _check_unit_quat(q):
 
 def check_state(state: QuadState):
     """Shape checks at the API boundary (trace-time; values are checked when concrete)."""
-    for name, shape in (("pos", (3,)), ("vel", (3,)), ("quat", (4,)), ("rate_dot", (3,)), ("rate", (3,)), ("thrust", ())):
+    for name, shape in (
+        ("pos", (3,)),
+        ("vel", (3,)),
+        ("quat", (4,)),
+        ("rate_dot", (3,)),
+        ("rate", (3,)),
+        ("thrust", ()),
+    ):
         _check_shape(f"QuadState.{name}", getattr(state, name), shape)
 
 
@@ -102,13 +109,19 @@ def _gate_geoms_xml(shape: str) -> str:
     for i, poly in enumerate(pieces):
         verts = [(x, y, z) for x in (-t, t) for (y, z) in poly]
         assets.append(f'<mesh name="frame_{i}" vertex="{" ".join(f"{v:.6f}" for p in verts for v in p)}"/>')
-        geoms.append(f'<geom name="piece_{i}" type="mesh" mesh="frame_{i}" material="frame" contype="2" conaffinity="1"/>')
+        geoms.append(
+            f'<geom name="piece_{i}" type="mesh" mesh="frame_{i}" material="frame" contype="2" conaffinity="1"/>'
+        )
     return "\n".join(assets), "\n".join(geoms)
 
 
 @functools.lru_cache(maxsize=16)
-def build_model(params: PlantParams = PlantParams(), shape: str = "rectangle", dt: float = DT_CONTROL / SUBSTEPS,
-                collisions: bool = True) -> mujoco.MjModel:
+def build_model(
+    params: PlantParams = PlantParams(),
+    shape: str = "rectangle",
+    dt: float = DT_CONTROL / SUBSTEPS,
+    collisions: bool = True,
+) -> mujoco.MjModel:
     """The MuJoCo model of SPEC §4.2 for ``params``, gate ``shape`` and physics interval ``dt``.
 
     Other gate shapes replace the four bars by convex mesh prisms built from the same pieces as the
@@ -214,8 +227,16 @@ def _full_step_jax(params, state, thrust_ref, rate_ref, gate, substeps, dt_p, co
     return s, hit
 
 
-def full_step(params: PlantParams, state: QuadState, action, gate: Gate, backend: str = "mjx",
-              substeps: int = SUBSTEPS, dt: float = DT_CONTROL, collisions: bool = True):
+def full_step(
+    params: PlantParams,
+    state: QuadState,
+    action,
+    gate: Gate,
+    backend: str = "mjx",
+    substeps: int = SUBSTEPS,
+    dt: float = DT_CONTROL,
+    collisions: bool = True,
+):
     """One control step of the full model: ``substeps`` physics steps under a zero-order-hold action.
 
     Args:

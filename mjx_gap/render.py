@@ -56,7 +56,10 @@ def points_in_cameras(points_world, pos, quat, rig: CameraRig = TWO_CAMERAS):
     """(L, 3) world points -> (n_cam, L, 3) in each camera frame (x optical axis, y left, z up)."""
     body = (points_world - pos) @ qm.quat_to_rot(quat)  # R^T (p - pos)
     off = jnp.asarray(rig.positions, jnp.float32)
-    return jnp.einsum("lj,cjk->clk", body, rig.rotations())[:, :, :] - jnp.einsum("cj,cjk->ck", off, rig.rotations())[:, None]
+    return (
+        jnp.einsum("lj,cjk->clk", body, rig.rotations())[:, :, :]
+        - jnp.einsum("cj,cjk->ck", off, rig.rotations())[:, None]
+    )
 
 
 def project(points_cam, rig: CameraRig = TWO_CAMERAS):

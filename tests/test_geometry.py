@@ -41,7 +41,9 @@ def test_roll_tolerance():
     g = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.0, 0.0)
     from mjx_gap.math import euler_quat
 
-    fits = lambda deg: not bool(box_gate_collision(jnp.array([0.0, 0.0, 1.4]), euler_quat(np.deg2rad(deg), 0.0, 0.0), g))  # noqa: E731
+    fits = lambda deg: (
+        not bool(box_gate_collision(jnp.array([0.0, 0.0, 1.4]), euler_quat(np.deg2rad(deg), 0.0, 0.0), g))
+    )  # noqa: E731
     assert fits(22.0) and not fits(23.5)
 
 

@@ -87,8 +87,9 @@ class CrossCheck:
         return "\n".join(lines)
 
 
-def crosscheck(n: int = 10000, shape: str = "rectangle", seed: int = 0, band: float = 1e-3, batch: int = 1000,
-               near: bool = True):
+def crosscheck(
+    n: int = 10000, shape: str = "rectangle", seed: int = 0, band: float = 1e-3, batch: int = 1000, near: bool = True
+):
     """Run the cross-check on n poses around a randomly posed gate of ``shape``; with ``near``, half of
     them are moved to within 5 mm of touching."""
     if shape not in SHAPES:

@@ -1,0 +1,152 @@
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_gap import math as qm
+from mjx_gap.audit import audit, collision_threshold, verdict
+from mjx_gap.env import EnvConfig, GapEnv, VecEnv
+from mjx_gap.geometry import Gate
+from mjx_gap.physics import QuadState
+
+GATE = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.0, 0.0)
+GOAL = jnp.array([1.5, 0.0, 1.4])
+LEVEL = jnp.array([1.0, 0.0, 0.0, 0.0])
+
+
+def quad(pos, vel, quat=LEVEL, params=None):
+    from mjx_gap.plant import PlantParams
+
+    return QuadState.at_rest(jnp.asarray(pos, jnp.float32), quat, params or PlantParams()).replace(
+        vel=jnp.asarray(vel, jnp.float32)
+    )
+
+
+def test_reward_terms_hand_worked():
+    env = GapEnv(EnvConfig(physics="jax"))
+    u = jnp.array([0.1, 0.2, 0.0, -0.1])
+    up = jnp.array([0.0, 0.0, 0.0, 0.0])
+    alpha = 0.3
+    q = qm.euler_quat(alpha, 0.0, 0.0)
+    t = env.reward_terms(quad([-0.3, 0.0, 1.4], [2.0, 0.0, 0.0], q), GATE, GOAL, jnp.array(False), u, up)
+    assert float(t["r_prog"]) == pytest.approx(2.0, rel=1e-6)
+    assert float(t["r_align"]) == pytest.approx(-(math.sin(alpha) ** 2) * math.exp(-0.25), rel=1e-5)
+    assert float(t["r_hover"]) == 0.0
+    assert float(t["r_action"]) == pytest.approx(-(0.01 + 0.04 + 0.01) * 2, rel=1e-6)
+    # level drone: every corner's clearance is min(0.24 - 0.18, 0.125 - 0.06) = 0.06
+    t = env.reward_terms(quad([-0.3, 0.0, 1.4], [2.0, 0.0, 0.0]), GATE, GOAL, jnp.array(False), u, up)
+    paper = 4 * math.tanh(0.06 / 0.0625) * (math.exp(-((0.48 / 0.6) ** 2)) + math.exp(-((0.12 / 0.6) ** 2)))
+    assert float(t["r_margin"]) == pytest.approx(paper * 2.0 / 5.0, rel=1e-5)  # speed-weighted
+    env_p = GapEnv(EnvConfig(physics="jax", margin="paper"))
+    tp = env_p.reward_terms(quad([-0.3, 0.0, 1.4], [2.0, 0.0, 0.0]), GATE, GOAL, jnp.array(False), u, up)
+    assert float(tp["r_margin"]) == pytest.approx(paper, rel=1e-5)
+    # after passing: margin and alignment off, hover on, progress towards the goal
+    t = env.reward_terms(quad([1.4, 0.0, 1.4], [0.1, 0.0, 0.0]), GATE, GOAL, jnp.array(True), u, up)
+    assert float(t["r_margin"]) == 0.0 and float(t["r_align"]) == 0.0
+    assert float(t["r_hover"]) == pytest.approx(math.exp(-((0.1 / 0.25) ** 2) - (0.1 / 0.5) ** 2), rel=1e-5)
+    assert float(t["r_prog"]) == pytest.approx(0.1, rel=1e-5)
+    total = env.total_reward(t, jnp.array(True))
+    expect = 1.0 * 0.1 + 10.0 * float(t["r_hover"]) + 0.01 * float(t["r_action"]) - 1000.0
+    assert float(total) == pytest.approx(expect, rel=1e-5)
+
+
+def test_reward_audit():
+    """SPEC §6: the default reward passes the audit; the paper's margin fails it (parking wins), and the
+    speed-weighted margin without a collision penalty fails its second part (ramming beats not trying)."""
+    cfg = EnvConfig(physics="jax")
+    assert verdict(audit(cfg)) == (True, True)
+    assert verdict(audit(dataclasses.replace(cfg, margin="paper", w_collision=0.0), speeds=(2.0,)))[0] is False
+    assert verdict(audit(dataclasses.replace(cfg, w_collision=0.0), speeds=(2.0,)))[1] is False
+    w = collision_threshold(cfg)
+    assert w < cfg.w_collision < w + 250  # the threshold (825) rounded up to a round value
+
+
+def test_reset_bounds():
+    cfg = EnvConfig(physics="jax")
+    s = jax.jit(jax.vmap(GapEnv(cfg).reset))(jax.random.split(jax.random.PRNGKey(0), 512))
+    z = np.asarray(s.gate.center[:, 2])
+    assert z.min() >= 1.2 and z.max() <= 1.6
+    roll = np.asarray(jnp.arctan2(2 * s.gate.quat[:, 1] * s.gate.quat[:, 0] + 2 * s.gate.quat[:, 2] * s.gate.quat[:, 3],
+                                  1 - 2 * (s.gate.quat[:, 1] ** 2 + s.gate.quat[:, 2] ** 2)))  # fmt: skip
+    assert np.abs(roll).max() <= math.pi / 2 + 1e-5 and np.abs(roll).max() > 1.4
+    rel = jax.vmap(lambda g, p: g.to_gate_frame(p))(s.gate, s.quad.pos)  # in the gate frame (yaw ⊕ roll)
+    d = np.linalg.norm(np.asarray(s.quad.pos - s.gate.center)[:, :2], axis=1)
+    assert d.min() >= 1.5 - 1e-5 and d.max() <= math.hypot(2.5, 0.5) + 1e-5
+    assert np.all(np.asarray(rel[:, 0]) < -1.4)
+    assert np.abs(np.asarray(s.quad.vel)).max() <= 0.2
+    np.testing.assert_allclose(np.asarray(s.quad.thrust), cfg.params.hover_thrust, rtol=1e-6)
+    goal_rel = np.asarray(s.goal - s.gate.center)
+    np.testing.assert_allclose(np.linalg.norm(goal_rel, axis=1), 1.5, rtol=1e-5)
+    assert s.obs["privileged"].shape == (512, 29)
+
+
+def scripted(env, pos, vel, steps):
+    s = env.reset(jax.random.PRNGKey(0))
+    s = s.replace(gate=GATE, goal=GOAL, quad=quad(pos, vel))
+    step = jax.jit(env.step)
+    hover = jnp.asarray(env.config.params.hover_action)
+    for _ in range(steps):
+        s = step(s, hover)
+        if bool(s.done):
+            break
+    return s
+
+
+@pytest.mark.parametrize("physics", ["jax", "mjx"])
+def test_clean_traversal_and_collision(physics):
+    env = GapEnv(EnvConfig(physics=physics))
+    s = scripted(env, [-0.5, 0.0, 1.4], [3.0, 0.0, 0.0], 30)
+    assert bool(s.metrics["traversed"]) and bool(s.metrics["clean"]) and not bool(s.terminated)
+    s = scripted(env, [-0.5, 0.0, 1.47], [3.0, 0.0, 0.0], 30)  # top of the box clips the top bar
+    assert bool(s.terminated) and bool(s.metrics["collision"]) and not bool(s.metrics["clean"])
+    assert float(s.metrics["r_collision"]) == -env.config.w_collision
+
+
+def test_nonfinite_state_terminates_and_is_counted():
+    env = GapEnv(EnvConfig(physics="jax"))
+    s = env.reset(jax.random.PRNGKey(1))
+    s = s.replace(quad=s.quad.replace(vel=jnp.array([jnp.nan, 0.0, 0.0])))
+    n = jax.jit(env.step)(s, jnp.zeros(4))
+    assert bool(n.terminated) and bool(n.metrics["nonfinite"])
+    assert np.isfinite(float(n.reward)) and np.all(np.isfinite(np.asarray(n.obs["privileged"])))
+
+
+def test_success_bookkeeping_and_truncation():
+    cfg = EnvConfig(physics="jax", episode_steps=120, goal_hold_steps=100)
+    env = GapEnv(cfg)
+    s = env.reset(jax.random.PRNGKey(0))
+    s = s.replace(gate=GATE, goal=GOAL, quad=quad([1.5, 0.0, 1.4], [0.0, 0.0, 0.0]), passed=jnp.array(True),
+                  clean_cross=jnp.array(True))  # fmt: skip
+    step = jax.jit(env.step)
+    hover = jnp.asarray(cfg.params.hover_action)
+    for _ in range(120):
+        s = step(s, hover)
+    assert bool(s.truncated) and not bool(s.terminated) and bool(s.metrics["success"])
+
+
+def test_vecenv_autoreset_and_shapes():
+    env = GapEnv(EnvConfig(physics="jax", episode_steps=100, goal_hold_steps=10, visual=True))
+    venv = VecEnv(env, 4)
+    s = venv.reset(jax.random.PRNGKey(0))
+    assert s.obs["mask"].shape == (4, 84, 300) and s.obs["lowdim"].shape == (4, 12)
+    step = jax.jit(venv.step)
+    a = jnp.tile(jnp.asarray(env.config.params.hover_action), (4, 1))
+    for _ in range(100):
+        s, stepped = step(s, a)
+    assert bool(jnp.all(stepped.truncated)) and bool(jnp.all(s.step == 0))
+    with pytest.raises(ValueError, match="shape"):
+        venv.step(s, jnp.zeros((3, 4)))
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="physics"):
+        EnvConfig(physics="bullet")
+    with pytest.raises(ValueError, match="gate_shape"):
+        EnvConfig(gate_shape="hexagon")
+    with pytest.raises(ValueError, match="shape"):
+        GapEnv(EnvConfig(physics="jax")).step(
+            GapEnv(EnvConfig(physics="jax")).reset(jax.random.PRNGKey(0)), jnp.zeros(3)
+        )
