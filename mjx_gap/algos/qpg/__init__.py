@@ -1,0 +1,8 @@
+"""Short-horizon actor-critic on quasi-analytical policy gradients (QPG; SHAC's actor loss with
+stop-gradiented observations). Baselines are options of the same trainer: full-episode BPTT
+(``critic=False, horizon=500``) and QPG without the value gradient (``value_grad=False``)."""
+
+from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
+from mjx_gap.algos.qpg.train import QPGConfig, TrainState, evaluate, make_trainer, train
+
+__all__ = ["QPGConfig", "TrainState", "actor_objective", "evaluate", "make_trainer", "td_lambda", "train"]

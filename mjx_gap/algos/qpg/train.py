@@ -1,0 +1,439 @@
+"""QPG trainer (SPEC §10): short-horizon actor-critic on quasi-analytical policy gradients.
+
+The jitted iteration rolls out ``horizon`` steps of the batched environment, differentiates SHAC's actor
+loss with every actor observation stop-gradiented (QPG) and the terminal value through the critic (the
+terminal adjoint), updates the actor, then fits the critic to TD-λ targets over minibatches and
+soft-updates the target critic. Evaluation, logging and checkpoints live in the thin host loop ``train``.
+
+Baselines as options: ``critic=False`` with ``horizon=500`` is full-episode BPTT; ``value_grad=False``
+stop-gradients the terminal value (≡ h-step BPTT with a critic-valued but gradient-free bootstrap).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from mjx_gap import math as qm
+from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
+from mjx_gap.env import PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv
+from mjx_gap.networks import Actor, Critic, RunningStats
+from mjx_gap.plant import PlantParams
+
+
+@dataclasses.dataclass(frozen=True)
+class QPGConfig:
+    """Stage-1 training configuration. Defaults are SPEC §10's values or recorded deviations."""
+
+    env: EnvConfig = EnvConfig()
+    """Task configuration (physics backend, reward, reset distribution)."""
+    num_envs: int = 1024
+    """Parallel environments."""
+    horizon: int = 64
+    """Short horizon h (500 with critic=False is full-episode BPTT)."""
+    iterations: int = 25000
+    """Maximum iterations (the learning rates decay linearly to 0 over them)."""
+    gamma: float = 0.99
+    lam: float = 0.95
+    """TD-λ λ."""
+    actor_lr: float = 5e-4
+    critic_lr: float = 2e-3
+    betas: tuple[float, float] = (0.7, 0.95)
+    """Adam betas (SHAC's reference)."""
+    grad_clip: float = 1.0
+    critic: bool = True
+    """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
+    value_grad: bool = True
+    """Back-propagate through the terminal value (False: the QPG-without-value-gradient baseline)."""
+    critic_epochs: int = 8
+    critic_minibatches: int = 4
+    target_alpha: float = 0.2
+    """Soft target update: target <- α target + (1 - α) critic."""
+    reward_scale: float = 0.1
+    """Rewards are multiplied by this in the losses (value normalisation; see docs/DEVIATIONS.md)."""
+    log_std_init: float = -2.0
+    """Initial log σ of the exploration noise (SPEC §6: −1 drifts a hovering drone out of tolerance)."""
+    hidden: tuple[int, ...] = (256, 256, 256)
+    layer_norm: bool = True
+    seed: int = 0
+    eval_every: int = 50
+    """Evaluate every K iterations (0: never during training)."""
+    eval_envs: int = 256
+    """Episodes per evaluation during training."""
+    checkpoint_every: int = 50
+    max_minutes: float = 0.0
+    """Stop (and checkpoint) after this many minutes of this run (0: no limit)."""
+
+    def __post_init__(self):
+        if self.horizon < 1 or self.num_envs < 1 or self.iterations < 1:
+            raise ValueError("horizon, num_envs and iterations must be positive")
+        if (self.horizon * self.num_envs) % self.critic_minibatches:
+            raise ValueError("horizon * num_envs must divide into critic_minibatches")
+
+
+PRESETS = {
+    "default": QPGConfig(),
+    # CPU preset: trains end to end in a few minutes on 2 cores (pure-JAX physics, small batch)
+    "cpu": QPGConfig(env=EnvConfig(physics="jax"), num_envs=64, horizon=32, iterations=150, eval_every=50,
+                     eval_envs=64, checkpoint_every=50, hidden=(128, 128), critic_epochs=4),  # fmt: skip
+    "bptt": QPGConfig(critic=False, horizon=500, num_envs=256),
+    "no_value_grad": QPGConfig(value_grad=False),
+    "gpu_short": QPGConfig(num_envs=1024, eval_every=100, eval_envs=1024, checkpoint_every=100),
+}
+
+
+@struct.dataclass
+class TrainState:
+    actor_params: dict
+    critic_params: dict
+    target_params: dict
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    obs_stats: RunningStats
+    env_state: object
+    key: jax.Array
+    iteration: jax.Array
+
+
+def _networks(cfg: QPGConfig):
+    hover = cfg.env.params.hover_action
+    actor = Actor(cfg.hidden, (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0), cfg.log_std_init, cfg.layer_norm)
+    critic = Critic(cfg.hidden, cfg.layer_norm)
+    return actor, critic
+
+
+def _optimizers(cfg: QPGConfig):
+    def opt(lr):
+        sched = optax.linear_schedule(lr, 0.0, cfg.iterations)
+        return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(sched, *cfg.betas))
+
+    return opt(cfg.actor_lr), opt(cfg.critic_lr)
+
+
+def make_trainer(cfg: QPGConfig):
+    """Returns (init(key) -> TrainState, iteration(TrainState) -> (TrainState, metrics)), both jitted."""
+    env = GapEnv(cfg.env)
+    venv = VecEnv(env, cfg.num_envs)
+    actor, critic = _networks(cfg)
+    actor_opt, critic_opt = _optimizers(cfg)
+    h, e = cfg.horizon, cfg.num_envs
+
+    def init(key):
+        ka, kc, ke, key = jax.random.split(key, 4)
+        dummy = jnp.zeros((PRIVILEGED_DIM,))
+        ap = actor.init(ka, dummy)
+        cp = critic.init(kc, dummy)
+        env_state = venv.reset(ke)
+        stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
+        return TrainState(ap, cp, cp, actor_opt.init(ap), critic_opt.init(cp), stats, env_state, key,
+                          jnp.zeros((), jnp.int32))  # fmt: skip
+
+    def rollout_loss(actor_params, ts: TrainState, eps):
+        stats = ts.obs_stats
+
+        def body(env_state, eps_k):
+            obs = jax.lax.stop_gradient(env_state.obs["privileged"])  # QPG: observations are constants
+            mu, log_std = actor.apply(actor_params, stats.normalize(obs))
+            a = jnp.tanh(mu + eps_k * jnp.exp(log_std))
+            nxt, stepped = venv.step(env_state, a)
+            v_next = critic.apply(ts.target_params, stats.normalize(stepped.obs["privileged"]))  # terminal adjoint
+            if not cfg.value_grad:
+                v_next = jax.lax.stop_gradient(v_next)
+            v_next = jnp.where(stepped.terminated, 0.0, v_next)
+            if not cfg.critic:
+                v_next = jnp.zeros_like(v_next)
+            m = stepped.metrics
+            out = dict(obs=obs, r=stepped.reward * cfg.reward_scale, done=stepped.done, v=v_next,
+                       terminated=stepped.terminated, success=m["success"] & stepped.done,
+                       collision=m["collision"] & stepped.done, traversed=m["traversed"] & stepped.done,
+                       raw_reward=stepped.reward)  # fmt: skip
+            return nxt, out
+
+        env_final, traj = jax.lax.scan(body, ts.env_state, eps)
+        total = actor_objective(traj["r"], traj["done"], traj["v"], cfg.gamma)
+        loss = -jnp.mean(total) / h
+        return loss, (env_final, traj)
+
+    def critic_update(ts: TrainState, traj, key):
+        targets = td_lambda(
+            jax.lax.stop_gradient(traj["r"]), traj["done"], jax.lax.stop_gradient(traj["v"]), cfg.gamma, cfg.lam
+        )
+        obs = ts.obs_stats.normalize(traj["obs"]).reshape(h * e, -1)
+        targets = targets.reshape(h * e)
+        mb = h * e // cfg.critic_minibatches
+
+        def loss_fn(cp, o, t):
+            return jnp.mean((critic.apply(cp, o) - t) ** 2)
+
+        def epoch(carry, k):
+            cp, opt = carry
+            perm = jax.random.permutation(k, h * e).reshape(cfg.critic_minibatches, mb)
+
+            def minibatch(carry, idx):
+                cp, opt = carry
+                loss, g = jax.value_and_grad(loss_fn)(cp, obs[idx], targets[idx])
+                upd, opt = critic_opt.update(g, opt, cp)
+                return (optax.apply_updates(cp, upd), opt), loss
+
+            (cp, opt), losses = jax.lax.scan(minibatch, (cp, opt), perm)
+            return (cp, opt), losses.mean()
+
+        (cp, opt), losses = jax.lax.scan(epoch, (ts.critic_params, ts.critic_opt), jax.random.split(key, cfg.critic_epochs))
+        tp = jax.tree.map(lambda t, c: cfg.target_alpha * t + (1 - cfg.target_alpha) * c, ts.target_params, cp)
+        return cp, opt, tp, losses[-1], targets.mean()
+
+    def iteration(ts: TrainState):
+        key, k_eps, k_c = jax.random.split(ts.key, 3)
+        eps = jax.random.normal(k_eps, (h, e, 4))
+        (loss, (env_final, traj)), grads = jax.value_and_grad(rollout_loss, has_aux=True)(ts.actor_params, ts, eps)
+        upd, aopt = actor_opt.update(grads, ts.actor_opt, ts.actor_params)
+        ap = optax.apply_updates(ts.actor_params, upd)
+        if cfg.critic:
+            cp, copt, tp, closs, vmean = critic_update(ts, traj, k_c)
+        else:
+            cp, copt, tp, closs, vmean = ts.critic_params, ts.critic_opt, ts.target_params, 0.0, 0.0
+        stats = ts.obs_stats.update(traj["obs"])
+        n_done = jnp.maximum(traj["done"].sum(), 1)
+        metrics = dict(
+            actor_loss=loss, critic_loss=closs, value_mean=vmean, grad_norm=optax.global_norm(grads),
+            reward=traj["raw_reward"].mean(), episodes=traj["done"].sum(),
+            train_success=traj["success"].sum() / n_done, train_collision=traj["collision"].sum() / n_done,
+            train_traversed=traj["traversed"].sum() / n_done, log_std=ap["params"]["log_std"].mean(),
+        )  # fmt: skip
+        new = TrainState(ap, cp, tp, aopt, copt, stats, env_final, key, ts.iteration + 1)
+        return new, metrics
+
+    return jax.jit(init), jax.jit(iteration)
+
+
+# -------------------------------------------------------------------------------------------- evaluation
+
+
+def make_policy(cfg: QPGConfig, actor_params, obs_stats: RunningStats):
+    """Deterministic policy obs (29,) -> action (4,) (ε = 0)."""
+    actor, _ = _networks(cfg)
+
+    def policy(obs):
+        mu, _ = actor.apply(actor_params, obs_stats.normalize(obs))
+        return jnp.tanh(mu)
+
+    return policy
+
+
+ROLL_BINS = (0, 15, 30, 45, 60, 75, 90)
+
+
+def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, progress=None) -> dict:
+    """Roll out ``episodes`` full episodes with a deterministic ``policy(obs_dict_leaf) -> action``.
+
+    Returns SPEC §11's metrics: success, clean-traversal, collision rates, speeds, time to pass, and
+    success per |gate roll| bin."""
+    env = GapEnv(env_cfg)
+    steps = env_cfg.episode_steps
+
+    @jax.jit
+    def run(key):
+        n = batch
+        s0 = jax.vmap(env.reset)(jax.random.split(key, n))
+
+        def body(carry, _):
+            s, fin, final, vmax = carry
+            a = jax.vmap(policy)(s.obs["privileged"])
+            nxt = jax.vmap(env.step)(s, a)
+            newly = nxt.done & ~fin
+            final = jax.tree.map(lambda f, x: jnp.where(newly, x, f), final, nxt.metrics)
+            vmax = jnp.where(fin, vmax, jnp.maximum(vmax, nxt.metrics["speed"]))
+            s = jax.tree.map(lambda a_, b_: jnp.where(fin.reshape(fin.shape + (1,) * (a_.ndim - 1)), a_, b_), s, nxt)
+            return (s, fin | nxt.done, final, vmax), nxt.metrics["speed"] * ~fin
+
+        init = (s0, jnp.zeros(n, bool), s0.metrics, jnp.zeros(n))
+        (s, fin, final, vmax), speeds = jax.lax.scan(body, init, None, length=steps)
+        roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
+        return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), jnp.abs(roll)
+
+    outs = []
+    for i in range(math.ceil(episodes / batch)):
+        key, k = jax.random.split(key)
+        outs.append(jax.device_get(run(k)))
+        if progress:
+            progress(min((i + 1) * batch, episodes), episodes)
+    final = {k: np.concatenate([o[0][k] for o in outs])[:episodes] for k in outs[0][0]}
+    vmax = np.concatenate([o[1] for o in outs])[:episodes]
+    vmean = np.concatenate([o[2] for o in outs])[:episodes]
+    roll = np.degrees(np.concatenate([o[3] for o in outs])[:episodes])
+    passed = final["pass_step"] >= 0
+    res = dict(
+        episodes=int(episodes), success=float(final["success"].mean()), clean=float(final["clean"].mean()),
+        traversed=float(final["traversed"].mean()), collision=float(final["collision"].mean()),
+        floor=float(final["crashed_floor"].mean()), out_of_bounds=float(final["out_of_bounds"].mean()),
+        nonfinite=float(final["nonfinite"].mean()), mean_speed=float(vmean.mean()), max_speed=float(vmax.max()),
+        mean_max_speed=float(vmax.mean()),
+        time_to_pass_s=float(final["pass_step"][passed].mean() * env_cfg.dt) if passed.any() else float("nan"),
+    )  # fmt: skip
+    bins = {}
+    for lo, hi in zip(ROLL_BINS[:-1], ROLL_BINS[1:]):
+        sel = (roll >= lo) & (roll < hi + (1e-6 if hi == 90 else 0))
+        bins[f"{lo}-{hi}"] = float(final["success"][sel].mean()) if sel.any() else float("nan")
+    res["success_by_roll_deg"] = bins
+    return res
+
+
+# ------------------------------------------------------------------------------------- checkpoints / IO
+
+
+def config_to_dict(cfg) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def config_from_dict(d: dict) -> QPGConfig:
+    d = dict(d)
+    env = dict(d.pop("env"))
+    env["params"] = PlantParams(**env["params"])
+    for k, v in list(env.items()):
+        if isinstance(v, list):
+            env[k] = tuple(v)
+    for k, v in list(d.items()):
+        if isinstance(v, list):
+            d[k] = tuple(v)
+    return QPGConfig(env=EnvConfig(**env), **d)
+
+
+def _atomic_write(path: str, data: bytes):
+    tmp = path + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(out_dir: str, cfg: QPGConfig, ts: TrainState, extra: dict | None = None):
+    """checkpoint.msgpack (the whole TrainState: exact resume) + policy.msgpack (actor + normaliser +
+    critic, small) + config.json, each written atomically."""
+    os.makedirs(out_dir, exist_ok=True)
+    ts = jax.device_get(ts)
+    _atomic_write(os.path.join(out_dir, "checkpoint.msgpack"), flax.serialization.to_bytes(ts))
+    policy = dict(actor_params=ts.actor_params, critic_params=ts.critic_params, target_params=ts.target_params,
+                  obs_stats=ts.obs_stats, iteration=ts.iteration)  # fmt: skip
+    _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(policy))
+    meta = dict(config=config_to_dict(cfg), **(extra or {}))
+    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
+
+
+def load_config(ckpt_dir: str) -> QPGConfig:
+    path = os.path.join(ckpt_dir, "config.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no config.json in {ckpt_dir!r}: not a checkpoint directory")
+    with open(path) as f:
+        return config_from_dict(json.load(f)["config"])
+
+
+def load_policy(ckpt_dir: str):
+    """(config, actor_params, obs_stats, critic_params, target_params) from a checkpoint directory."""
+    cfg = load_config(ckpt_dir)
+    path = os.path.join(ckpt_dir, "policy.msgpack")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no policy.msgpack in {ckpt_dir!r}")
+    actor, critic = _networks(cfg)
+    dummy = jnp.zeros((PRIVILEGED_DIM,))
+    cp = critic.init(jax.random.PRNGKey(0), dummy)
+    template = dict(actor_params=actor.init(jax.random.PRNGKey(0), dummy), critic_params=cp, target_params=cp,
+                    obs_stats=RunningStats.create(PRIVILEGED_DIM), iteration=jnp.zeros((), jnp.int32))  # fmt: skip
+    with open(path, "rb") as f:
+        p = flax.serialization.from_bytes(template, f.read())
+    return cfg, p["actor_params"], p["obs_stats"], p["critic_params"], p["target_params"]
+
+
+# ------------------------------------------------------------------------------------------- host loop
+
+
+def _fmt_time(s: float) -> str:
+    return f"{int(s // 60)}m{int(s % 60):02d}s"
+
+
+def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at: int | None = None) -> TrainState:
+    """Train with progress output, CSV metrics, periodic evaluation and resumable checkpoints.
+
+    ``stop_at`` ends this call after that iteration (with a checkpoint); running again resumes exactly."""
+    os.makedirs(out_dir, exist_ok=True)
+    init, iteration = make_trainer(cfg)
+    t_start = time.time()
+    ckpt = os.path.join(out_dir, "checkpoint.msgpack")
+    ts = init(jax.random.PRNGKey(cfg.seed))
+    elapsed_before = 0.0
+    if resume and os.path.exists(ckpt):
+        saved = load_config(out_dir)
+        if saved != cfg:
+            raise ValueError(f"{out_dir} holds a run with a different config; use another --out or --no-resume")
+        with open(ckpt, "rb") as f:
+            ts = flax.serialization.from_bytes(ts, f.read())
+        with open(os.path.join(out_dir, "config.json")) as f:
+            elapsed_before = json.load(f).get("train_seconds", 0.0)
+        log(f"resumed from {ckpt} at iteration {int(ts.iteration)}")
+    metrics_path = os.path.join(out_dir, "metrics.csv")
+    eval_path = os.path.join(out_dir, "eval.csv")
+    start_it = int(ts.iteration)
+    if start_it >= cfg.iterations:
+        log(f"already at iteration {start_it} >= {cfg.iterations}")
+        return ts
+    mf = open(metrics_path, "a", newline="")
+    writer = None
+    train_seconds = elapsed_before
+    t_last = time.time()
+    try:
+        for it in range(start_it, cfg.iterations):
+            ts, m = iteration(ts)
+            m = {k: float(v) for k, v in jax.device_get(m).items()}
+            now = time.time()
+            if it > start_it or start_it > 0:  # the first call of a process includes compilation
+                train_seconds += now - t_last
+            t_last = now
+            row = dict(iteration=it + 1, minutes=train_seconds / 60, **m)
+            if writer is None:
+                writer = csv.DictWriter(mf, fieldnames=list(row))
+                if mf.tell() == 0:
+                    writer.writeheader()
+            writer.writerow(row)
+            done_its = it + 1 - start_it
+            rate = (now - t_start) / done_its
+            if (it + 1) % max(1, min(10, cfg.eval_every or 10)) == 0 or it == start_it:
+                eta = rate * (cfg.iterations - it - 1)
+                log(f"[{it + 1}/{cfg.iterations}] reward {m['reward']:+.2f} actor {m['actor_loss']:+.3f} "
+                    f"critic {m['critic_loss']:.3f} |g| {m['grad_norm']:.2f} succ(train) {m['train_success']:.2f} "
+                    f"coll {m['train_collision']:.2f} logσ {m['log_std']:.2f}  {rate:.2f}s/it ETA {_fmt_time(eta)}")  # fmt: skip
+            last = it + 1 == cfg.iterations
+            over = (cfg.max_minutes > 0 and (now - t_start) / 60 > cfg.max_minutes) or (stop_at is not None and it + 1 >= stop_at)
+            if cfg.eval_every and ((it + 1) % cfg.eval_every == 0 or last or over):
+                policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
+                ev = evaluate(cfg.env, policy, jax.random.PRNGKey(10_000 + it), cfg.eval_envs, batch=cfg.eval_envs)
+                erow = dict(iteration=it + 1, minutes=train_seconds / 60,
+                            **{k: v for k, v in ev.items() if not isinstance(v, dict)})  # fmt: skip
+                new = not os.path.exists(eval_path)
+                with open(eval_path, "a", newline="") as ef:
+                    w = csv.DictWriter(ef, fieldnames=list(erow))
+                    if new:
+                        w.writeheader()
+                    w.writerow(erow)
+                log(f"  eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} "
+                    f"collision {ev['collision']:.3f} traversed {ev['traversed']:.3f} ({cfg.eval_envs} episodes)")  # fmt: skip
+                t_last = time.time()
+            if (it + 1) % cfg.checkpoint_every == 0 or last or over:
+                mf.flush()
+                save_checkpoint(out_dir, cfg, ts, dict(train_seconds=train_seconds))
+            if over:
+                log(f"stopping at iteration {it + 1} (resume with the same command)")
+                break
+    finally:
+        mf.close()
+    sys.stdout.flush()
+    return ts

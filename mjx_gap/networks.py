@@ -1,0 +1,94 @@
+"""Flax networks (SPEC §10): expert actor, critic, observation normaliser."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+class MLP(nn.Module):
+    """Hidden layers with ELU (and optional LayerNorm), linear output."""
+
+    hidden: Sequence[int] = (256, 256, 256)
+    out: int = 1
+    layer_norm: bool = True
+    out_scale: float = 1.0
+    out_bias: Sequence[float] | None = None
+
+    @nn.compact
+    def __call__(self, x):
+        for h in self.hidden:
+            x = nn.Dense(h)(x)
+            if self.layer_norm:
+                x = nn.LayerNorm()(x)
+            x = nn.elu(x)
+        bias = self.out_bias
+        bias_init = nn.initializers.zeros if bias is None else (lambda *_: jnp.asarray(bias, jnp.float32))
+        kernel_init = nn.initializers.variance_scaling(self.out_scale**2, "fan_in", "truncated_normal")
+        return nn.Dense(self.out, kernel_init=kernel_init, bias_init=bias_init)(x)
+
+
+class Actor(nn.Module):
+    """Gaussian policy u = tanh(μ(o) + ε σ) with state-independent log σ (SPEC §10).
+
+    ``mean_bias`` initialises the output bias so that the initial mean action is hover (SPEC §6)."""
+
+    hidden: Sequence[int] = (256, 256, 256)
+    mean_bias: Sequence[float] = (0.0, 0.0, 0.0, 0.0)
+    log_std_init: float = -2.0
+    layer_norm: bool = True
+
+    @nn.compact
+    def __call__(self, obs):
+        mu = MLP(self.hidden, 4, self.layer_norm, out_scale=0.01, out_bias=self.mean_bias)(obs)
+        log_std = self.param("log_std", nn.initializers.constant(self.log_std_init), (4,))
+        return mu, log_std
+
+
+def sample_action(mu, log_std, eps):
+    """Reparameterised action: tanh(μ + ε σ). mu, eps: (..., 4)."""
+    return jnp.tanh(mu + eps * jnp.exp(log_std))
+
+
+class Critic(nn.Module):
+    hidden: Sequence[int] = (256, 256, 256)
+    layer_norm: bool = True
+
+    @nn.compact
+    def __call__(self, obs):
+        return MLP(self.hidden, 1, self.layer_norm)(obs)[..., 0]
+
+
+@struct.dataclass
+class RunningStats:
+    """Running mean and variance (parallel Welford) for observation normalisation."""
+
+    mean: jax.Array  # (D,)
+    var: jax.Array  # (D,)
+    count: jax.Array  # ()
+
+    @classmethod
+    def create(cls, dim: int) -> RunningStats:
+        return cls(jnp.zeros(dim), jnp.ones(dim), jnp.asarray(1e-4))
+
+    def update(self, x) -> RunningStats:
+        """x: (N, D) batch of observations."""
+        x = jax.lax.stop_gradient(x.reshape(-1, x.shape[-1]))
+        bm, bv, bn = x.mean(0), x.var(0), x.shape[0]
+        delta = bm - self.mean
+        tot = self.count + bn
+        mean = self.mean + delta * bn / tot
+        m2 = self.var * self.count + bv * bn + delta**2 * self.count * bn / tot
+        return RunningStats(mean, m2 / tot, tot)
+
+    def normalize(self, x, clip: float = 5.0, min_std: float = 0.1):
+        """(x - mean) / max(std, min_std), clipped; statistics are constants to the gradient.
+
+        The floor on std keeps near-constant features (the quaternion's w at hover, the hover action in the
+        first batches) from being amplified a hundredfold, which made early policies erratic."""
+        mean, var = jax.lax.stop_gradient(self.mean), jax.lax.stop_gradient(self.var)
+        return jnp.clip((x - mean) / jnp.maximum(jnp.sqrt(var), min_std), -clip, clip)

@@ -1,0 +1,103 @@
+"""QPG pieces against plain loops and hand-worked values; the trainer end to end on a tiny run."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
+
+
+def td_lambda_reference(r, d, v, gamma, lam):
+    """Plain-loop λ-returns by definition: G^λ_k = (1-λ) Σ_n λ^{n-1} G^(n)_k + λ^{N-1} G^(N)_k within the
+    segment that ends at the next episode end or the horizon (N steps), G^(n) the n-step return."""
+    h, e = r.shape
+    out = np.zeros((h, e))
+    for j in range(e):
+        for k in range(h):
+            end = k
+            while end < h - 1 and not d[end, j]:
+                end += 1
+            n_max = end - k + 1
+
+            def nstep(n):
+                g = sum(gamma**i * r[k + i, j] for i in range(n))
+                return g + gamma**n * v[k + n - 1, j]
+
+            g = sum((1 - lam) * lam ** (n - 1) * nstep(n) for n in range(1, n_max))
+            out[k, j] = g + lam ** (n_max - 1) * nstep(n_max)
+    return out
+
+
+def test_td_lambda_matches_plain_loop():
+    rng = np.random.default_rng(0)
+    h, e = 12, 5
+    r = rng.normal(size=(h, e))
+    v = rng.normal(size=(h, e))
+    d = rng.random((h, e)) < 0.15
+    got = np.asarray(td_lambda(jnp.asarray(r), jnp.asarray(d), jnp.asarray(v), 0.9, 0.8))
+    np.testing.assert_allclose(got, td_lambda_reference(r, d, v, 0.9, 0.8), rtol=1e-4, atol=1e-5)
+    # λ = 0 is one-step TD, λ = 1 the Monte-Carlo return to the segment end
+    np.testing.assert_allclose(np.asarray(td_lambda(jnp.asarray(r), jnp.asarray(d), jnp.asarray(v), 0.9, 0.0)),
+                               r + 0.9 * v, rtol=1e-5, atol=1e-6)  # fmt: skip
+
+
+def test_actor_objective_hand_worked():
+    g = 0.5
+    r = jnp.array([[1.0], [2.0], [4.0]])
+    v = jnp.array([[10.0], [20.0], [40.0]])
+    # no episode end: 1 + g·2 + g²·4 + g³·40
+    assert float(actor_objective(r, jnp.zeros((3, 1), bool), v, g)[0]) == pytest.approx(1 + 1 + 1 + 5)
+    # episode ends after step 0 (value 10 bootstrapped), new segment restarts the discount
+    d = jnp.array([[True], [False], [False]])
+    assert float(actor_objective(r, d, v, g)[0]) == pytest.approx((1 + g * 10) + (2 + g * 4 + g**2 * 40))
+
+
+def test_no_gradient_crosses_a_reset():
+    """d objective / d r_k for k before an episode end is independent of what follows it."""
+    g = 0.9
+    d = jnp.array([[False], [True], [False], [False]])
+
+    def f(r):
+        return actor_objective(r, d, jnp.zeros((4, 1)), g)[0]
+
+    grad = np.asarray(jax.grad(f)(jnp.ones((4, 1))))[:, 0]
+    np.testing.assert_allclose(grad, [1.0, g, 1.0, g], rtol=1e-6)
+
+
+def test_stopped_terminal_value_is_bptt():
+    """With the terminal value stop-gradiented, the objective's gradient equals h-step BPTT's."""
+    r_of = lambda th: jnp.stack([th * k for k in range(1, 5)])[:, None]  # noqa: E731
+    v_of = lambda th: jnp.full((4, 1), th**2)  # noqa: E731
+    d = jnp.zeros((4, 1), bool)
+    g_stop = jax.grad(lambda th: actor_objective(r_of(th), d, jax.lax.stop_gradient(v_of(th)), 0.9)[0])(1.5)
+    g_bptt = jax.grad(lambda th: actor_objective(r_of(th), d, jnp.zeros((4, 1)), 0.9)[0])(1.5)
+    g_full = jax.grad(lambda th: actor_objective(r_of(th), d, v_of(th), 0.9)[0])(1.5)
+    assert float(g_stop) == pytest.approx(float(g_bptt)) and abs(float(g_full - g_bptt)) > 0.1
+
+
+@pytest.mark.slow
+def test_trainer_runs_resumes_exactly_and_evaluates(tmp_path):
+    from mjx_gap.algos.qpg.train import PRESETS, evaluate, load_policy, make_policy, train
+
+    cfg = dataclasses.replace(PRESETS["cpu"], num_envs=8, horizon=8, iterations=4, eval_every=2, eval_envs=8,
+                              checkpoint_every=2, hidden=(32, 32), critic_epochs=1)  # fmt: skip
+    quiet = lambda *_: None  # noqa: E731
+    full = train(cfg, str(tmp_path / "a"), log=quiet)
+    half = train(cfg, str(tmp_path / "b"), log=quiet, stop_at=2)
+    assert int(half.iteration) == 2
+    with pytest.raises(ValueError, match="different config"):
+        train(dataclasses.replace(cfg, seed=1), str(tmp_path / "b"), log=quiet)
+    res = train(cfg, str(tmp_path / "b"), log=quiet)  # resumes from iteration 2
+    assert int(res.iteration) == 4
+    for a_, b_ in zip(jax.tree.leaves(full.actor_params), jax.tree.leaves(res.actor_params)):
+        np.testing.assert_allclose(a_, b_, rtol=1e-5, atol=1e-6)
+    import os
+
+    assert os.path.exists(tmp_path / "a" / "eval.csv") and os.path.exists(tmp_path / "a" / "metrics.csv")
+    cfg2, ap, stats, _, _ = load_policy(str(tmp_path / "a"))
+    assert cfg2 == cfg
+    ev = evaluate(dataclasses.replace(cfg.env, episode_steps=120), make_policy(cfg, ap, stats), jax.random.PRNGKey(0), 4, batch=4)
+    assert 0.0 <= ev["success"] <= 1.0 and ev["episodes"] == 4

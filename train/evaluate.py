@@ -1,0 +1,68 @@
+"""Evaluate a checkpoint per SPEC §11 (MJX physics by default, deterministic actions).
+
+    python -m train.evaluate --checkpoint DIR --suite {train,real,shapes} --episodes N --seed S [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+
+import jax
+
+SUITES = ("train", "real", "shapes")
+REAL_ROLLS_DEG = (-80.0, -70.0, -60.0, -45.0, 45.0, 60.0, 70.0, 80.0)
+
+
+def suite_configs(env_cfg, suite: str):
+    """[(name, EnvConfig)] of a named suite, always with the full reset distribution otherwise."""
+    full = dataclasses.replace(env_cfg, gate_roll_max=math.radians(90.0), gate_roll_values=())
+    if suite == "train":
+        return [("train", full)]
+    if suite == "real":
+        return [("real", dataclasses.replace(full, gate_roll_values=tuple(math.radians(r) for r in REAL_ROLLS_DEG)))]
+    if suite == "shapes":
+        return [(s, dataclasses.replace(full, gate_shape=s)) for s in ("ellipse", "trapezoid", "triangle")]
+    raise ValueError(f"unknown suite {suite!r}; expected one of {SUITES}")
+
+
+def main(argv=None):
+    from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", required=True, help="run directory with config.json and policy.msgpack")
+    ap.add_argument("--suite", default="train", choices=SUITES)
+    ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--physics", default="mjx", choices=("mjx", "jax"), help="reported numbers use mjx")
+    ap.add_argument("--batch", type=int, default=1000, help="episodes per jitted batch")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    if a.episodes < 1:
+        ap.error("--episodes must be positive")
+    if not os.path.isdir(a.checkpoint):
+        ap.error(f"checkpoint directory not found: {a.checkpoint}")
+    cfg, actor_params, stats, _, _ = load_policy(a.checkpoint)
+    policy = make_policy(cfg, actor_params, stats)
+    results = {}
+    for name, env_cfg in suite_configs(dataclasses.replace(cfg.env, physics=a.physics), a.suite):
+        prog = lambda i, n: print(f"  {name}: {i}/{n} episodes", file=sys.stderr)  # noqa: E731
+        res = evaluate(env_cfg, policy, jax.random.PRNGKey(a.seed), a.episodes, batch=min(a.batch, a.episodes), progress=prog)
+        results[name] = res
+        print(f"{name:<10} success {res['success']:.3f}  clean {res['clean']:.3f}  collision {res['collision']:.3f}  "
+              f"traversed {res['traversed']:.3f}  speed mean {res['mean_speed']:.2f} max {res['max_speed']:.2f} m/s  "
+              f"time to pass {res['time_to_pass_s']:.2f} s  ({res['episodes']} episodes, physics={a.physics})")  # fmt: skip
+        print("           success by |gate roll| [deg]: " + "  ".join(f"{k}: {v:.2f}" for k, v in res["success_by_roll_deg"].items()))
+    out = dict(checkpoint=a.checkpoint, suite=a.suite, seed=a.seed, physics=a.physics, results=results)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""Stage 1: train the privileged expert and critic with QPG (SPEC §10) or a baseline.
+
+    python -m train.expert --preset cpu --out runs/expert_cpu
+    python -m train.expert --preset default --out runs/expert --max-minutes 9      # resumable
+    python -m train.expert --preset bptt | no_value_grad ...                        # baselines
+
+Every QPGConfig field can be overridden, e.g. ``--num-envs 256 --horizon 32 --physics jax``.
+Re-running the same command in the same --out resumes from its checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+
+from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, evaluate, make_policy, train
+
+
+def build_config(a) -> QPGConfig:
+    cfg = PRESETS[a.preset]
+    over = {k: getattr(a, k) for k in ("num_envs", "horizon", "iterations", "seed", "eval_every", "max_minutes",
+                                        "log_std_init", "reward_scale", "eval_envs") if getattr(a, k) is not None}  # fmt: skip
+    if a.no_critic:
+        over["critic"] = False
+    if a.no_value_grad:
+        over["value_grad"] = False
+    env_over = {}
+    if a.physics:
+        env_over["physics"] = a.physics
+    if a.gate_roll_max_deg is not None:
+        import math
+
+        env_over["gate_roll_max"] = math.radians(a.gate_roll_max_deg)
+    if env_over:
+        over["env"] = dataclasses.replace(cfg.env, **env_over)
+    return dataclasses.replace(cfg, **over)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    ap.add_argument("--out", default=None, help="run directory (default runs/expert_<preset>)")
+    ap.add_argument("--num-envs", type=int)
+    ap.add_argument("--horizon", type=int)
+    ap.add_argument("--iterations", type=int)
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--eval-every", type=int)
+    ap.add_argument("--eval-envs", type=int)
+    ap.add_argument("--max-minutes", type=float)
+    ap.add_argument("--log-std-init", type=float)
+    ap.add_argument("--reward-scale", type=float)
+    ap.add_argument("--physics", choices=("mjx", "jax"))
+    ap.add_argument("--gate-roll-max-deg", type=float, help="training curriculum: gate roll range ±deg")
+    ap.add_argument("--no-critic", action="store_true", help="BPTT baseline (no bootstrap)")
+    ap.add_argument("--no-value-grad", action="store_true", help="QPG without the value gradient")
+    ap.add_argument("--no-resume", action="store_true")
+    ap.add_argument("--final-eval", type=int, default=0, help="episodes of a final evaluation (0: none)")
+    ap.add_argument("--json", default=None, help="write the final evaluation as JSON here")
+    a = ap.parse_args(argv)
+    cfg = build_config(a)
+    out = a.out or f"runs/expert_{a.preset}"
+    print(f"stage 1 ({'QPG' if cfg.critic else 'BPTT'}{'' if cfg.value_grad else ', no value grad'}) "
+          f"physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {out}")  # fmt: skip
+    ts = train(cfg, out, resume=not a.no_resume)
+    if a.final_eval:
+        import jax
+
+        ev = evaluate(cfg.env, make_policy(cfg, ts.actor_params, ts.obs_stats), jax.random.PRNGKey(123), a.final_eval)
+        print(json.dumps(ev, indent=2))
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump(ev, f, indent=2)
+    print(f"checkpoint: {out}/policy.msgpack  metrics: {out}/metrics.csv  eval: {out}/eval.csv")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
