@@ -64,6 +64,9 @@ class EnvConfig:
     w_action: float = 0.01
     w_collision: float = 1000.0
     """One-time terminal collision penalty (SPEC §6 deviation; value from the reward audit)."""
+    w_crash: float = 1000.0
+    """One-time penalty for the other terminations (floor, out of bounds, non-finite): without it, fleeing
+    out of bounds (value 0) beats a risky pass once the critic has learnt the collision penalty."""
     margin: str = "speed"
     """"speed": paper margin × clip(v^g_x / v_ref, 0, 1) × sg(1 - P) (default); "paper": as written."""
     v_ref: float = 5.0
@@ -166,7 +169,7 @@ class GapEnv:
         return state.replace(obs=self.observe(state, kn))
 
     def _zero_metrics(self):
-        names = ("r_prog", "r_align", "r_margin", "r_hover", "r_action", "r_collision", "speed")
+        names = ("r_prog", "r_align", "r_margin", "r_hover", "r_action", "r_collision", "r_crash", "speed")
         flags = ("traversed", "clean", "collision", "crashed_floor", "out_of_bounds", "nonfinite", "success")
         m = {k: jnp.zeros(()) for k in names}
         m.update({k: jnp.array(False) for k in flags})
@@ -221,11 +224,15 @@ class GapEnv:
         r_action = -jnp.sum(action**2) - jnp.sum((action - prev_action) ** 2)
         return {"r_prog": r_prog, "r_align": r_align, "r_margin": margin, "r_hover": r_hover, "r_action": r_action}
 
-    def total_reward(self, terms, collided):
+    def total_reward(self, terms, collided, crashed=None):
+        """Weighted sum of the terms, minus the one-time penalties of a collision or another crash."""
         c = self.config
         r = (c.w_prog * terms["r_prog"] + c.w_align * terms["r_align"] + c.w_margin * terms["r_margin"]
              + c.w_hover * terms["r_hover"] + c.w_action * terms["r_action"])  # fmt: skip
-        return r - c.w_collision * collided.astype(r.dtype)
+        r = r - c.w_collision * collided.astype(r.dtype)
+        if crashed is not None:
+            r = r - c.w_crash * (crashed & ~collided).astype(r.dtype)
+        return r
 
     # ------------------------------------------------------------------- step
     def step(self, state: State, action) -> State:
@@ -252,14 +259,15 @@ class GapEnv:
 
         finite = x_new.is_finite() & jnp.all(jnp.isfinite(action))
         x_new = jax.tree.map(lambda v: jnp.where(finite, v, sg(jnp.nan_to_num(v))), x_new)
-        terms = self.reward_terms(x_new, gate, state.goal, passed, action, state.prev_action)
-        reward = self.total_reward(terms, hit)
-        reward = jnp.where(finite, reward, 0.0)
-
         dist_gate = qm.safe_norm(sg(x_new.pos) - gate.center)
         floor = x_new.pos[2] < c.z_min
         oob = dist_gate > c.max_distance
-        terminated = hit | floor | oob | ~finite
+        crashed = floor | oob | ~finite
+        terminated = hit | crashed
+        terms = self.reward_terms(x_new, gate, state.goal, passed, action, state.prev_action)
+        reward = self.total_reward(terms, hit, crashed)
+        reward = jnp.where(finite, reward, -c.w_crash)
+
         step = state.step + 1
         truncated = (step >= c.episode_steps) & ~terminated
         d_goal = qm.safe_norm(sg(x_new.pos) - state.goal)
@@ -269,7 +277,8 @@ class GapEnv:
 
         metrics = dict(terms)
         metrics.update(
-            r_collision=-c.w_collision * hit.astype(jnp.float32), speed=qm.safe_norm(sg(x_new.vel)),
+            r_collision=-c.w_collision * hit.astype(jnp.float32),
+            r_crash=-c.w_crash * (crashed & ~hit).astype(jnp.float32), speed=qm.safe_norm(sg(x_new.vel)),
             traversed=passed, clean=clean, collision=collided, crashed_floor=floor, out_of_bounds=oob,
             nonfinite=~finite, success=success,
             pass_step=jnp.where(crossing, step, state.metrics["pass_step"]),

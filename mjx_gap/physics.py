@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import trimesh
 from flax import struct
 from mujoco import mjx
 
@@ -107,8 +108,11 @@ def _gate_geoms_xml(shape: str) -> str:
     t = HALF_THICKNESS
     assets, geoms = [], []
     for i, poly in enumerate(pieces):
-        verts = [(x, y, z) for x in (-t, t) for (y, z) in poly]
-        assets.append(f'<mesh name="frame_{i}" vertex="{" ".join(f"{v:.6f}" for p in verts for v in p)}"/>')
+        # each frame piece is a convex prism: trimesh builds its hull (vertices and triangles)
+        hull = trimesh.convex.convex_hull(np.array([(x, y, z) for x in (-t, t) for (y, z) in poly]))
+        vert = " ".join(f"{v:.6f}" for v in hull.vertices.ravel())
+        face = " ".join(str(int(f)) for f in hull.faces.ravel())
+        assets.append(f'<mesh name="frame_{i}" vertex="{vert}" face="{face}"/>')
         geoms.append(
             f'<geom name="piece_{i}" type="mesh" mesh="frame_{i}" material="frame" contype="2" conaffinity="1"/>'
         )

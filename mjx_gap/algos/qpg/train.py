@@ -63,8 +63,9 @@ class QPGConfig:
     """Soft target update: target <- α target + (1 - α) critic."""
     reward_scale: float = 0.1
     """Rewards are multiplied by this in the losses (value normalisation; see docs/DEVIATIONS.md)."""
-    log_std_init: float = -2.0
-    """Initial log σ of the exploration noise (SPEC §6: −1 drifts a hovering drone out of tolerance)."""
+    log_std_init: float = -3.5
+    """Initial log σ of the exploration noise (SPEC §6: −1 drifts a hovering drone out of tolerance; −2
+    still made QPG unable to learn hover on CPU, −3.5 learnt it: docs/DEVIATIONS.md)."""
     hidden: tuple[int, ...] = (256, 256, 256)
     layer_norm: bool = True
     seed: int = 0
