@@ -1,6 +1,9 @@
 import os
 
-import jax
+# Offscreen rendering backend, chosen before anything imports mujoco (tests only; CLIs pick it themselves).
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import jax  # noqa: E402
 import pytest
 
 # Test-only settings: a persistent compilation cache speeds repeated CI runs.

@@ -22,7 +22,7 @@ def td_lambda_reference(r, d, v, gamma, lam):
                 end += 1
             n_max = end - k + 1
 
-            def nstep(n):
+            def nstep(n, k=k, j=j):
                 g = sum(gamma**i * r[k + i, j] for i in range(n))
                 return g + gamma**n * v[k + n - 1, j]
 
@@ -82,7 +82,8 @@ def test_stopped_terminal_value_is_bptt():
 def test_trainer_runs_resumes_exactly_and_evaluates(tmp_path):
     from mjx_gap.algos.qpg.train import PRESETS, evaluate, load_policy, make_policy, train
 
-    cfg = dataclasses.replace(PRESETS["cpu"], num_envs=8, horizon=8, iterations=4, eval_every=2, eval_envs=8,
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, iterations=4, eval_every=2, eval_envs=8,
                               checkpoint_every=2, hidden=(32, 32), critic_epochs=1)  # fmt: skip
     quiet = lambda *_: None  # noqa: E731
     full = train(cfg, str(tmp_path / "a"), log=quiet)
@@ -99,5 +100,5 @@ def test_trainer_runs_resumes_exactly_and_evaluates(tmp_path):
     assert os.path.exists(tmp_path / "a" / "eval.csv") and os.path.exists(tmp_path / "a" / "metrics.csv")
     cfg2, ap, stats, _, _ = load_policy(str(tmp_path / "a"))
     assert cfg2 == cfg
-    ev = evaluate(dataclasses.replace(cfg.env, episode_steps=120), make_policy(cfg, ap, stats), jax.random.PRNGKey(0), 4, batch=4)
+    ev = evaluate(cfg.env, make_policy(cfg, ap, stats), jax.random.PRNGKey(0), 4, batch=4)
     assert 0.0 <= ev["success"] <= 1.0 and ev["episodes"] == 4

@@ -34,7 +34,9 @@ def main(argv=None):
     if a.iterations:
         cfg = dataclasses.replace(cfg, iterations=a.iterations)
     run = os.path.join(a.out, "expert_cpu")
-    print(f"[1/4] training the CPU preset ({cfg.iterations} iterations, {cfg.num_envs} envs, physics={cfg.env.physics}) -> {run}")
+    print(
+        f"[1/4] training the CPU preset ({cfg.iterations} iterations, {cfg.num_envs} envs, physics={cfg.env.physics}) -> {run}"
+    )
     bar = tqdm(total=cfg.iterations, unit="it", dynamic_ncols=True)
 
     def log(msg):

@@ -1,6 +1,6 @@
 """Evaluate a checkpoint per SPEC §11 (MJX physics by default, deterministic actions).
 
-    python -m train.evaluate --checkpoint DIR --suite {train,real,shapes} --episodes N --seed S [--json PATH]
+python -m train.evaluate --checkpoint DIR --suite {train,real,shapes} --episodes N --seed S [--json PATH]
 """
 
 from __future__ import annotations
@@ -50,13 +50,18 @@ def main(argv=None):
     policy = make_policy(cfg, actor_params, stats)
     results = {}
     for name, env_cfg in suite_configs(dataclasses.replace(cfg.env, physics=a.physics), a.suite):
-        prog = lambda i, n: print(f"  {name}: {i}/{n} episodes", file=sys.stderr)  # noqa: E731
-        res = evaluate(env_cfg, policy, jax.random.PRNGKey(a.seed), a.episodes, batch=min(a.batch, a.episodes), progress=prog)
+        prog = lambda i, n, name=name: print(f"  {name}: {i}/{n} episodes", file=sys.stderr)  # noqa: E731
+        res = evaluate(
+            env_cfg, policy, jax.random.PRNGKey(a.seed), a.episodes, batch=min(a.batch, a.episodes), progress=prog
+        )
         results[name] = res
         print(f"{name:<10} success {res['success']:.3f}  clean {res['clean']:.3f}  collision {res['collision']:.3f}  "
               f"traversed {res['traversed']:.3f}  speed mean {res['mean_speed']:.2f} max {res['max_speed']:.2f} m/s  "
               f"time to pass {res['time_to_pass_s']:.2f} s  ({res['episodes']} episodes, physics={a.physics})")  # fmt: skip
-        print("           success by |gate roll| [deg]: " + "  ".join(f"{k}: {v:.2f}" for k, v in res["success_by_roll_deg"].items()))
+        print(
+            "           success by |gate roll| [deg]: "
+            + "  ".join(f"{k}: {v:.2f}" for k, v in res["success_by_roll_deg"].items())
+        )
     out = dict(checkpoint=a.checkpoint, suite=a.suite, seed=a.seed, physics=a.physics, results=results)
     if a.json:
         with open(a.json, "w") as f:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -87,8 +88,17 @@ class QPGConfig:
 PRESETS = {
     "default": QPGConfig(),
     # CPU preset: trains end to end in a few minutes on 2 cores (pure-JAX physics, small batch)
-    "cpu": QPGConfig(env=EnvConfig(physics="jax"), num_envs=64, horizon=32, iterations=150, eval_every=50,
-                     eval_envs=64, checkpoint_every=50, hidden=(128, 128), critic_epochs=4),  # fmt: skip
+    "cpu": QPGConfig(
+        env=EnvConfig(physics="jax"),
+        num_envs=64,
+        horizon=32,
+        iterations=150,
+        eval_every=50,
+        eval_envs=64,
+        checkpoint_every=50,
+        hidden=(128, 128),
+        critic_epochs=4,
+    ),  # fmt: skip
     "bptt": QPGConfig(critic=False, horizon=500, num_envs=256),
     "no_value_grad": QPGConfig(value_grad=False),
     "gpu_short": QPGConfig(num_envs=1024, eval_every=100, eval_envs=1024, checkpoint_every=100),
@@ -123,8 +133,11 @@ def _optimizers(cfg: QPGConfig):
     return opt(cfg.actor_lr), opt(cfg.critic_lr)
 
 
+@functools.lru_cache(maxsize=8)
 def make_trainer(cfg: QPGConfig):
-    """Returns (init(key) -> TrainState, iteration(TrainState) -> (TrainState, metrics)), both jitted."""
+    """Returns (init(key) -> TrainState, iteration(TrainState) -> (TrainState, metrics)), both jitted.
+
+    Cached per (hashable, frozen) config, so repeated ``train`` calls reuse the compiled functions."""
     env = GapEnv(cfg.env)
     venv = VecEnv(env, cfg.num_envs)
     actor, critic = _networks(cfg)
@@ -191,7 +204,9 @@ def make_trainer(cfg: QPGConfig):
             (cp, opt), losses = jax.lax.scan(minibatch, (cp, opt), perm)
             return (cp, opt), losses.mean()
 
-        (cp, opt), losses = jax.lax.scan(epoch, (ts.critic_params, ts.critic_opt), jax.random.split(key, cfg.critic_epochs))
+        (cp, opt), losses = jax.lax.scan(
+            epoch, (ts.critic_params, ts.critic_opt), jax.random.split(key, cfg.critic_epochs)
+        )
         tp = jax.tree.map(lambda t, c: cfg.target_alpha * t + (1 - cfg.target_alpha) * c, ts.target_params, cp)
         return cp, opt, tp, losses[-1], targets.mean()
 
@@ -413,7 +428,9 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
                     f"critic {m['critic_loss']:.3f} |g| {m['grad_norm']:.2f} succ(train) {m['train_success']:.2f} "
                     f"coll {m['train_collision']:.2f} logσ {m['log_std']:.2f}  {rate:.2f}s/it ETA {_fmt_time(eta)}")  # fmt: skip
             last = it + 1 == cfg.iterations
-            over = (cfg.max_minutes > 0 and (now - t_start) / 60 > cfg.max_minutes) or (stop_at is not None and it + 1 >= stop_at)
+            over = (cfg.max_minutes > 0 and (now - t_start) / 60 > cfg.max_minutes) or (
+                stop_at is not None and it + 1 >= stop_at
+            )
             if cfg.eval_every and ((it + 1) % cfg.eval_every == 0 or last or over):
                 policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
                 ev = evaluate(cfg.env, policy, jax.random.PRNGKey(10_000 + it), cfg.eval_envs, batch=cfg.eval_envs)

@@ -1,0 +1,184 @@
+"""Throughput benchmarks: prints one table and writes JSON.
+
+    python -m mjx_gap.bench [--sizes 256 1024 4096 16384] [--json bench.json] [--quick]
+
+Control steps per second of the MJX full model (N = 10, with and without collision detection), the
+pure-JAX full model and the surrogate; mask rendering (two 84 x 150 views); the actor-gradient cost through
+the surrogate against through the full pure-JAX model with substeps (h = 64); one QPG iteration; compile
+times and peak device memory where the backend reports it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+
+def _peak_mb():
+    try:
+        s = jax.devices()[0].memory_stats()
+        return s.get("peak_bytes_in_use", 0) / 2**20 if s else None
+    except Exception:
+        return None
+
+
+def _time(fn, *args, reps=3):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        out = jax.block_until_ready(fn(*args))
+    return (time.perf_counter() - t0) / reps, compile_s, out
+
+
+def bench_step(backend: str, n: int, steps: int, collisions=True):
+    from mjx_gap.geometry import Gate
+    from mjx_gap.physics import QuadState, full_step, surrogate_step
+    from mjx_gap.plant import PlantParams
+
+    p = PlantParams()
+    gate = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.3, 0.0)
+    s = QuadState.at_rest(jnp.array([-2.0, 0.0, 1.4]), jnp.array([1.0, 0.0, 0.0, 0.0]), p)
+    sb = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), s)
+    a = jnp.broadcast_to(jnp.asarray(p.hover_action), (n, 4))
+    if backend == "surrogate":
+        one = lambda s_: (surrogate_step(p, s_, a[0]), jnp.array(False))  # noqa: E731
+    else:
+        one = lambda s_: full_step(p, s_, a[0], gate, backend=backend, collisions=collisions)  # noqa: E731
+
+    @jax.jit
+    def run(sb):
+        def body(c, _):
+            s_, hits = c
+            s_, hit = jax.vmap(one)(s_)
+            return (s_, hits + hit.sum()), None  # collisions are consumed, so never optimised away
+
+        return jax.lax.scan(body, (sb, 0), None, length=steps)[0]
+
+    dt, comp, _ = _time(run, sb, reps=2)
+    return n * steps / dt, comp
+
+
+def bench_masks(n: int, reps_steps: int = 10):
+    from mjx_gap.geometry import Gate
+    from mjx_gap.render import render_masks
+
+    gate = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.3, 0.0)
+    pos = jnp.broadcast_to(jnp.array([-1.5, 0.0, 1.4]), (n, 3)) + jnp.linspace(0, 0.1, n)[:, None]
+    quat = jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0, 0.0]), (n, 4))
+
+    @jax.jit
+    def run(pos):
+        def body(c, i):
+            m = jax.vmap(lambda p, q: render_masks(p + 0.001 * i, q, gate))(pos, quat)
+            return c + m.sum(), None
+
+        return jax.lax.scan(body, 0, jnp.arange(reps_steps))[0]
+
+    dt, comp, _ = _time(run, pos, reps=2)
+    return n * reps_steps / dt, comp
+
+
+def bench_grad(n: int, h: int, backend: str):
+    """Actor-gradient time through the surrogate (alignment on) or through the full pure-JAX model."""
+    from mjx_gap.env import EnvConfig, GapEnv
+    from mjx_gap.physics import full_step
+
+    env = GapEnv(EnvConfig(physics="jax"))
+    s0 = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
+    hover = jnp.asarray(env.config.params.hover_action)
+
+    def loss(theta):
+        def body(s, k):
+            a = jnp.tanh(jnp.arctanh(hover) + 0.1 * jnp.tanh(jax.lax.stop_gradient(s.obs["privileged"]) @ theta))
+            if backend == "surrogate":
+                s = jax.vmap(env.step)(s, a)
+                return s, s.reward
+            # gradient through the full model: substeps and inner loop differentiated
+            q, _ = jax.vmap(lambda x, u, g: full_step(env.config.params, x, u, g, backend="jax"))(s.quad, a, s.gate)
+            r = -jnp.sum((q.pos - s.gate.center) ** 2, -1)
+            return s.replace(quad=q), r
+
+        _, r = jax.lax.scan(body, s0, jnp.arange(h))
+        return -r.mean()
+
+    g = jax.jit(jax.grad(loss))
+    dt, comp, _ = _time(g, jnp.zeros((29, 4)), reps=2)
+    return dt, comp
+
+
+def bench_iteration(n: int, physics: str):
+    import dataclasses
+
+    from mjx_gap.algos.qpg.train import QPGConfig, make_trainer
+    from mjx_gap.env import EnvConfig
+
+    cfg = dataclasses.replace(QPGConfig(), env=EnvConfig(physics=physics), num_envs=n)
+    init, it = make_trainer(cfg)
+    ts = init(jax.random.PRNGKey(0))
+    t0 = time.perf_counter()
+    ts, m = it(ts)
+    jax.block_until_ready(m)
+    comp = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(2):
+        ts, m = it(ts)
+    jax.block_until_ready(m)
+    return (time.perf_counter() - t0) / 2, comp
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=None)
+    ap.add_argument("--steps", type=int, default=20, help="control steps per timed scan")
+    ap.add_argument("--grad-envs", type=int, default=1024)
+    ap.add_argument("--iter-envs", type=int, default=1024)
+    ap.add_argument("--quick", action="store_true", help="small sizes (CPU)")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    gpu = jax.default_backend() != "cpu"
+    sizes = a.sizes or ([256, 1024, 4096, 16384] if gpu and not a.quick else [64, 256])
+    if a.quick:
+        a.grad_envs, a.iter_envs = min(a.grad_envs, 64), min(a.iter_envs, 64)
+    dev = jax.devices()[0]
+    info = dict(device=str(getattr(dev, "device_kind", dev.platform)), backend=jax.default_backend(),
+                jax=jax.__version__, python=platform.python_version(), date=time.strftime("%Y-%m-%d"))  # fmt: skip
+    import mujoco
+
+    info["mujoco"] = mujoco.__version__
+    rows = []
+
+    def add(what, n, value, unit, compile_s):
+        rows.append(dict(what=what, envs=n, value=value, unit=unit, compile_s=compile_s, peak_mb=_peak_mb()))
+        print(f"{what:<42}{n:>7}{value:>14.4g} {unit:<16}{compile_s:>8.1f}s", flush=True)
+
+    print(f"device: {info['device']} ({info['backend']}), jax {info['jax']}, mujoco {info['mujoco']}")
+    print(f"{'what':<42}{'envs':>7}{'value':>14} {'unit':<16}{'compile':>9}")
+    for n in sizes:
+        for name, backend, col in (("MJX full model (N=10)", "mjx", True), ("MJX full model, no collision", "mjx", False),
+                                   ("pure-JAX full model (N=10)", "jax", True), ("surrogate", "surrogate", True)):  # fmt: skip
+            v, c = bench_step(backend, n, a.steps, col)
+            add(name, n, v, "ctrl steps/s", c)
+        v, c = bench_masks(n)
+        add("mask rendering (2 x 84x150)", n, v, "env-frames/s", c)
+    for backend in ("surrogate", "full"):
+        dt, c = bench_grad(a.grad_envs, 64, backend)
+        add(f"actor gradient h=64 through {backend}", a.grad_envs, dt, "s / gradient", c)
+    for physics in ("mjx", "jax"):
+        dt, c = bench_iteration(a.iter_envs, physics)
+        add(f"QPG iteration (h=64, physics={physics})", a.iter_envs, dt, "s / iteration", c)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(dict(info=info, rows=rows), f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
