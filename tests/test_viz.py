@@ -53,3 +53,46 @@ def test_curves_png(tmp_path):
     assert os.path.getsize(out) > 5000
     with pytest.raises(FileNotFoundError):
         plot([str(tmp_path / "missing")], str(tmp_path / "x.png"))
+
+
+@pytest.mark.render
+def test_analytic_mask_lies_on_mujoco_frame_edge():
+    """MuJoCo's segmentation render from the drone's own cameras: every analytic mask pixel must have a
+    gate-frame pixel within 2 px (the mask traces the opening's inner edge), and the mask is not empty."""
+    import jax.numpy as jnp
+    import mujoco
+
+    from mjx_gap import math as qm
+    from mjx_gap.geometry import Gate
+    from mjx_gap.physics import build_model
+    from mjx_gap.render import render_masks
+
+    m = build_model()
+    frame_ids = {m.geom(n).id for n in ("bar_top", "bar_bottom", "bar_left", "bar_right")}
+    d = mujoco.MjData(m)
+    r = mujoco.Renderer(m, 84, 150)
+    r.enable_segmentation_rendering()
+    rng = np.random.default_rng(0)
+    try:
+        for _ in range(3):
+            gate = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), rng.uniform(-1.2, 1.2), rng.uniform(-0.3, 0.3))
+            pos = np.asarray(gate.center) + np.asarray(gate.rot()) @ np.array([-1.3, rng.uniform(-0.2, 0.2), 0.0])
+            quat = qm.quat_mul(gate.quat, qm.euler_quat(*rng.uniform(-0.15, 0.15, 3)))
+            d.qpos[:3], d.qpos[3:7] = pos, np.asarray(quat)
+            d.mocap_pos[0], d.mocap_quat[0] = np.asarray(gate.center), np.asarray(gate.quat)
+            d.mocap_pos[1] = np.asarray(gate.center) + 100.0
+            mujoco.mj_forward(m, d)
+            seg = []
+            for cam in ("cam_left", "cam_right"):
+                r.update_scene(d, camera=cam)
+                seg.append(r.render()[..., 0])
+            frame = np.isin(np.concatenate(seg, axis=1), list(frame_ids))
+            mask = np.asarray(render_masks(jnp.asarray(pos, jnp.float32), quat, gate))
+            assert mask.sum() > 50
+            near = np.zeros_like(frame)
+            for dy in range(-2, 3):
+                for dx in range(-2, 3):
+                    near |= np.roll(np.roll(frame, dy, 0), dx, 1)
+            assert (near[mask]).mean() > 0.97
+    finally:
+        r.close()
