@@ -101,9 +101,8 @@ def check_action(action):
 # ----------------------------------------------------------------------------------------------- MJX model
 
 
-def _gate_geoms_xml(shape: str) -> str:
-    if shape == "rectangle":
-        return ""
+def _gate_geoms_xml(shape: str) -> tuple[str, str]:
+    """(mesh assets, geoms) MJCF snippets of a non-rectangular frame's convex pieces."""
     pieces = _frame_pieces_yz(shape, _opening_yz(shape))
     t = HALF_THICKNESS
     assets, geoms = [], []

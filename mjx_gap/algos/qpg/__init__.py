@@ -3,6 +3,7 @@ stop-gradiented observations). Baselines are options of the same trainer: full-e
 (``critic=False, horizon=500``) and QPG without the value gradient (``value_grad=False``)."""
 
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
-from mjx_gap.algos.qpg.train import QPGConfig, TrainState, evaluate, make_trainer, train
+from mjx_gap.algos.qpg.train import QPGConfig, TrainState, evaluate, make_trainer
 
-__all__ = ["QPGConfig", "TrainState", "actor_objective", "evaluate", "make_trainer", "td_lambda", "train"]
+# The host loop is mjx_gap.algos.qpg.train.train (not re-exported, so the name `train` stays the module).
+__all__ = ["QPGConfig", "TrainState", "actor_objective", "evaluate", "make_trainer", "td_lambda"]
