@@ -78,6 +78,18 @@ def test_stopped_terminal_value_is_bptt():
     assert float(g_stop) == pytest.approx(float(g_bptt)) and abs(float(g_full - g_bptt)) > 0.1
 
 
+def test_learning_rates_decay_over_the_whole_run():
+    """The critic takes epochs x minibatches updates per iteration: its schedule must span all of them
+    (a schedule counted in iterations would reach 0 after 1/16 of the run)."""
+    from mjx_gap.algos.qpg.train import QPGConfig, lr_schedules
+
+    cfg = QPGConfig(iterations=1000, critic_epochs=8, critic_minibatches=4)
+    actor, critic = lr_schedules(cfg)
+    assert float(actor(500)) == pytest.approx(cfg.actor_lr / 2)
+    assert float(critic(500 * 32)) == pytest.approx(cfg.critic_lr / 2)
+    assert float(critic(999 * 32)) > 0.0
+
+
 @pytest.mark.slow
 def test_trainer_runs_resumes_exactly_and_evaluates(tmp_path):
     from mjx_gap.algos.qpg.train import PRESETS, evaluate, load_policy, make_policy, train

@@ -125,12 +125,20 @@ def _networks(cfg: QPGConfig):
     return actor, critic
 
 
+def lr_schedules(cfg: QPGConfig):
+    """Linear decay to 0 over the run. Schedules count optimiser updates: one per iteration for the actor,
+    critic_epochs x critic_minibatches per iteration for the critic."""
+    critic_updates = cfg.iterations * cfg.critic_epochs * cfg.critic_minibatches
+    return (optax.linear_schedule(cfg.actor_lr, 0.0, cfg.iterations),
+            optax.linear_schedule(cfg.critic_lr, 0.0, critic_updates))  # fmt: skip
+
+
 def _optimizers(cfg: QPGConfig):
-    def opt(lr):
-        sched = optax.linear_schedule(lr, 0.0, cfg.iterations)
+    def opt(sched):
         return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(sched, *cfg.betas))
 
-    return opt(cfg.actor_lr), opt(cfg.critic_lr)
+    actor_sched, critic_sched = lr_schedules(cfg)
+    return opt(actor_sched), opt(critic_sched)
 
 
 @functools.lru_cache(maxsize=8)
