@@ -242,6 +242,23 @@ def make_trainer(cfg: QPGConfig):
     return jax.jit(init), jax.jit(iteration)
 
 
+def shard_state(ts: TrainState, devices=None) -> TrainState:
+    """Place the environment batch across ``devices`` (default: all visible) along its leading axis and
+    replicate everything else; the jitted iteration then runs data-parallel (XLA inserts the reductions)."""
+    devices = list(devices or jax.devices())
+    if len(devices) == 1:
+        return ts
+    n = jax.tree.leaves(ts.env_state)[0].shape[0]
+    if n % len(devices):
+        raise ValueError(f"num_envs={n} must be divisible by the {len(devices)} devices")
+    mesh = jax.sharding.Mesh(np.array(devices), ("env",))
+    batch = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("env"))
+    rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    env_state = jax.tree.map(lambda x: jax.device_put(x, batch), ts.env_state)
+    rest = jax.tree.map(lambda x: jax.device_put(x, rep), ts.replace(env_state=None))
+    return rest.replace(env_state=env_state)
+
+
 # -------------------------------------------------------------------------------------------- evaluation
 
 
@@ -404,6 +421,9 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
         with open(os.path.join(out_dir, "config.json")) as f:
             elapsed_before = json.load(f).get("train_seconds", 0.0)
         log(f"resumed from {ckpt} at iteration {int(ts.iteration)}")
+    if len(jax.devices()) > 1:
+        ts = shard_state(ts)
+        log(f"environment batch sharded over {len(jax.devices())} devices")
     metrics_path = os.path.join(out_dir, "metrics.csv")
     eval_path = os.path.join(out_dir, "eval.csv")
     start_it = int(ts.iteration)
