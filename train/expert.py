@@ -41,6 +41,7 @@ def build_config(a) -> QPGConfig:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    ap.add_argument("--algo", default="qpg", choices=("qpg", "ppo"), help="ppo: the PPO baseline (same env)")
     ap.add_argument("--out", default=None, help="run directory (default runs/expert_<preset>)")
     ap.add_argument("--num-envs", type=int)
     ap.add_argument("--horizon", type=int)
@@ -61,6 +62,15 @@ def main(argv=None):
     a = ap.parse_args(argv)
     cfg = build_config(a)
     out = a.out or f"runs/expert_{a.preset}"
+    if a.algo == "ppo":
+        from mjx_gap.algos.ppo.train import PPOConfig, train_ppo
+
+        pcfg = PPOConfig(env=cfg.env, num_envs=cfg.num_envs, horizon=cfg.horizon, iterations=cfg.iterations,
+                         seed=cfg.seed, hidden=cfg.hidden)  # fmt: skip
+        print(f"stage 1 (PPO) physics={cfg.env.physics} envs={pcfg.num_envs} h={pcfg.horizon} -> {out}")
+        train_ppo(pcfg, out, eval_every=cfg.eval_every, eval_envs=cfg.eval_envs, max_minutes=cfg.max_minutes)
+        print(f"metrics: {out}/metrics.csv  eval: {out}/eval.csv")
+        return 0
     print(f"stage 1 ({'QPG' if cfg.critic else 'BPTT'}{'' if cfg.value_grad else ', no value grad'}) "
           f"physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {out}")  # fmt: skip
     ts = train(cfg, out, resume=not a.no_resume)

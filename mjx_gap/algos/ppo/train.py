@@ -1,0 +1,177 @@
+"""PPO trainer: same environment, observation, networks and normaliser as QPG; no gradient through the
+simulator (actions are sampled, stop-gradiented and scored by likelihood ratios)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from mjx_gap.algos.ppo.losses import gae, ppo_loss, tanh_gaussian_logprob
+from mjx_gap.env import PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv
+from mjx_gap.networks import Actor, Critic, RunningStats
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    env: EnvConfig = EnvConfig()
+    num_envs: int = 1024
+    horizon: int = 64
+    """Rollout length per iteration."""
+    iterations: int = 25000
+    gamma: float = 0.99
+    lam: float = 0.95
+    lr: float = 3e-4
+    epochs: int = 4
+    minibatches: int = 4
+    clip: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    reward_scale: float = 0.1
+    log_std_init: float = -1.0
+    """PPO needs exploration noise (QPG does not); SHAC's −1."""
+    hidden: tuple[int, ...] = (256, 256, 256)
+    grad_clip: float = 1.0
+    seed: int = 0
+
+
+@struct.dataclass
+class PPOState:
+    actor_params: dict
+    critic_params: dict
+    opt: optax.OptState
+    obs_stats: RunningStats
+    env_state: object
+    key: jax.Array
+    iteration: jax.Array
+
+
+@functools.lru_cache(maxsize=4)
+def make_ppo(cfg: PPOConfig):
+    """(init(key) -> PPOState, iteration(PPOState) -> (PPOState, metrics)), both jitted."""
+    venv = VecEnv(GapEnv(cfg.env), cfg.num_envs)
+    hover = cfg.env.params.hover_action
+    actor = Actor(cfg.hidden, (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0), cfg.log_std_init)
+    critic = Critic(cfg.hidden)
+    updates = cfg.iterations * cfg.epochs * cfg.minibatches
+    opt = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(optax.linear_schedule(cfg.lr, 0.0, updates)))
+    h, e = cfg.horizon, cfg.num_envs
+
+    def init(key):
+        ka, kc, ke, key = jax.random.split(key, 4)
+        dummy = jnp.zeros((PRIVILEGED_DIM,))
+        params = (actor.init(ka, dummy), critic.init(kc, dummy))
+        env_state = venv.reset(ke)
+        stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
+        return PPOState(params[0], params[1], opt.init(params), stats, env_state, key, jnp.zeros((), jnp.int32))
+
+    def iteration(st: PPOState):
+        key, k_roll, k_mb = jax.random.split(st.key, 3)
+        norm = st.obs_stats.normalize
+
+        def body(env_state, k):
+            obs = env_state.obs["privileged"]
+            mu, log_std = actor.apply(st.actor_params, norm(obs))
+            x = mu + jax.random.normal(k, mu.shape) * jnp.exp(log_std)
+            nxt, stepped = venv.step(env_state, jnp.tanh(x))
+            v = critic.apply(st.critic_params, norm(obs))
+            nv = jnp.where(stepped.terminated, 0.0, critic.apply(st.critic_params, norm(stepped.obs["privileged"])))
+            out = dict(obs=obs, x=x, logp=tanh_gaussian_logprob(x, mu, log_std), r=stepped.reward * cfg.reward_scale,
+                       v=v, nv=nv, done=stepped.done, raw=stepped.reward,
+                       success=stepped.metrics["success"] & stepped.done, ended=stepped.done)  # fmt: skip
+            return nxt, out
+
+        env_state, traj = jax.lax.scan(body, st.env_state, jax.random.split(k_roll, h))
+        traj = jax.lax.stop_gradient(traj)
+        adv, ret = gae(traj["r"], traj["v"], traj["nv"], traj["done"], cfg.gamma, cfg.lam)
+        flat = {k: traj[k].reshape((h * e,) + traj[k].shape[2:]) for k in ("obs", "x", "logp", "v")}
+        flat["adv"], flat["ret"] = adv.reshape(-1), ret.reshape(-1)
+
+        def loss_fn(params, mb):
+            mu, log_std = actor.apply(params[0], norm(mb["obs"]))
+            logp = tanh_gaussian_logprob(mb["x"], mu, log_std)
+            a = (mb["adv"] - mb["adv"].mean()) / (mb["adv"].std() + 1e-8)
+            ent = jnp.sum(log_std)
+            return ppo_loss(logp, mb["logp"], a, critic.apply(params[1], norm(mb["obs"])), mb["ret"], cfg.clip,
+                            cfg.vf_coef, ent, cfg.ent_coef)  # fmt: skip
+
+        def epoch(carry, k):
+            params, o = carry
+            perm = jax.random.permutation(k, h * e).reshape(cfg.minibatches, -1)
+
+            def mb_step(carry, idx):
+                params, o = carry
+                (loss, aux), g = jax.value_and_grad(loss_fn, has_aux=True)(params, jax.tree.map(lambda x: x[idx], flat))
+                u, o = opt.update(g, o, params)
+                return (optax.apply_updates(params, u), o), loss
+
+            (params, o), losses = jax.lax.scan(mb_step, (params, o), perm)
+            return (params, o), losses.mean()
+
+        params = (st.actor_params, st.critic_params)
+        (params, o), losses = jax.lax.scan(epoch, (params, st.opt), jax.random.split(k_mb, cfg.epochs))
+        n_done = jnp.maximum(traj["ended"].sum(), 1)
+        metrics = dict(loss=losses[-1], reward=traj["raw"].mean(), train_success=traj["success"].sum() / n_done,
+                       episodes=traj["ended"].sum())  # fmt: skip
+        new = PPOState(params[0], params[1], o, st.obs_stats.update(traj["obs"]), env_state, key, st.iteration + 1)
+        return new, metrics
+
+    return jax.jit(init), jax.jit(iteration)
+
+
+def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: int = 256, max_minutes: float = 0.0,
+              log=print) -> PPOState:  # fmt: skip
+    """Host loop: metrics.csv and eval.csv in the same format as QPG's (for viz.curves), progress lines.
+    Checkpoints of the baseline are not written (it is a comparison curve, not a product)."""
+    import csv
+    import os
+    import time
+
+    from mjx_gap.algos.qpg.train import evaluate
+
+    os.makedirs(out_dir, exist_ok=True)
+    init, iteration = make_ppo(cfg)
+    hover = cfg.env.params.hover_action
+    actor = Actor(cfg.hidden, (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0), cfg.log_std_init)
+    st = init(jax.random.PRNGKey(cfg.seed))
+    t0 = time.time()
+    train_s = 0.0
+    with open(os.path.join(out_dir, "metrics.csv"), "w", newline="") as mf:
+        w = None
+        for it in range(cfg.iterations):
+            t = time.time()
+            st, m = iteration(st)
+            m = {k: float(v) for k, v in jax.device_get(m).items()}
+            if it:
+                train_s += time.time() - t
+            row = dict(iteration=it + 1, minutes=train_s / 60, **m)
+            if w is None:
+                w = csv.DictWriter(mf, fieldnames=list(row))
+                w.writeheader()
+            w.writerow(row)
+            if (it + 1) % 10 == 0:
+                log(f"[{it + 1}/{cfg.iterations}] PPO reward {m['reward']:+.2f} loss {m['loss']:.3f}")
+            over = max_minutes > 0 and (time.time() - t0) / 60 > max_minutes
+            if eval_every and ((it + 1) % eval_every == 0 or it + 1 == cfg.iterations or over):
+                params, stats = st.actor_params, st.obs_stats
+                policy = lambda o, p=params, s=stats: jnp.tanh(actor.apply(p, s.normalize(o))[0])  # noqa: E731
+                ev = evaluate(cfg.env, policy, jax.random.PRNGKey(10_000 + it), eval_envs, batch=eval_envs)
+                path = os.path.join(out_dir, "eval.csv")
+                erow = dict(
+                    iteration=it + 1, minutes=train_s / 60, **{k: v for k, v in ev.items() if not isinstance(v, dict)}
+                )
+                new = not os.path.exists(path)
+                with open(path, "a", newline="") as ef:
+                    ew = csv.DictWriter(ef, fieldnames=list(erow))
+                    if new:
+                        ew.writeheader()
+                    ew.writerow(erow)
+                log(f"  eval @ {it + 1}: success {ev['success']:.3f} traversed {ev['traversed']:.3f}")
+            if over:
+                break
+    return st

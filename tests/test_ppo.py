@@ -1,0 +1,56 @@
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_gap.algos.ppo.losses import gae, ppo_loss, tanh_gaussian_logprob
+
+
+def test_gae_matches_plain_loop():
+    rng = np.random.default_rng(0)
+    h, e, g, lam = 10, 3, 0.9, 0.8
+    r, v, nv = rng.normal(size=(h, e)), rng.normal(size=(h, e)), rng.normal(size=(h, e))
+    d = rng.random((h, e)) < 0.2
+    ref = np.zeros((h, e))
+    for j in range(e):
+        a = 0.0
+        for k in reversed(range(h)):
+            a = r[k, j] + g * nv[k, j] - v[k, j] + g * lam * (0.0 if d[k, j] else a)
+            ref[k, j] = a
+    adv, ret = gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(nv), jnp.asarray(d), g, lam)
+    np.testing.assert_allclose(np.asarray(adv), ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(ret), ref + v, rtol=1e-5, atol=1e-6)
+
+
+def test_tanh_gaussian_logprob_against_change_of_variables():
+    x, mu, ls = jnp.array([0.3, -1.2]), jnp.array([0.1, -1.0]), jnp.array([-0.5, 0.2])
+    u = np.tanh(np.asarray(x))
+    s = np.exp(np.asarray(ls))
+    ref = np.sum(
+        -0.5 * ((np.asarray(x) - np.asarray(mu)) / s) ** 2 - np.log(s) - 0.5 * np.log(2 * np.pi) - np.log(1 - u**2)
+    )
+    assert float(tanh_gaussian_logprob(x, mu, ls)) == pytest.approx(ref, rel=1e-5)
+
+
+def test_ppo_loss_hand_worked():
+    # ratio e^0.5 = 1.65 > 1.2 with positive advantage: clipped to 1.2
+    loss, (pg, vf) = ppo_loss(jnp.array([0.5]), jnp.array([0.0]), jnp.array([2.0]), jnp.array([1.0]), jnp.array([3.0]),
+                              0.2, 0.5, jnp.array(0.0), 0.0)  # fmt: skip
+    assert float(pg) == pytest.approx(-2.4) and float(vf) == pytest.approx(4.0)
+    assert float(loss) == pytest.approx(-2.4 + 2.0)
+
+
+@pytest.mark.slow
+def test_ppo_iterations_run():
+    from mjx_gap.algos.ppo.train import PPOConfig, make_ppo
+    from mjx_gap.env import EnvConfig
+
+    cfg = PPOConfig(env=dataclasses.replace(EnvConfig(physics="jax"), episode_steps=40, goal_hold_steps=10),
+                    num_envs=8, horizon=8, hidden=(16, 16), iterations=3)  # fmt: skip
+    init, it = make_ppo(cfg)
+    st = init(jax.random.PRNGKey(0))
+    for _ in range(3):
+        st, m = it(st)
+    assert np.isfinite(float(m["loss"])) and int(st.iteration) == 3
