@@ -103,6 +103,11 @@ class EnvConfig:
         return TWO_CAMERAS if self.cameras == "two" else FORWARD_CAMERA
 
 
+def full_distribution(config: EnvConfig) -> EnvConfig:
+    """The config with SPEC §5's full reset distribution (any training curriculum removed)."""
+    return dataclasses.replace(config, gate_roll_max=math.radians(90.0), gate_roll_values=())
+
+
 @struct.dataclass
 class State:
     """One world. Shapes are for a single environment (VecEnv adds a leading (E,))."""

@@ -20,7 +20,9 @@ REAL_ROLLS_DEG = (-80.0, -70.0, -60.0, -45.0, 45.0, 60.0, 70.0, 80.0)
 
 def suite_configs(env_cfg, suite: str):
     """[(name, EnvConfig)] of a named suite, always with the full reset distribution otherwise."""
-    full = dataclasses.replace(env_cfg, gate_roll_max=math.radians(90.0), gate_roll_values=())
+    from mjx_gap.env import full_distribution
+
+    full = full_distribution(env_cfg)
     if suite == "train":
         return [("train", full)]
     if suite == "real":

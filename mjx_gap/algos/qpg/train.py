@@ -29,7 +29,7 @@ from flax import struct
 
 from mjx_gap import math as qm
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
-from mjx_gap.env import PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv
+from mjx_gap.env import PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv, full_distribution
 from mjx_gap.networks import Actor, Critic, RunningStats
 from mjx_gap.plant import PlantParams
 
@@ -461,7 +461,9 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
             )
             if cfg.eval_every and ((it + 1) % cfg.eval_every == 0 or last or over):
                 policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
-                ev = evaluate(cfg.env, policy, jax.random.PRNGKey(10_000 + it), cfg.eval_envs, batch=cfg.eval_envs)
+                # always on the full reset distribution, whatever curriculum trains
+                ev = evaluate(full_distribution(cfg.env), policy, jax.random.PRNGKey(10_000 + it), cfg.eval_envs,
+                              batch=cfg.eval_envs)  # fmt: skip
                 erow = dict(iteration=it + 1, minutes=train_seconds / 60,
                             **{k: v for k, v in ev.items() if not isinstance(v, dict)})  # fmt: skip
                 new = not os.path.exists(eval_path)
