@@ -92,7 +92,7 @@ PRESETS = {
         env=EnvConfig(physics="jax"),
         num_envs=64,
         horizon=32,
-        iterations=150,
+        iterations=300,
         eval_every=50,
         eval_envs=64,
         checkpoint_every=50,
