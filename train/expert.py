@@ -29,6 +29,9 @@ def build_config(a) -> QPGConfig:
     env_over = {}
     if a.physics:
         env_over["physics"] = a.physics
+    for k in ("w_crash", "w_collision", "margin"):
+        if getattr(a, k) is not None:
+            env_over[k] = getattr(a, k)
     if a.gate_roll_max_deg is not None:
         import math
 
@@ -54,6 +57,9 @@ def main(argv=None):
     ap.add_argument("--reward-scale", type=float)
     ap.add_argument("--physics", choices=("mjx", "jax"))
     ap.add_argument("--gate-roll-max-deg", type=float, help="training curriculum: gate roll range ±deg")
+    ap.add_argument("--w-crash", type=float, help="penalty of floor / out-of-bounds / non-finite terminations")
+    ap.add_argument("--w-collision", type=float, help="one-time collision penalty")
+    ap.add_argument("--margin", choices=("speed", "paper"), help="clearance-margin form (SPEC §6)")
     ap.add_argument("--no-critic", action="store_true", help="BPTT baseline (no bootstrap)")
     ap.add_argument("--no-value-grad", action="store_true", help="QPG without the value gradient")
     ap.add_argument("--no-resume", action="store_true")

@@ -1,0 +1,49 @@
+"""Command lines: argument handling and clear errors for bad input."""
+
+import math
+
+import pytest
+
+
+def test_expert_overrides_build_a_config():
+    import argparse
+
+    from train.expert import build_config, main  # noqa: F401
+
+    ns = argparse.Namespace(preset="cpu", num_envs=16, horizon=8, iterations=3, seed=2, eval_every=None,
+                            max_minutes=None, log_std_init=None, reward_scale=None, eval_envs=None, no_critic=True,
+                            no_value_grad=False, physics="mjx", gate_roll_max_deg=30.0, w_crash=0.0,
+                            w_collision=None, margin="paper")  # fmt: skip
+    cfg = build_config(ns)
+    assert (cfg.num_envs, cfg.horizon, cfg.iterations, cfg.seed, cfg.critic) == (16, 8, 3, 2, False)
+    assert cfg.env.physics == "mjx" and cfg.env.w_crash == 0.0 and cfg.env.margin == "paper"
+    assert cfg.env.gate_roll_max == pytest.approx(math.radians(30.0))
+
+
+def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):
+    from train.evaluate import main
+
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", str(tmp_path / "nope"), "--episodes", "1"])
+    assert "checkpoint directory not found" in capsys.readouterr().err
+
+
+def test_load_policy_names_the_missing_file(tmp_path):
+    from mjx_gap.algos.qpg.train import load_policy
+
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        load_policy(str(tmp_path))
+
+
+def test_suites():
+    from mjx_gap.env import EnvConfig
+    from train.evaluate import REAL_ROLLS_DEG, suite_configs
+
+    ((name, real),) = suite_configs(EnvConfig(gate_roll_max=0.1), "real")
+    assert name == "real" and len(real.gate_roll_values) == len(REAL_ROLLS_DEG)
+    shapes = suite_configs(EnvConfig(), "shapes")
+    assert [s for s, _ in shapes] == ["ellipse", "trapezoid", "triangle"]
+    ((_, train),) = suite_configs(EnvConfig(gate_roll_max=0.1), "train")
+    assert train.gate_roll_max == pytest.approx(math.pi / 2)  # curriculum removed
+    with pytest.raises(ValueError, match="suite"):
+        suite_configs(EnvConfig(), "moon")
