@@ -92,3 +92,27 @@ class RunningStats:
         first batches) from being amplified a hundredfold, which made early policies erratic."""
         mean, var = jax.lax.stop_gradient(self.mean), jax.lax.stop_gradient(self.var)
         return jnp.clip((x - mean) / jnp.maximum(jnp.sqrt(var), min_std), -clip, clip)
+
+
+class VisualActor(nn.Module):
+    """Stage-2 actor (SPEC §10): CNN over the (84, W) binary mask, concat the 12 low-dim values (already
+    ×10), GRU(256), 2-layer head -> (μ (4,), log σ (4,)), and the new recurrent state.
+
+    Call with mask (..., 84, W) (bool/uint8/float), lowdim (..., 12) and carry (..., 256)."""
+
+    gru: int = 256
+    head: Sequence[int] = (256, 256)
+    mean_bias: Sequence[float] = (0.0, 0.0, 0.0, 0.0)
+    log_std_init: float = -3.5
+
+    @nn.compact
+    def __call__(self, mask, lowdim, carry):
+        x = mask.astype(jnp.float32)[..., None]
+        for feat, k, s in ((32, 8, 4), (64, 4, 2), (64, 3, 1)):
+            x = nn.elu(nn.Conv(feat, (k, k), strides=(s, s), padding="VALID")(x))
+        x = x.reshape(x.shape[:-3] + (-1,))
+        x = jnp.concatenate([x, lowdim], -1)
+        carry, y = nn.GRUCell(self.gru)(carry, x)
+        mu = MLP(self.head, 4, layer_norm=False, out_scale=0.01, out_bias=self.mean_bias)(y)
+        log_std = self.param("log_std", nn.initializers.constant(self.log_std_init), (4,))
+        return mu, log_std, carry

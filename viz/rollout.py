@@ -30,25 +30,29 @@ def rollout(env_cfg, policy, key, steps=None):
     import jax
     import jax.numpy as jnp
 
+    from mjx_gap.algos.qpg.train import as_policy
     from mjx_gap.env import GapEnv
     from mjx_gap.render import render_masks
 
     env = GapEnv(env_cfg)
+    pol = as_policy(policy)
     steps = steps or env_cfg.episode_steps
 
     @jax.jit
     def run(key):
         s0 = env.reset(key)
 
-        def body(s, _):
-            nxt = env.step(s, policy(s.obs["privileged"]))
+        def body(c, _):
+            s, hc = c
+            a, hc = pol.step(s.obs, hc)
+            nxt = env.step(s, a)
             mask = render_masks(nxt.quad.pos, nxt.quad.quat, nxt.gate, env_cfg.rig).astype(jnp.uint8)
             out = dict(pos=nxt.quad.pos, quat=nxt.quad.quat, mask=mask, speed=nxt.metrics["speed"],
                        traversed=nxt.metrics["traversed"], collided=nxt.metrics["collision"],
                        success=nxt.metrics["success"], done=nxt.done)  # fmt: skip
-            return nxt, out
+            return (nxt, hc), out
 
-        _, traj = jax.lax.scan(body, s0, None, length=steps)
+        _, traj = jax.lax.scan(body, (s0, jnp.zeros(pol.carry_dim)), None, length=steps)
         first = dict(pos=s0.quad.pos, quat=s0.quad.quat,
                      mask=render_masks(s0.quad.pos, s0.quad.quat, s0.gate, env_cfg.rig).astype(jnp.uint8))  # fmt: skip
         return traj, first, s0.gate.center, s0.gate.quat, s0.goal

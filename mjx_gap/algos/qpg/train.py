@@ -29,8 +29,8 @@ from flax import struct
 
 from mjx_gap import math as qm
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
-from mjx_gap.env import PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv, full_distribution
-from mjx_gap.networks import Actor, Critic, RunningStats
+from mjx_gap.env import LOWDIM_DIM, PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv, full_distribution
+from mjx_gap.networks import Actor, Critic, RunningStats, VisualActor
 from mjx_gap.plant import PlantParams
 
 
@@ -69,6 +69,13 @@ class QPGConfig:
     still made QPG unable to learn hover on CPU, −3.5 learnt it: docs/DEVIATIONS.md)."""
     hidden: tuple[int, ...] = (256, 256, 256)
     layer_norm: bool = True
+    actor: str = "mlp"
+    """"mlp": privileged expert (stage 1); "visual": CNN+GRU on masks + low-dim values (stage 2; needs
+    env.visual=True). The critic always sees the privileged observation (asymmetric in stage 2)."""
+    critic_from: str = ""
+    """Warm start: copy critic, target critic and normaliser from this stage-1 run directory."""
+    train_critic: bool = True
+    """False freezes the critic (the frozen-critic ablation)."""
     seed: int = 0
     eval_every: int = 50
     """Evaluate every K iterations (0: never during training)."""
@@ -81,6 +88,10 @@ class QPGConfig:
     def __post_init__(self):
         if self.horizon < 1 or self.num_envs < 1 or self.iterations < 1:
             raise ValueError("horizon, num_envs and iterations must be positive")
+        if self.actor not in ("mlp", "visual"):
+            raise ValueError(f"actor must be 'mlp' or 'visual', got {self.actor!r}")
+        if self.actor == "visual" and not self.env.visual:
+            raise ValueError("actor='visual' needs EnvConfig(visual=True)")
         if (self.horizon * self.num_envs) % self.critic_minibatches:
             raise ValueError("horizon * num_envs must divide into critic_minibatches")
 
@@ -114,15 +125,41 @@ class TrainState:
     critic_opt: optax.OptState
     obs_stats: RunningStats
     env_state: object
+    actor_carry: jax.Array  # (E, carry_dim) recurrent state of the actor (carry_dim 0 for the MLP)
     key: jax.Array
     iteration: jax.Array
 
 
+class ActorSpec:
+    """One interface over the expert MLP and the visual CNN+GRU actor:
+    ``apply(params, obs, stats, carry) -> (μ, log σ, carry)`` on one world or a batch."""
+
+    def __init__(self, cfg: QPGConfig):
+        hover = cfg.env.params.hover_action
+        bias = (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0)
+        self.visual = cfg.actor == "visual"
+        if self.visual:
+            self.net = VisualActor(mean_bias=bias, log_std_init=cfg.log_std_init)
+            self.carry_dim = self.net.gru
+            self.mask_shape = cfg.env.rig.shape
+        else:
+            self.net = Actor(cfg.hidden, bias, cfg.log_std_init, cfg.layer_norm)
+            self.carry_dim = 0
+
+    def init(self, key):
+        if self.visual:
+            return self.net.init(key, jnp.zeros(self.mask_shape), jnp.zeros(LOWDIM_DIM), jnp.zeros(self.carry_dim))
+        return self.net.init(key, jnp.zeros(PRIVILEGED_DIM))
+
+    def apply(self, params, obs, stats: RunningStats, carry):
+        if self.visual:
+            return self.net.apply(params, obs["mask"], obs["lowdim"], carry)
+        mu, log_std = self.net.apply(params, stats.normalize(obs["privileged"]))
+        return mu, log_std, carry
+
+
 def _networks(cfg: QPGConfig):
-    hover = cfg.env.params.hover_action
-    actor = Actor(cfg.hidden, (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0), cfg.log_std_init, cfg.layer_norm)
-    critic = Critic(cfg.hidden, cfg.layer_norm)
-    return actor, critic
+    return ActorSpec(cfg), Critic(cfg.hidden, cfg.layer_norm)
 
 
 def lr_schedules(cfg: QPGConfig):
@@ -154,22 +191,26 @@ def make_trainer(cfg: QPGConfig):
 
     def init(key):
         ka, kc, ke, key = jax.random.split(key, 4)
-        dummy = jnp.zeros((PRIVILEGED_DIM,))
-        ap = actor.init(ka, dummy)
-        cp = critic.init(kc, dummy)
+        ap = actor.init(ka)
+        cp = critic.init(kc, jnp.zeros((PRIVILEGED_DIM,)))
         env_state = venv.reset(ke)
         stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
-        return TrainState(ap, cp, cp, actor_opt.init(ap), critic_opt.init(cp), stats, env_state, key,
+        carry = jnp.zeros((e, actor.carry_dim))
+        return TrainState(ap, cp, cp, actor_opt.init(ap), critic_opt.init(cp), stats, env_state, carry, key,
                           jnp.zeros((), jnp.int32))  # fmt: skip
 
     def rollout_loss(actor_params, ts: TrainState, eps):
         stats = ts.obs_stats
 
-        def body(env_state, eps_k):
-            obs = jax.lax.stop_gradient(env_state.obs["privileged"])  # QPG: observations are constants
-            mu, log_std = actor.apply(actor_params, stats.normalize(obs))
+        def body(carry, eps_k):
+            env_state, hc = carry
+            obs_all = jax.lax.stop_gradient(env_state.obs)  # QPG: observations are constants
+            obs = obs_all["privileged"]
+            # the recurrent state carries gradient within the horizon (through its own recurrence only)
+            mu, log_std, hc = actor.apply(actor_params, obs_all, stats, hc)
             a = jnp.tanh(mu + eps_k * jnp.exp(log_std))
             nxt, stepped = venv.step(env_state, a)
+            hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
             v_next = critic.apply(ts.target_params, stats.normalize(stepped.obs["privileged"]))  # terminal adjoint
             if not cfg.value_grad:
                 v_next = jax.lax.stop_gradient(v_next)
@@ -181,12 +222,13 @@ def make_trainer(cfg: QPGConfig):
                        terminated=stepped.terminated, success=m["success"] & stepped.done,
                        collision=m["collision"] & stepped.done, traversed=m["traversed"] & stepped.done,
                        raw_reward=stepped.reward)  # fmt: skip
-            return nxt, out
+            return (nxt, hc), out
 
-        env_final, traj = jax.lax.scan(body, ts.env_state, eps)
+        # detached at the horizon boundary
+        (env_final, carry_final), traj = jax.lax.scan(body, (ts.env_state, jax.lax.stop_gradient(ts.actor_carry)), eps)
         total = actor_objective(traj["r"], traj["done"], traj["v"], cfg.gamma)
         loss = -jnp.mean(total) / h
-        return loss, (env_final, traj)
+        return loss, ((env_final, carry_final), traj)
 
     def critic_update(ts: TrainState, traj, key):
         targets = td_lambda(
@@ -221,25 +263,40 @@ def make_trainer(cfg: QPGConfig):
     def iteration(ts: TrainState):
         key, k_eps, k_c = jax.random.split(ts.key, 3)
         eps = jax.random.normal(k_eps, (h, e, 4))
-        (loss, (env_final, traj)), grads = jax.value_and_grad(rollout_loss, has_aux=True)(ts.actor_params, ts, eps)
+        (loss, ((env_final, carry_final), traj)), grads = jax.value_and_grad(rollout_loss, has_aux=True)(
+            ts.actor_params, ts, eps
+        )
         upd, aopt = actor_opt.update(grads, ts.actor_opt, ts.actor_params)
         ap = optax.apply_updates(ts.actor_params, upd)
-        if cfg.critic:
+        if cfg.critic and cfg.train_critic:
             cp, copt, tp, closs, vmean = critic_update(ts, traj, k_c)
         else:
             cp, copt, tp, closs, vmean = ts.critic_params, ts.critic_opt, ts.target_params, 0.0, 0.0
         stats = ts.obs_stats.update(traj["obs"])
         n_done = jnp.maximum(traj["done"].sum(), 1)
         metrics = dict(
-            actor_loss=loss, critic_loss=closs, value_mean=vmean, grad_norm=optax.global_norm(grads),
+            actor_loss=loss, critic_loss=closs, value_mean=vmean, grad_norm=optax.tree_utils.tree_norm(grads),
             reward=traj["raw_reward"].mean(), episodes=traj["done"].sum(),
             train_success=traj["success"].sum() / n_done, train_collision=traj["collision"].sum() / n_done,
             train_traversed=traj["traversed"].sum() / n_done, log_std=ap["params"]["log_std"].mean(),
         )  # fmt: skip
-        new = TrainState(ap, cp, tp, aopt, copt, stats, env_final, key, ts.iteration + 1)
+        if not cfg.train_critic:
+            stats = ts.obs_stats  # a frozen critic keeps its normaliser too
+        new = TrainState(ap, cp, tp, aopt, copt, stats, jax.lax.stop_gradient(env_final), carry_final, key,
+                         ts.iteration + 1)  # fmt: skip
         return new, metrics
 
     return jax.jit(init), jax.jit(iteration)
+
+
+def warm_start_critic(ts: TrainState, run_dir: str) -> TrainState:
+    """Copy the critic, the target critic and the observation normaliser of a stage-1 run into ``ts``
+    (SPEC §10 stage-2 warm start); the critic's optimiser starts afresh."""
+    _, _, stats, cp, tp = load_policy(run_dir)
+    shapes = lambda t: jax.tree.map(jnp.shape, t)  # noqa: E731
+    if shapes(cp) != shapes(ts.critic_params):
+        raise ValueError(f"critic in {run_dir} has other layer sizes than this config's (set hidden to match)")
+    return ts.replace(critic_params=cp, target_params=tp, obs_stats=stats)
 
 
 def shard_state(ts: TrainState, devices=None) -> TrainState:
@@ -262,27 +319,45 @@ def shard_state(ts: TrainState, devices=None) -> TrainState:
 # -------------------------------------------------------------------------------------------- evaluation
 
 
-def make_policy(cfg: QPGConfig, actor_params, obs_stats: RunningStats):
-    """Deterministic policy obs (29,) -> action (4,) (ε = 0)."""
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """A deterministic policy for one world: ``step(obs_dict, carry) -> (action (4,), carry)``; ``carry_dim``
+    is the size of its recurrent state (0 for the expert). Episodes start from a zero carry."""
+
+    step: object
+    carry_dim: int = 0
+
+
+def as_policy(policy) -> Policy:
+    """Accept a Policy or a plain function of the privileged observation (29,) -> action (4,)."""
+    if isinstance(policy, Policy):
+        return policy
+    return Policy(lambda obs, carry: (policy(obs["privileged"]), carry), 0)
+
+
+def make_policy(cfg: QPGConfig, actor_params, obs_stats: RunningStats) -> Policy:
+    """Deterministic (ε = 0) policy of a trained actor, expert or visual."""
     actor, _ = _networks(cfg)
 
-    def policy(obs):
-        mu, _ = actor.apply(actor_params, obs_stats.normalize(obs))
-        return jnp.tanh(mu)
+    def step(obs, carry):
+        mu, _, carry = actor.apply(actor_params, obs, obs_stats, carry)
+        return jnp.tanh(mu), carry
 
-    return policy
+    return Policy(step, actor.carry_dim)
 
 
 ROLL_BINS = (0, 15, 30, 45, 60, 75, 90)
 
 
 def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, progress=None) -> dict:
-    """Roll out ``episodes`` full episodes with a deterministic ``policy(obs_dict_leaf) -> action``.
+    """Roll out ``episodes`` full episodes with a deterministic policy (a ``Policy``, or a function of the
+    privileged observation).
 
     Returns SPEC §11's metrics: success, clean-traversal, collision rates, speeds, time to pass, and
     success per |gate roll| bin."""
     env = GapEnv(env_cfg)
     steps = env_cfg.episode_steps
+    pol = as_policy(policy)
 
     @jax.jit
     def run(key):
@@ -290,17 +365,17 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
         s0 = jax.vmap(env.reset)(jax.random.split(key, n))
 
         def body(carry, _):
-            s, fin, final, vmax = carry
-            a = jax.vmap(policy)(s.obs["privileged"])
+            s, fin, final, vmax, hc = carry
+            a, hc = jax.vmap(pol.step)(s.obs, hc)
             nxt = jax.vmap(env.step)(s, a)
             newly = nxt.done & ~fin
             final = jax.tree.map(lambda f, x: jnp.where(newly, x, f), final, nxt.metrics)
             vmax = jnp.where(fin, vmax, jnp.maximum(vmax, nxt.metrics["speed"]))
             s = jax.tree.map(lambda a_, b_: jnp.where(fin.reshape(fin.shape + (1,) * (a_.ndim - 1)), a_, b_), s, nxt)
-            return (s, fin | nxt.done, final, vmax), nxt.metrics["speed"] * ~fin
+            return (s, fin | nxt.done, final, vmax, hc), nxt.metrics["speed"] * ~fin
 
-        init = (s0, jnp.zeros(n, bool), s0.metrics, jnp.zeros(n))
-        (s, fin, final, vmax), speeds = jax.lax.scan(body, init, None, length=steps)
+        init = (s0, jnp.zeros(n, bool), s0.metrics, jnp.zeros(n), jnp.zeros((n, pol.carry_dim)))
+        (s, fin, final, vmax, _), speeds = jax.lax.scan(body, init, None, length=steps)
         roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
         return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), jnp.abs(roll)
 
@@ -386,9 +461,8 @@ def load_policy(ckpt_dir: str):
     if not os.path.exists(path):
         raise FileNotFoundError(f"no policy.msgpack in {ckpt_dir!r}")
     actor, critic = _networks(cfg)
-    dummy = jnp.zeros((PRIVILEGED_DIM,))
-    cp = critic.init(jax.random.PRNGKey(0), dummy)
-    template = dict(actor_params=actor.init(jax.random.PRNGKey(0), dummy), critic_params=cp, target_params=cp,
+    cp = critic.init(jax.random.PRNGKey(0), jnp.zeros((PRIVILEGED_DIM,)))
+    template = dict(actor_params=actor.init(jax.random.PRNGKey(0)), critic_params=cp, target_params=cp,
                     obs_stats=RunningStats.create(PRIVILEGED_DIM), iteration=jnp.zeros((), jnp.int32))  # fmt: skip
     with open(path, "rb") as f:
         p = flax.serialization.from_bytes(template, f.read())
@@ -421,6 +495,9 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
         with open(os.path.join(out_dir, "config.json")) as f:
             elapsed_before = json.load(f).get("train_seconds", 0.0)
         log(f"resumed from {ckpt} at iteration {int(ts.iteration)}")
+    elif cfg.critic_from:
+        ts = warm_start_critic(ts, cfg.critic_from)
+        log(f"critic, target critic and normaliser warm-started from {cfg.critic_from}")
     if len(jax.devices()) > 1:
         ts = shard_state(ts)
         log(f"environment batch sharded over {len(jax.devices())} devices")
