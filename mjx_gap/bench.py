@@ -87,30 +87,38 @@ def bench_masks(n: int, reps_steps: int = 10):
 
 
 def bench_grad(n: int, h: int, backend: str):
-    """Actor-gradient time through the surrogate (alignment on) or through the full pure-JAX model."""
-    from mjx_gap.env import EnvConfig, GapEnv
-    from mjx_gap.physics import full_step
+    """Time of one actor gradient over h steps, n worlds. Both variants run the full pure-JAX model
+    forward (N = 10 substeps) and the same loss; "surrogate" differentiates through the aligned surrogate
+    (the method), "full" through the substeps and the inner loop (the paper's grad-cost comparison)."""
+    from mjx_gap.geometry import Gate
+    from mjx_gap.physics import QuadState, align, full_step, surrogate_step
+    from mjx_gap.plant import PlantParams
 
-    env = GapEnv(EnvConfig(physics="jax"))
-    s0 = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), n))
-    hover = jnp.asarray(env.config.params.hover_action)
+    p = PlantParams()
+    gate = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.0, 0.0)
+    pos0 = jnp.array([-2.0, 0.0, 1.4]) + 0.1 * jax.random.normal(jax.random.PRNGKey(0), (n, 3))
+    s0 = jax.vmap(lambda x: QuadState.at_rest(x, jnp.array([1.0, 0.0, 0.0, 0.0]), p))(pos0)
+    hover = jnp.asarray(p.hover_action)
+    sg = jax.lax.stop_gradient
+
+    def step(x, a):
+        if backend == "surrogate":
+            x_full, _ = full_step(p, sg(x), sg(a), gate, backend="jax")
+            return align(surrogate_step(p, x, a), x_full)
+        return full_step(p, x, a, gate, backend="jax")[0]
 
     def loss(theta):
         def body(s, k):
-            a = jnp.tanh(jnp.arctanh(hover) + 0.1 * jnp.tanh(jax.lax.stop_gradient(s.obs["privileged"]) @ theta))
-            if backend == "surrogate":
-                s = jax.vmap(env.step)(s, a)
-                return s, s.reward
-            # gradient through the full model: substeps and inner loop differentiated
-            q, _ = jax.vmap(lambda x, u, g: full_step(env.config.params, x, u, g, backend="jax"))(s.quad, a, s.gate)
-            r = -jnp.sum((q.pos - s.gate.center) ** 2, -1)
-            return s.replace(quad=q), r
+            obs = sg(jnp.concatenate([s.pos, s.vel], -1))
+            a = jnp.tanh(jnp.arctanh(hover) + 0.1 * jnp.tanh(obs @ theta))
+            s = jax.vmap(step)(s, a)
+            return s, -jnp.sum((s.pos - gate.center) ** 2, -1)
 
         _, r = jax.lax.scan(body, s0, jnp.arange(h))
         return -r.mean()
 
     g = jax.jit(jax.grad(loss))
-    dt, comp, _ = _time(g, jnp.zeros((29, 4)), reps=2)
+    dt, comp, _ = _time(g, jnp.zeros((6, 4)), reps=2)
     return dt, comp
 
 
