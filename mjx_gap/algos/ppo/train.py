@@ -51,12 +51,17 @@ class PPOState:
     iteration: jax.Array
 
 
+def _actor(cfg: PPOConfig) -> Actor:
+    """The expert actor with its thrust bias at hover (SPEC §6)."""
+    hover = cfg.env.params.hover_action
+    return Actor(cfg.hidden, (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0), cfg.log_std_init)
+
+
 @functools.lru_cache(maxsize=4)
 def make_ppo(cfg: PPOConfig):
     """(init(key) -> PPOState, iteration(PPOState) -> (PPOState, metrics)), both jitted."""
     venv = VecEnv(GapEnv(cfg.env), cfg.num_envs)
-    hover = cfg.env.params.hover_action
-    actor = Actor(cfg.hidden, (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0), cfg.log_std_init)
+    actor = _actor(cfg)
     critic = Critic(cfg.hidden)
     updates = cfg.iterations * cfg.epochs * cfg.minibatches
     opt = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(optax.linear_schedule(cfg.lr, 0.0, updates)))
@@ -136,8 +141,7 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
 
     os.makedirs(out_dir, exist_ok=True)
     init, iteration = make_ppo(cfg)
-    hover = cfg.env.params.hover_action
-    actor = Actor(cfg.hidden, (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0), cfg.log_std_init)
+    actor = _actor(cfg)
     st = init(jax.random.PRNGKey(cfg.seed))
     t0 = time.time()
     train_s = 0.0
