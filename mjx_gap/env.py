@@ -70,6 +70,13 @@ class EnvConfig:
     margin: str = "speed"
     """"speed": paper margin × clip(v^g_x / v_ref, 0, 1) × sg(1 - P) (default); "paper": as written."""
     v_ref: float = 5.0
+    margin_neg_width: float = 1.0
+    """Width of the margin's tanh for corners outside the opening, in units of σ_m (1 = paper). A wider
+    negative side keeps a centring gradient for a drone far off the gate axis instead of saturating."""
+    w_center: float = 0.0
+    """Weight of the optional centring term r_center = −‖p^g_yz‖² · exp(−(p^g_x/σ_c)²) · sg(1 − P) (0: off)."""
+    sigma_center: float = 1.0
+    """σ_c of the centring term [m]."""
     sigma_x: float = 0.6
     sigma_p: float = 0.25
     sigma_v: float = 0.5
@@ -174,7 +181,7 @@ class GapEnv:
         return state.replace(obs=self.observe(state, kn))
 
     def _zero_metrics(self):
-        names = ("r_prog", "r_align", "r_margin", "r_hover", "r_action", "r_collision", "r_crash", "speed")
+        names = ("r_prog", "r_align", "r_margin", "r_hover", "r_action", "r_center", "r_collision", "r_crash", "speed")
         flags = ("traversed", "clean", "collision", "crashed_floor", "out_of_bounds", "nonfinite", "success")
         m = {k: jnp.zeros(()) for k in names}
         m.update({k: jnp.array(False) for k in flags})
@@ -220,20 +227,23 @@ class GapEnv:
         half_w, half_h = _half_extent(gate)
         m = jnp.minimum(half_w - jnp.abs(corners_g[:, 1]), half_h - jnp.abs(corners_g[:, 2]))
         sigma_m = 0.5 * half_h
-        margin = jnp.sum(jnp.tanh(m / sigma_m) * jnp.exp(-((corners_g[:, 0] / c.sigma_x) ** 2)))
+        m_scaled = jnp.where(m >= 0, m / sigma_m, m / (sigma_m * c.margin_neg_width))
+        margin = jnp.sum(jnp.tanh(m_scaled) * jnp.exp(-((corners_g[:, 0] / c.sigma_x) ** 2)))
         if c.margin == "speed":
             v_gx = jnp.dot(gate.rot()[:, 0], quad.vel)
             margin = margin * jnp.clip(v_gx / c.v_ref, 0.0, 1.0) * p_before
         d_goal = qm.safe_norm(goal - quad.pos)
         r_hover = jnp.exp(-((d_goal / c.sigma_p) ** 2) - (qm.safe_norm(quad.vel) / c.sigma_v) ** 2) * p_after
         r_action = -jnp.sum(action**2) - jnp.sum((action - prev_action) ** 2)
-        return {"r_prog": r_prog, "r_align": r_align, "r_margin": margin, "r_hover": r_hover, "r_action": r_action}
+        r_center = -jnp.sum(p_g[1:] ** 2) * jnp.exp(-((p_g[0] / c.sigma_center) ** 2)) * p_before
+        return {"r_prog": r_prog, "r_align": r_align, "r_margin": margin, "r_hover": r_hover, "r_action": r_action,
+                "r_center": r_center}
 
     def total_reward(self, terms, collided, crashed=None):
         """Weighted sum of the terms, minus the one-time penalties of a collision or another crash."""
         c = self.config
         r = (c.w_prog * terms["r_prog"] + c.w_align * terms["r_align"] + c.w_margin * terms["r_margin"]
-             + c.w_hover * terms["r_hover"] + c.w_action * terms["r_action"])  # fmt: skip
+             + c.w_hover * terms["r_hover"] + c.w_action * terms["r_action"] + c.w_center * terms["r_center"])  # fmt: skip
         r = r - c.w_collision * collided.astype(r.dtype)
         if crashed is not None:
             r = r - c.w_crash * (crashed & ~collided).astype(r.dtype)
@@ -321,8 +331,17 @@ class VecEnv:
         self.env = env
         self.num_envs = num_envs
 
-    def reset(self, key) -> State:
-        return jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs))
+    def reset(self, key, desync: bool = False) -> State:
+        """Reset all worlds. ``desync`` draws each world's step counter uniformly in [0, episode_steps), so
+        the first episodes end at different times and the batch covers every phase of an episode at every
+        iteration (otherwise all worlds start together and a short-horizon learner sees only the approach
+        for the first iterations, then only the hover, and so on: highly correlated batches)."""
+        k_reset, k_step = jax.random.split(key)
+        state = jax.vmap(self.env.reset)(jax.random.split(k_reset, self.num_envs))
+        if desync:
+            steps = jax.random.randint(k_step, (self.num_envs,), 0, self.env.config.episode_steps)
+            state = state.replace(step=steps.astype(jnp.int32))
+        return state
 
     def step(self, state: State, action):
         """action: (E, 4). Returns (next, stepped): ``stepped`` holds the reward, done flags, metrics and the

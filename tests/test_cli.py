@@ -13,11 +13,17 @@ def test_expert_overrides_build_a_config():
     ns = argparse.Namespace(preset="cpu", num_envs=16, horizon=8, iterations=3, seed=2, eval_every=None,
                             max_minutes=None, log_std_init=None, reward_scale=None, eval_envs=None, no_critic=True,
                             no_value_grad=False, physics="mjx", gate_roll_max_deg=30.0, w_crash=0.0,
-                            w_collision=None, margin="paper")  # fmt: skip
+                            w_collision=None, margin="paper",
+                            set=["critic_epochs=2", "env.w_center=4", "env.gate_z=1.3,1.5", "eval_full=false"])  # fmt: skip
     cfg = build_config(ns)
     assert (cfg.num_envs, cfg.horizon, cfg.iterations, cfg.seed, cfg.critic) == (16, 8, 3, 2, False)
     assert cfg.env.physics == "mjx" and cfg.env.w_crash == 0.0 and cfg.env.margin == "paper"
     assert cfg.env.gate_roll_max == pytest.approx(math.radians(30.0))
+    assert cfg.critic_epochs == 2 and cfg.env.w_center == 4.0 and cfg.env.gate_z == (1.3, 1.5)
+    assert cfg.eval_full is False and cfg.env.margin == "paper"
+    for bad in (["nope=1"], ["env.w_center=abc"], ["eval_full=maybe"]):
+        with pytest.raises(SystemExit, match="--set"):
+            build_config(argparse.Namespace(**{**vars(ns), "set": bad}))
 
 
 def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):

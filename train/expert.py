@@ -4,7 +4,8 @@
     python -m train.expert --preset default --out runs/expert --max-minutes 9      # resumable
     python -m train.expert --preset bptt | no_value_grad ...                        # baselines
 
-Every QPGConfig field can be overridden, e.g. ``--num-envs 256 --horizon 32 --physics jax``.
+Common fields have flags (``--num-envs 256 --horizon 32 --physics jax``); any QPGConfig or EnvConfig field
+can be set with ``--set``, e.g. ``--set critic_epochs=4 --set env.w_center=4 --set env.gate_z=1.3,1.5``.
 Re-running the same command in the same --out resumes from its checkpoint.
 """
 
@@ -16,6 +17,7 @@ import json
 import sys
 
 from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, evaluate, make_policy, train
+from mjx_gap.env import EnvConfig
 
 
 def build_config(a) -> QPGConfig:
@@ -36,9 +38,33 @@ def build_config(a) -> QPGConfig:
         import math
 
         env_over["gate_roll_max"] = math.radians(a.gate_roll_max_deg)
+    for item in a.set or ():
+        key, _, value = item.partition("=")
+        if key.startswith("env."):
+            env_over[key[4:]] = parse_field(EnvConfig, key[4:], value)
+        else:
+            over[key] = parse_field(QPGConfig, key, value)
     if env_over:
-        over["env"] = dataclasses.replace(cfg.env, **env_over)
+        over["env"] = dataclasses.replace(over.get("env", cfg.env), **env_over)
     return dataclasses.replace(cfg, **over)
+
+
+def parse_field(cls, name: str, value: str):
+    """Parse ``value`` for the dataclass field ``cls.name`` by the type of its default."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    if name not in fields or name in ("env", "params"):
+        raise SystemExit(f"--set: {cls.__name__} has no settable field {name!r} (fields: {', '.join(fields)})")
+    default = fields[name].default
+    try:
+        if isinstance(default, bool):
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(value)
+            return value.lower() in ("true", "1")
+        if isinstance(default, tuple):
+            return tuple(type(default[0])(v) if default else float(v) for v in value.split(",") if v)
+        return type(default)(value)
+    except ValueError:
+        raise SystemExit(f"--set {name}={value}: expected a {type(default).__name__}") from None
 
 
 def main(argv=None):
@@ -60,6 +86,8 @@ def main(argv=None):
     ap.add_argument("--w-crash", type=float, help="penalty of floor / out-of-bounds / non-finite terminations")
     ap.add_argument("--w-collision", type=float, help="one-time collision penalty")
     ap.add_argument("--margin", choices=("speed", "paper"), help="clearance-margin form (SPEC §6)")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="set any QPGConfig field (or env.FIELD of EnvConfig); repeatable")
     ap.add_argument("--no-critic", action="store_true", help="BPTT baseline (no bootstrap)")
     ap.add_argument("--no-value-grad", action="store_true", help="QPG without the value gradient")
     ap.add_argument("--no-resume", action="store_true")

@@ -71,7 +71,7 @@ def make_ppo(cfg: PPOConfig):
         ka, kc, ke, key = jax.random.split(key, 4)
         dummy = jnp.zeros((PRIVILEGED_DIM,))
         params = (actor.init(ka, dummy), critic.init(kc, dummy))
-        env_state = venv.reset(ke)
+        env_state = venv.reset(ke, desync=True)  # every batch mixes all episode phases (see VecEnv.reset)
         stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
         return PPOState(params[0], params[1], opt.init(params), stats, env_state, key, jnp.zeros((), jnp.int32))
 

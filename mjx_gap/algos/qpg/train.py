@@ -81,6 +81,11 @@ class QPGConfig:
     """Evaluate every K iterations (0: never during training)."""
     eval_envs: int = 256
     """Episodes per evaluation during training."""
+    desync: bool = True
+    """Start the worlds at random points of their first episode (step counter uniform in [0, 500)), so that
+    every batch mixes all phases of an episode (docs/DEVIATIONS.md)."""
+    eval_full: bool = True
+    """Evaluate on SPEC §5's full reset distribution (False: on the training distribution, for diagnosis)."""
     checkpoint_every: int = 50
     max_minutes: float = 0.0
     """Stop (and checkpoint) after this many minutes of this run (0: no limit)."""
@@ -193,7 +198,7 @@ def make_trainer(cfg: QPGConfig):
         ka, kc, ke, key = jax.random.split(key, 4)
         ap = actor.init(ka)
         cp = critic.init(kc, jnp.zeros((PRIVILEGED_DIM,)))
-        env_state = venv.reset(ke)
+        env_state = venv.reset(ke, desync=cfg.desync)
         stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
         carry = jnp.zeros((e, actor.carry_dim))
         return TrainState(ap, cp, cp, actor_opt.init(ap), critic_opt.init(cp), stats, env_state, carry, key,
@@ -377,6 +382,8 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
         init = (s0, jnp.zeros(n, bool), s0.metrics, jnp.zeros(n), jnp.zeros((n, pol.carry_dim)))
         (s, fin, final, vmax, _), speeds = jax.lax.scan(body, init, None, length=steps)
         roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
+        final = dict(final, d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1),
+                     x_gate_end=jax.vmap(lambda g, p: g.to_gate_frame(p)[0])(s.gate, s.quad.pos))  # fmt: skip
         return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), jnp.abs(roll)
 
     outs = []
@@ -397,6 +404,10 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
         nonfinite=float(final["nonfinite"].mean()), mean_speed=float(vmean.mean()), max_speed=float(vmax.max()),
         mean_max_speed=float(vmax.mean()),
         time_to_pass_s=float(final["pass_step"][passed].mean() * env_cfg.dt) if passed.any() else float("nan"),
+        # where the drones end up: still in front of the gate at the end, and the final distance to the goal
+        stalled=float(((final["pass_step"] < 0) & (final["x_gate_end"] < 0) & ~final["collision"]
+                       & ~final["crashed_floor"] & ~final["out_of_bounds"]).mean()),
+        median_d_goal_end=float(np.median(final["d_goal_end"])),
     )  # fmt: skip
     bins = {}
     for lo, hi in zip(ROLL_BINS[:-1], ROLL_BINS[1:]):
@@ -539,7 +550,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
             if cfg.eval_every and ((it + 1) % cfg.eval_every == 0 or last or over):
                 policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
                 # always on the full reset distribution, whatever curriculum trains
-                ev = evaluate(full_distribution(cfg.env), policy, jax.random.PRNGKey(10_000 + it), cfg.eval_envs,
+                ev = evaluate(full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, jax.random.PRNGKey(10_000 + it), cfg.eval_envs,
                               batch=cfg.eval_envs)  # fmt: skip
                 erow = dict(iteration=it + 1, minutes=train_seconds / 60,
                             **{k: v for k, v in ev.items() if not isinstance(v, dict)})  # fmt: skip
@@ -549,8 +560,9 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
                     if new:
                         w.writeheader()
                     w.writerow(erow)
-                log(f"  eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} "
-                    f"collision {ev['collision']:.3f} traversed {ev['traversed']:.3f} ({cfg.eval_envs} episodes)")  # fmt: skip
+                log(f"  eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
+                    f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
+                    f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m ({cfg.eval_envs} episodes)")  # fmt: skip
                 t_last = time.time()
             if (it + 1) % cfg.checkpoint_every == 0 or last or over:
                 mf.flush()
