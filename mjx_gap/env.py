@@ -236,8 +236,14 @@ class GapEnv:
         r_hover = jnp.exp(-((d_goal / c.sigma_p) ** 2) - (qm.safe_norm(quad.vel) / c.sigma_v) ** 2) * p_after
         r_action = -jnp.sum(action**2) - jnp.sum((action - prev_action) ** 2)
         r_center = -jnp.sum(p_g[1:] ** 2) * jnp.exp(-((p_g[0] / c.sigma_center) ** 2)) * p_before
-        return {"r_prog": r_prog, "r_align": r_align, "r_margin": margin, "r_hover": r_hover, "r_action": r_action,
-                "r_center": r_center}
+        return {
+            "r_prog": r_prog,
+            "r_align": r_align,
+            "r_margin": margin,
+            "r_hover": r_hover,
+            "r_action": r_action,
+            "r_center": r_center,
+        }
 
     def total_reward(self, terms, collided, crashed=None):
         """Weighted sum of the terms, minus the one-time penalties of a collision or another crash."""

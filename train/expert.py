@@ -86,8 +86,12 @@ def main(argv=None):
     ap.add_argument("--w-crash", type=float, help="penalty of floor / out-of-bounds / non-finite terminations")
     ap.add_argument("--w-collision", type=float, help="one-time collision penalty")
     ap.add_argument("--margin", choices=("speed", "paper"), help="clearance-margin form (SPEC §6)")
-    ap.add_argument("--set", action="append", metavar="KEY=VALUE",
-                    help="set any QPGConfig field (or env.FIELD of EnvConfig); repeatable")
+    ap.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="set any QPGConfig field (or env.FIELD of EnvConfig); repeatable",
+    )
     ap.add_argument("--no-critic", action="store_true", help="BPTT baseline (no bootstrap)")
     ap.add_argument("--no-value-grad", action="store_true", help="QPG without the value gradient")
     ap.add_argument("--no-resume", action="store_true")
