@@ -56,6 +56,10 @@ class EnvConfig:
     start_yaw_dev: float = math.radians(15.0)
     start_tilt: float = math.radians(5.0)
     goal_offset: float = 1.5
+    start_past_gate: float = 0.0
+    """Training curriculum: probability that an episode starts already past the gate (0.3-2.0 m beyond it,
+    lateral and vertical offsets as above, P = 1, counted as a clean crossing), so the critic sees the
+    value of the hover phase before the policy reaches it. Evaluation uses 0 (``full_distribution``)."""
     # reward (SPEC §6)
     w_prog: float = 1.0
     w_align: float = 8.0
@@ -110,9 +114,15 @@ class EnvConfig:
         return TWO_CAMERAS if self.cameras == "two" else FORWARD_CAMERA
 
 
+RESET_FIELDS = ("gate_z", "gate_roll_max", "gate_roll_values", "gate_yaw_max", "start_distance", "start_lateral",
+                "start_vertical", "start_speed", "start_yaw_dev", "start_tilt", "start_past_gate")  # fmt: skip
+
+
 def full_distribution(config: EnvConfig) -> EnvConfig:
-    """The config with SPEC §5's full reset distribution (any training curriculum removed)."""
-    return dataclasses.replace(config, gate_roll_max=math.radians(90.0), gate_roll_values=())
+    """The config with SPEC §5's full reset distribution (any training curriculum removed): every reset
+    field back to its default, the rest (physics, reward, plant, shape) kept."""
+    default = EnvConfig()
+    return dataclasses.replace(config, **{k: getattr(default, k) for k in RESET_FIELDS})
 
 
 @struct.dataclass
@@ -158,10 +168,11 @@ class GapEnv:
 
     def reset(self, key) -> State:
         c = self.config
-        key, kg, kd, ky, kz, kv, ka, kn = jax.random.split(key, 8)
+        key, kg, kd, ky, kz, kv, ka, kn, kp = jax.random.split(key, 9)
         gate, yaw_g = self.sample_gate(kg)
         u = lambda k, lo, hi, shape=(): jax.random.uniform(k, shape, minval=lo, maxval=hi)  # noqa: E731
-        d = u(kd, *c.start_distance)
+        past = jax.random.uniform(kp) < c.start_past_gate
+        d = jnp.where(past, -u(kd, 0.3, 2.0), u(kd, *c.start_distance))
         offset = jnp.stack([-d, u(ky, -c.start_lateral, c.start_lateral), u(kz, -c.start_vertical, c.start_vertical)])
         rz = qm.quat_to_rot(qm.axis_angle_quat(jnp.array([0.0, 0.0, 1.0]), yaw_g))
         pos = gate.center + rz @ offset
@@ -174,8 +185,8 @@ class GapEnv:
         f = jnp.array(False)
         zero = jnp.zeros(())
         state = State(
-            quad=quad, gate=gate, goal=goal, prev_action=hover, step=jnp.zeros((), jnp.int32), passed=f,
-            clean_cross=f, collided=f, goal_streak=jnp.zeros((), jnp.int32), obs={}, reward=zero, done=f,
+            quad=quad, gate=gate, goal=goal, prev_action=hover, step=jnp.zeros((), jnp.int32), passed=past,
+            clean_cross=past, collided=f, goal_streak=jnp.zeros((), jnp.int32), obs={}, reward=zero, done=f,
             terminated=f, truncated=f, metrics=self._zero_metrics(), key=key,
         )  # fmt: skip
         return state.replace(obs=self.observe(state, kn))

@@ -80,6 +80,24 @@ def test_vecenv_desync_spreads_the_episode_phase():
     assert np.all(np.asarray(venv.reset(jax.random.PRNGKey(0)).step) == 0)
 
 
+def test_start_past_gate_curriculum_and_full_distribution():
+    from mjx_gap.env import full_distribution
+
+    cfg = EnvConfig(physics="jax", start_past_gate=1.0, start_lateral=0.0, gate_roll_max=0.0)
+    env = GapEnv(cfg)
+    for i in range(5):
+        s = env.reset(jax.random.PRNGKey(i))
+        x = float(s.gate.to_gate_frame(s.quad.pos)[0])
+        assert 0.3 <= x <= 2.0 and bool(s.passed) and bool(s.clean_cross)
+    full = full_distribution(cfg)
+    assert (
+        full.start_past_gate == 0.0 and full.start_lateral == 0.5 and full.gate_roll_max == pytest.approx(math.pi / 2)
+    )
+    assert full.physics == "jax"
+    s = GapEnv(full).reset(jax.random.PRNGKey(0))
+    assert not bool(s.passed) and float(s.gate.to_gate_frame(s.quad.pos)[0]) < 0
+
+
 def test_reward_audit():
     """SPEC §6: the default reward passes the audit; the paper's margin fails it (parking wins), and the
     speed-weighted margin without a collision penalty fails its second part (ramming beats not trying)."""

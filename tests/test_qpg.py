@@ -114,3 +114,50 @@ def test_trainer_runs_resumes_exactly_and_evaluates(tmp_path):
     assert cfg2 == cfg
     ev = evaluate(cfg.env, make_policy(cfg, ap, stats), jax.random.PRNGKey(0), 4, batch=4)
     assert 0.0 <= ev["success"] <= 1.0 and ev["episodes"] == 4
+
+
+def test_value_grad_weight_warmup_and_ramp():
+    from mjx_gap.algos.qpg.train import QPGConfig, value_grad_weight
+
+    cfg = QPGConfig(value_grad_warmup=10, value_grad_ramp=4)
+    w = [float(value_grad_weight(cfg, jnp.asarray(i))) for i in (0, 9, 10, 11, 13, 100)]
+    assert w == pytest.approx([0.0, 0.0, 0.25, 0.5, 1.0, 1.0])
+    assert float(value_grad_weight(QPGConfig(value_grad_warmup=0, value_grad_ramp=1), jnp.asarray(0))) == 1.0
+
+
+def test_state_features_mask_the_action_channels_of_the_observation():
+    """STATE_FEATURES must mark exactly the entries of the privileged observation that u_{k-1} and the
+    thrust (accelerometer) write: the terminal adjoint is cut there and nowhere else."""
+    from mjx_gap.algos.qpg.train import STATE_FEATURES
+    from mjx_gap.env import EnvConfig, GapEnv
+
+    env = GapEnv(EnvConfig(physics="jax"))
+    s = env.reset(jax.random.PRNGKey(0))
+    k = jax.random.PRNGKey(1)
+    base = np.asarray(env.observe(s, k)["privileged"])
+    moved = np.asarray(env.observe(s.replace(prev_action=s.prev_action + 0.3,
+                                             quad=s.quad.replace(thrust=s.quad.thrust + 2.0)), k)["privileged"])  # fmt: skip
+    changed = ~np.isclose(base, moved)
+    assert STATE_FEATURES.shape == base.shape
+    # the action channels are the accelerometer (its x, y are 0 without disturbances) and u_{k-1}
+    assert not np.any(changed & STATE_FEATURES) and changed[9] and changed[25:29].all()
+    assert np.flatnonzero(~STATE_FEATURES).tolist() == [7, 8, 9, 25, 26, 27, 28]
+    # and a change of the kinematic state moves only unmasked features
+    moved = np.asarray(env.observe(s.replace(quad=s.quad.replace(pos=s.quad.pos + 0.1)), k)["privileged"])
+    changed = ~np.isclose(base, moved)
+    assert changed.any() and not np.any(changed & ~STATE_FEATURES)
+
+
+def test_evaluation_compiles_once_per_architecture():
+    """New weights of the same configuration reuse the compiled evaluation (no re-jit per evaluation)."""
+    from mjx_gap.algos.qpg.train import PRESETS, _eval_runner, evaluate, make_policy, make_trainer
+
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4)
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1)
+    init, _ = make_trainer(cfg)
+    a, b = init(jax.random.PRNGKey(0)), init(jax.random.PRNGKey(1))
+    before = _eval_runner.cache_info().misses
+    r1 = evaluate(cfg.env, make_policy(cfg, a.actor_params, a.obs_stats), jax.random.PRNGKey(0), 4, batch=4)
+    r2 = evaluate(cfg.env, make_policy(cfg, b.actor_params, b.obs_stats), jax.random.PRNGKey(0), 4, batch=4)
+    assert _eval_runner.cache_info().misses == before + 1
+    assert r1["episodes"] == r2["episodes"] == 4

@@ -31,7 +31,9 @@ def test_recurrent_state_resets_and_is_detached():
     ts, m = it(ts)
     assert np.isfinite(float(m["actor_loss"])) and float(jnp.abs(ts.actor_carry).sum()) > 0
     # episodes of exactly one horizon: every world is reset at the horizon's last step, so is its GRU state
-    short = dataclasses.replace(vcfg, env=dataclasses.replace(vcfg.env, episode_steps=4, goal_hold_steps=1))
+    # (desync off: all worlds start their first episode together)
+    short = dataclasses.replace(vcfg, env=dataclasses.replace(vcfg.env, episode_steps=4, goal_hold_steps=1),
+                                desync=False)  # fmt: skip
     init, it = make_trainer(short)
     ts, _ = it(init(jax.random.PRNGKey(1)))
     assert float(jnp.abs(ts.actor_carry).max()) == 0.0

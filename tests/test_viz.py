@@ -96,3 +96,18 @@ def test_analytic_mask_lies_on_mujoco_frame_edge():
             assert (near[mask]).mean() > 0.97
     finally:
         r.close()
+
+
+def test_bench_plot_writes_a_png_and_rejects_bad_input(tmp_path):
+    import json
+
+    from viz.bench_plot import main, plot
+
+    rows = [dict(what="surrogate", envs=n, value=1e6 * n, unit="ctrl steps/s", compile_s=0.1, peak_mb=1.0)
+            for n in (64, 256)]  # fmt: skip
+    info = dict(device="cpu", backend="cpu", jax="x", python="3", date="2026-12-13", mujoco="3.17.0")
+    path = tmp_path / "b.json"
+    path.write_text(json.dumps(dict(info=info, rows=rows)))
+    out = plot(str(path), str(tmp_path / "b.png"))
+    assert (tmp_path / "b.png").stat().st_size > 1000 and out.endswith("b.png")
+    assert main([str(tmp_path / "missing.json")]) == 2

@@ -58,6 +58,18 @@ def _actor(cfg: PPOConfig) -> Actor:
 
 
 @functools.lru_cache(maxsize=4)
+def _policy_apply(cfg: PPOConfig):
+    """Deterministic policy ``apply(params, obs, carry)``, one function per config (evaluation compiles once)."""
+    actor = _actor(cfg)
+
+    def apply(params, obs, carry):
+        actor_params, stats = params
+        return jnp.tanh(actor.apply(actor_params, stats.normalize(obs["privileged"]))[0]), carry
+
+    return apply
+
+
+@functools.lru_cache(maxsize=4)
 def make_ppo(cfg: PPOConfig):
     """(init(key) -> PPOState, iteration(PPOState) -> (PPOState, metrics)), both jitted."""
     venv = VecEnv(GapEnv(cfg.env), cfg.num_envs)
@@ -137,11 +149,10 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
     import os
     import time
 
-    from mjx_gap.algos.qpg.train import evaluate
+    from mjx_gap.algos.qpg.train import Policy, evaluate
 
     os.makedirs(out_dir, exist_ok=True)
     init, iteration = make_ppo(cfg)
-    actor = _actor(cfg)
     st = init(jax.random.PRNGKey(cfg.seed))
     t0 = time.time()
     train_s = 0.0
@@ -162,8 +173,7 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
                 log(f"[{it + 1}/{cfg.iterations}] PPO reward {m['reward']:+.2f} loss {m['loss']:.3f}")
             over = max_minutes > 0 and (time.time() - t0) / 60 > max_minutes
             if eval_every and ((it + 1) % eval_every == 0 or it + 1 == cfg.iterations or over):
-                params, stats = st.actor_params, st.obs_stats
-                policy = lambda o, p=params, s=stats: jnp.tanh(actor.apply(p, s.normalize(o))[0])  # noqa: E731
+                policy = Policy(_policy_apply(cfg), (st.actor_params, st.obs_stats), 0)
                 ev = evaluate(cfg.env, policy, jax.random.PRNGKey(10_000 + it), eval_envs, batch=eval_envs)
                 path = os.path.join(out_dir, "eval.csv")
                 erow = dict(

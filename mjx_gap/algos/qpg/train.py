@@ -33,6 +33,9 @@ from mjx_gap.env import LOWDIM_DIM, PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv, f
 from mjx_gap.networks import Actor, Critic, RunningStats, VisualActor
 from mjx_gap.plant import PlantParams
 
+# privileged observation layout (SPEC §7): v^b 0:3, q 3:7, ã^b 7:10, corners 10:22, p^b_goal 22:25, u_{k-1} 25:29
+STATE_FEATURES = np.array([True] * 7 + [False] * 3 + [True] * 15 + [False] * 4)
+
 
 @dataclasses.dataclass(frozen=True)
 class QPGConfig:
@@ -58,6 +61,16 @@ class QPGConfig:
     """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
     value_grad: bool = True
     """Back-propagate through the terminal value (False: the QPG-without-value-gradient baseline)."""
+    value_grad_state_only: bool = True
+    """The terminal adjoint flows through the critic's kinematic inputs only (velocity, attitude, gate corners,
+    goal); u_{k-1} and the accelerometer (≡ T_ref in the surrogate) enter it stop-gradiented, so the actor
+    cannot raise V by moving its last action along the critic's spurious slopes (docs/DEVIATIONS.md)."""
+    value_grad_warmup: int = 100
+    """Iterations before the terminal value's gradient is used (the critic learns first; its values are
+    bootstrapped from the start). Early critics fitted to a few iterations of data have slopes the actor
+    exploits: the drone flies off along them and the critic follows (docs/DEVIATIONS.md)."""
+    value_grad_ramp: int = 100
+    """Iterations over which the value gradient's weight then rises linearly from 0 to 1."""
     critic_epochs: int = 8
     critic_minibatches: int = 4
     target_alpha: float = 0.2
@@ -167,6 +180,13 @@ def _networks(cfg: QPGConfig):
     return ActorSpec(cfg), Critic(cfg.hidden, cfg.layer_norm)
 
 
+def value_grad_weight(cfg: QPGConfig, iteration):
+    """Weight of the terminal value's gradient at ``iteration`` (0-based): 0 during the warm-up, then a
+    linear ramp to 1."""
+    ramp = jnp.clip((iteration - cfg.value_grad_warmup + 1) / max(cfg.value_grad_ramp, 1), 0.0, 1.0)
+    return jnp.where(iteration < cfg.value_grad_warmup, 0.0, ramp)
+
+
 def lr_schedules(cfg: QPGConfig):
     """Linear decay to 0 over the run. Schedules count optimiser updates: one per iteration for the actor,
     critic_epochs x critic_minibatches per iteration for the critic."""
@@ -206,6 +226,7 @@ def make_trainer(cfg: QPGConfig):
 
     def rollout_loss(actor_params, ts: TrainState, eps):
         stats = ts.obs_stats
+        w_value = value_grad_weight(cfg, ts.iteration)
 
         def body(carry, eps_k):
             env_state, hc = carry
@@ -216,9 +237,14 @@ def make_trainer(cfg: QPGConfig):
             a = jnp.tanh(mu + eps_k * jnp.exp(log_std))
             nxt, stepped = venv.step(env_state, a)
             hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
-            v_next = critic.apply(ts.target_params, stats.normalize(stepped.obs["privileged"]))  # terminal adjoint
+            c_obs = stepped.obs["privileged"]
+            if cfg.value_grad_state_only:
+                c_obs = jnp.where(STATE_FEATURES, c_obs, jax.lax.stop_gradient(c_obs))
+            v_next = critic.apply(ts.target_params, stats.normalize(c_obs))  # terminal adjoint
             if not cfg.value_grad:
                 v_next = jax.lax.stop_gradient(v_next)
+            else:  # same value, gradient scaled by the warm-up weight
+                v_next = jax.lax.stop_gradient(v_next) + w_value * (v_next - jax.lax.stop_gradient(v_next))
             v_next = jnp.where(stepped.terminated, 0.0, v_next)
             if not cfg.critic:
                 v_next = jnp.zeros_like(v_next)
@@ -326,32 +352,79 @@ def shard_state(ts: TrainState, devices=None) -> TrainState:
 
 @dataclasses.dataclass(frozen=True)
 class Policy:
-    """A deterministic policy for one world: ``step(obs_dict, carry) -> (action (4,), carry)``; ``carry_dim``
-    is the size of its recurrent state (0 for the expert). Episodes start from a zero carry."""
+    """A deterministic policy for one world: ``apply(params, obs_dict, carry) -> (action (4,), carry)``;
+    ``carry_dim`` is the size of its recurrent state (0 for the expert; episodes start from a zero carry).
 
-    step: object
+    ``apply`` is a pure function cached per configuration and ``params`` its weights, so evaluating new
+    weights of the same architecture reuses the compiled evaluation (see ``evaluate``)."""
+
+    apply: object
+    params: object = None
     carry_dim: int = 0
+
+    def step(self, obs, carry):
+        return self.apply(self.params, obs, carry)
 
 
 def as_policy(policy) -> Policy:
     """Accept a Policy or a plain function of the privileged observation (29,) -> action (4,)."""
     if isinstance(policy, Policy):
         return policy
-    return Policy(lambda obs, carry: (policy(obs["privileged"]), carry), 0)
+    return Policy(lambda params, obs, carry: (policy(obs["privileged"]), carry), None, 0)
+
+
+@functools.lru_cache(maxsize=16)
+def _policy_apply(cfg: QPGConfig):
+    actor, _ = _networks(cfg)
+
+    def apply(params, obs, carry):
+        actor_params, obs_stats = params
+        mu, _, carry = actor.apply(actor_params, obs, obs_stats, carry)
+        return jnp.tanh(mu), carry
+
+    return apply, actor.carry_dim
 
 
 def make_policy(cfg: QPGConfig, actor_params, obs_stats: RunningStats) -> Policy:
     """Deterministic (ε = 0) policy of a trained actor, expert or visual."""
-    actor, _ = _networks(cfg)
-
-    def step(obs, carry):
-        mu, _, carry = actor.apply(actor_params, obs, obs_stats, carry)
-        return jnp.tanh(mu), carry
-
-    return Policy(step, actor.carry_dim)
+    apply, carry_dim = _policy_apply(cfg)
+    return Policy(apply, (actor_params, obs_stats), carry_dim)
 
 
 ROLL_BINS = (0, 15, 30, 45, 60, 75, 90)
+
+
+@functools.lru_cache(maxsize=16)
+def _eval_runner(env_cfg: EnvConfig, apply, carry_dim: int, batch: int):
+    """Jitted ``run(params, key)`` of one batch of full episodes; cached so repeated evaluations during
+    training compile once."""
+    env = GapEnv(env_cfg)
+    steps = env_cfg.episode_steps
+
+    @jax.jit
+    def run(params, key):
+        n = batch
+        s0 = jax.vmap(env.reset)(jax.random.split(key, n))
+        step = jax.vmap(lambda o, c: apply(params, o, c))
+
+        def body(carry, _):
+            s, fin, final, vmax, hc = carry
+            a, hc = step(s.obs, hc)
+            nxt = jax.vmap(env.step)(s, a)
+            newly = nxt.done & ~fin
+            final = jax.tree.map(lambda f, x: jnp.where(newly, x, f), final, nxt.metrics)
+            vmax = jnp.where(fin, vmax, jnp.maximum(vmax, nxt.metrics["speed"]))
+            s = jax.tree.map(lambda a_, b_: jnp.where(fin.reshape(fin.shape + (1,) * (a_.ndim - 1)), a_, b_), s, nxt)
+            return (s, fin | nxt.done, final, vmax, hc), nxt.metrics["speed"] * ~fin
+
+        init = (s0, jnp.zeros(n, bool), s0.metrics, jnp.zeros(n), jnp.zeros((n, carry_dim)))
+        (s, fin, final, vmax, _), speeds = jax.lax.scan(body, init, None, length=steps)
+        roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
+        final = dict(final, d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1),
+                     x_gate_end=jax.vmap(lambda g, p: g.to_gate_frame(p)[0])(s.gate, s.quad.pos))  # fmt: skip
+        return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), jnp.abs(roll)
+
+    return run
 
 
 def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, progress=None) -> dict:
@@ -360,32 +433,10 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
 
     Returns SPEC §11's metrics: success, clean-traversal, collision rates, speeds, time to pass, and
     success per |gate roll| bin."""
-    env = GapEnv(env_cfg)
-    steps = env_cfg.episode_steps
     pol = as_policy(policy)
-
-    @jax.jit
-    def run(key):
-        n = batch
-        s0 = jax.vmap(env.reset)(jax.random.split(key, n))
-
-        def body(carry, _):
-            s, fin, final, vmax, hc = carry
-            a, hc = jax.vmap(pol.step)(s.obs, hc)
-            nxt = jax.vmap(env.step)(s, a)
-            newly = nxt.done & ~fin
-            final = jax.tree.map(lambda f, x: jnp.where(newly, x, f), final, nxt.metrics)
-            vmax = jnp.where(fin, vmax, jnp.maximum(vmax, nxt.metrics["speed"]))
-            s = jax.tree.map(lambda a_, b_: jnp.where(fin.reshape(fin.shape + (1,) * (a_.ndim - 1)), a_, b_), s, nxt)
-            return (s, fin | nxt.done, final, vmax, hc), nxt.metrics["speed"] * ~fin
-
-        init = (s0, jnp.zeros(n, bool), s0.metrics, jnp.zeros(n), jnp.zeros((n, pol.carry_dim)))
-        (s, fin, final, vmax, _), speeds = jax.lax.scan(body, init, None, length=steps)
-        roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
-        final = dict(final, d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1),
-                     x_gate_end=jax.vmap(lambda g, p: g.to_gate_frame(p)[0])(s.gate, s.quad.pos))  # fmt: skip
-        return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), jnp.abs(roll)
-
+    batch = min(batch, episodes)
+    run = _eval_runner(env_cfg, pol.apply, pol.carry_dim, batch)
+    run = functools.partial(run, pol.params)
     outs = []
     for i in range(math.ceil(episodes / batch)):
         key, k = jax.random.split(key)
