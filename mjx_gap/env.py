@@ -56,6 +56,10 @@ class EnvConfig:
     start_yaw_dev: float = math.radians(15.0)
     start_tilt: float = math.radians(5.0)
     goal_offset: float = 1.5
+    start_near_gate: float = 0.0
+    """Training curriculum: probability that an episode starts 0.4-1.0 m in front of the opening on its axis
+    (±2 cm), aligned with the gate and moving through it at 1.0-2.5 m/s, so the critic sees clean passes early.
+    Evaluation uses 0 (``full_distribution``)."""
     start_past_gate: float = 0.0
     """Training curriculum: probability that an episode starts already past the gate (0.3-2.0 m beyond it,
     lateral and vertical offsets as above, P = 1, counted as a clean crossing), so the critic sees the
@@ -115,7 +119,7 @@ class EnvConfig:
 
 
 RESET_FIELDS = ("gate_z", "gate_roll_max", "gate_roll_values", "gate_yaw_max", "start_distance", "start_lateral",
-                "start_vertical", "start_speed", "start_yaw_dev", "start_tilt", "start_past_gate")  # fmt: skip
+                "start_vertical", "start_speed", "start_yaw_dev", "start_tilt", "start_past_gate", "start_near_gate")  # fmt: skip
 
 
 def full_distribution(config: EnvConfig) -> EnvConfig:
@@ -171,7 +175,10 @@ class GapEnv:
         key, kg, kd, ky, kz, kv, ka, kn, kp = jax.random.split(key, 9)
         gate, yaw_g = self.sample_gate(kg)
         u = lambda k, lo, hi, shape=(): jax.random.uniform(k, shape, minval=lo, maxval=hi)  # noqa: E731
-        past = jax.random.uniform(kp) < c.start_past_gate
+        kp, kn2 = jax.random.split(kp)
+        r_start = jax.random.uniform(kp)
+        past = r_start < c.start_past_gate
+        near = (r_start >= c.start_past_gate) & (r_start < c.start_past_gate + c.start_near_gate)
         d = jnp.where(past, -u(kd, 0.3, 2.0), u(kd, *c.start_distance))
         offset = jnp.stack([-d, u(ky, -c.start_lateral, c.start_lateral), u(kz, -c.start_vertical, c.start_vertical)])
         rz = qm.quat_to_rot(qm.axis_angle_quat(jnp.array([0.0, 0.0, 1.0]), yaw_g))
@@ -179,6 +186,13 @@ class GapEnv:
         vel = u(kv, -c.start_speed, c.start_speed, (3,))
         ang = jax.random.uniform(ka, (3,), minval=-1.0, maxval=1.0)
         quat = qm.euler_quat(ang[0] * c.start_tilt, ang[1] * c.start_tilt, yaw_g + ang[2] * c.start_yaw_dev)
+        # curriculum start on the gate axis, aligned with the gate, coasting towards the opening
+        kn_d, kn_y, kn_v = jax.random.split(kn2, 3)
+        g_rot = gate.rot()
+        near_local = jnp.stack([-u(kn_d, 0.4, 1.0), u(kn_y, -0.02, 0.02), 0.0])
+        pos = jnp.where(near, gate.center + g_rot @ near_local, pos)
+        vel = jnp.where(near, g_rot[:, 0] * u(kn_v, 1.0, 2.5), vel)
+        quat = jnp.where(near, gate.quat, quat)
         quad = QuadState.at_rest(pos, quat, c.params).replace(vel=vel)
         goal = gate.center + rz @ jnp.array([c.goal_offset, 0.0, 0.0])
         hover = jnp.asarray(c.params.hover_action)

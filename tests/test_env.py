@@ -98,6 +98,22 @@ def test_start_past_gate_curriculum_and_full_distribution():
     assert not bool(s.passed) and float(s.gate.to_gate_frame(s.quad.pos)[0]) < 0
 
 
+def test_start_near_gate_curriculum_coasts_through_cleanly():
+    """Near starts lie on the opening's axis, aligned with the gate and moving through it: with a level gate
+    the hover action alone then passes cleanly."""
+    env = GapEnv(EnvConfig(physics="jax", start_near_gate=1.0, gate_roll_max=0.0))
+    step = jax.jit(env.step)
+    hover = jnp.asarray(env.config.params.hover_action)
+    for i in range(3):
+        s = env.reset(jax.random.PRNGKey(i))
+        pg = np.asarray(s.gate.to_gate_frame(s.quad.pos))
+        assert -1.0 <= pg[0] <= -0.4 and abs(pg[1]) <= 0.02 and abs(pg[2]) < 1e-5
+        np.testing.assert_allclose(np.asarray(s.quad.quat), np.asarray(s.gate.quat), atol=1e-6)
+        for _ in range(80):
+            s = step(s, hover)
+        assert bool(s.metrics["clean"]) and not bool(s.terminated)
+
+
 def test_reward_audit():
     """SPEC §6: the default reward passes the audit; the paper's margin fails it (parking wins), and the
     speed-weighted margin without a collision penalty fails its second part (ramming beats not trying)."""
