@@ -57,9 +57,15 @@ class EnvConfig:
     start_tilt: float = math.radians(5.0)
     goal_offset: float = 1.5
     start_near_gate: float = 0.0
-    """Training curriculum: probability that an episode starts 0.4-1.0 m in front of the opening on its axis
-    (±2 cm), aligned with the gate and moving through it at 1.0-2.5 m/s, so the critic sees clean passes early.
+    """Training curriculum: probability that an episode starts in front of the opening on its axis (by default
+    0.4-1.0 m, ±2 cm), aligned with the gate and moving through it (1.0-2.5 m/s), so the critic sees clean passes early.
     Evaluation uses 0 (``full_distribution``)."""
+    near_gate_distance: tuple[float, float] = (0.4, 1.0)
+    """Distance range in front of the opening of the near-gate starts [m]."""
+    near_gate_lateral: float = 0.02
+    """Lateral offset range ± of the near-gate starts [m]."""
+    near_gate_speed: tuple[float, float] = (1.0, 2.5)
+    """Speed range through the opening of the near-gate starts [m/s]."""
     start_past_gate: float = 0.0
     """Training curriculum: probability that an episode starts already past the gate (0.3-2.0 m beyond it,
     lateral and vertical offsets as above, P = 1, counted as a clean crossing), so the critic sees the
@@ -119,7 +125,8 @@ class EnvConfig:
 
 
 RESET_FIELDS = ("gate_z", "gate_roll_max", "gate_roll_values", "gate_yaw_max", "start_distance", "start_lateral",
-                "start_vertical", "start_speed", "start_yaw_dev", "start_tilt", "start_past_gate", "start_near_gate")  # fmt: skip
+                "start_vertical", "start_speed", "start_yaw_dev", "start_tilt", "start_past_gate", "start_near_gate",
+                "near_gate_distance", "near_gate_lateral", "near_gate_speed")  # fmt: skip
 
 
 def full_distribution(config: EnvConfig) -> EnvConfig:
@@ -189,9 +196,10 @@ class GapEnv:
         # curriculum start on the gate axis, aligned with the gate, coasting towards the opening
         kn_d, kn_y, kn_v = jax.random.split(kn2, 3)
         g_rot = gate.rot()
-        near_local = jnp.stack([-u(kn_d, 0.4, 1.0), u(kn_y, -0.02, 0.02), 0.0])
+        lat = c.near_gate_lateral
+        near_local = jnp.stack([-u(kn_d, *c.near_gate_distance), u(kn_y, -lat, lat), 0.0])
         pos = jnp.where(near, gate.center + g_rot @ near_local, pos)
-        vel = jnp.where(near, g_rot[:, 0] * u(kn_v, 1.0, 2.5), vel)
+        vel = jnp.where(near, g_rot[:, 0] * u(kn_v, *c.near_gate_speed), vel)
         quat = jnp.where(near, gate.quat, quat)
         quad = QuadState.at_rest(pos, quat, c.params).replace(vel=vel)
         goal = gate.center + rz @ jnp.array([c.goal_offset, 0.0, 0.0])
