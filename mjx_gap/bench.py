@@ -142,6 +142,30 @@ def bench_iteration(n: int, physics: str):
     return (time.perf_counter() - t0) / 2, comp
 
 
+def bench_iteration_split(n: int, physics: str):
+    """One QPG iteration split into its parts (seconds each): rollout (forward only), rollout + actor
+    backward, critic update (epochs x minibatches). Returns (dict of times, dict of compile times)."""
+    import dataclasses
+
+    from mjx_gap.algos.qpg.train import QPGConfig, trainer_parts
+    from mjx_gap.env import EnvConfig
+
+    cfg = dataclasses.replace(QPGConfig(), env=EnvConfig(physics=physics), num_envs=n)
+    parts = trainer_parts(cfg)
+    ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
+    eps = jax.random.normal(jax.random.PRNGKey(1), (cfg.horizon, n, 4))
+    fwd = jax.jit(parts["rollout_loss"])
+    bwd = jax.jit(jax.value_and_grad(parts["rollout_loss"], has_aux=True))
+    (_, (_, traj)) = fwd(ts.actor_params, ts, eps)
+    crit = jax.jit(parts["critic_update"])
+    times, comps = {}, {}
+    for name, fn, args in (("rollout (forward)", fwd, (ts.actor_params, ts, eps)),
+                           ("rollout + actor backward", bwd, (ts.actor_params, ts, eps)),
+                           ("critic update", crit, (ts, traj, jax.random.PRNGKey(2)))):  # fmt: skip
+        times[name], comps[name], _ = _time(fn, *args, reps=2)
+    return times, comps
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=None)
@@ -182,6 +206,9 @@ def main(argv=None):
     for physics in ("mjx", "jax"):
         dt, c = bench_iteration(a.iter_envs, physics)
         add(f"QPG iteration (h=64, physics={physics})", a.iter_envs, dt, "s / iteration", c)
+        times, comps = bench_iteration_split(a.iter_envs, physics)
+        for name, t in times.items():
+            add(f"  {name} ({physics})", a.iter_envs, t, "s", comps[name])
     if a.json:
         with open(a.json, "w") as f:
             json.dump(dict(info=info, rows=rows), f, indent=2)

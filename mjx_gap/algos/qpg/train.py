@@ -208,6 +208,14 @@ def make_trainer(cfg: QPGConfig):
     """Returns (init(key) -> TrainState, iteration(TrainState) -> (TrainState, metrics)), both jitted.
 
     Cached per (hashable, frozen) config, so repeated ``train`` calls reuse the compiled functions."""
+    parts = trainer_parts(cfg)
+    return jax.jit(parts["init"]), jax.jit(parts["iteration"])
+
+
+def trainer_parts(cfg: QPGConfig) -> dict:
+    """The un-jitted pieces of one QPG iteration, for the benchmark's split timing:
+    ``init(key)``, ``rollout_loss(actor_params, ts, eps) -> (loss, aux)``, ``critic_update(ts, traj, key)``,
+    ``iteration(ts)``; ``eps`` has shape (horizon, num_envs, 4)."""
     env = GapEnv(cfg.env)
     venv = VecEnv(env, cfg.num_envs)
     actor, critic = _networks(cfg)
@@ -317,7 +325,7 @@ def make_trainer(cfg: QPGConfig):
                          ts.iteration + 1)  # fmt: skip
         return new, metrics
 
-    return jax.jit(init), jax.jit(iteration)
+    return dict(init=init, rollout_loss=rollout_loss, critic_update=critic_update, iteration=iteration)
 
 
 def warm_start_critic(ts: TrainState, run_dir: str) -> TrainState:
