@@ -43,6 +43,8 @@ def main(argv=None):
     ap.add_argument("--physics", default="mjx", choices=("mjx", "jax"), help="reported numbers use mjx")
     ap.add_argument("--batch", type=int, default=1000, help="episodes per jitted batch")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--gate-roll-max-deg", type=float, default=None,
+                    help="diagnosis only: gate roll range ±deg instead of SPEC's (the output says so)")  # fmt: skip
     a = ap.parse_args(argv)
     if a.episodes < 1:
         ap.error("--episodes must be positive")
@@ -51,7 +53,13 @@ def main(argv=None):
     cfg, actor_params, stats, _, _ = load_policy(a.checkpoint)
     policy = make_policy(cfg, actor_params, stats)
     results = {}
-    for name, env_cfg in suite_configs(dataclasses.replace(cfg.env, physics=a.physics), a.suite):
+    suites = suite_configs(dataclasses.replace(cfg.env, physics=a.physics), a.suite)
+    if a.gate_roll_max_deg is not None:
+        roll = math.radians(a.gate_roll_max_deg)
+        suites = [(f"{n}-roll{a.gate_roll_max_deg:g}", dataclasses.replace(e, gate_roll_max=roll, gate_roll_values=()))
+                  for n, e in suites]  # fmt: skip
+        print(f"note: gate roll limited to ±{a.gate_roll_max_deg:g}° (diagnosis; not a SPEC suite)", file=sys.stderr)
+    for name, env_cfg in suites:
         prog = lambda i, n, name=name: print(f"  {name}: {i}/{n} episodes", file=sys.stderr)  # noqa: E731
         res = evaluate(
             env_cfg, policy, jax.random.PRNGKey(a.seed), a.episodes, batch=min(a.batch, a.episodes), progress=prog
@@ -60,6 +68,8 @@ def main(argv=None):
         print(f"{name:<10} success {res['success']:.3f}  clean {res['clean']:.3f}  collision {res['collision']:.3f}  "
               f"traversed {res['traversed']:.3f}  speed mean {res['mean_speed']:.2f} max {res['max_speed']:.2f} m/s  "
               f"time to pass {res['time_to_pass_s']:.2f} s  ({res['episodes']} episodes, physics={a.physics})")  # fmt: skip
+        print(f"           stalled in front {res['stalled']:.3f}  floor {res['floor']:.3f}  out of bounds "
+              f"{res['out_of_bounds']:.3f}  median end distance to goal {res['median_d_goal_end']:.2f} m")  # fmt: skip
         print(
             "           success by |gate roll| [deg]: "
             + "  ".join(f"{k}: {v:.2f}" for k, v in res["success_by_roll_deg"].items())
