@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 import time
@@ -54,14 +55,23 @@ def main(argv=None):
     files = {"checkpoint": os.path.join(run, "policy.msgpack"), "metrics": os.path.join(run, "metrics.csv")}
 
     print(f"[2/4] evaluating {a.episodes} episodes with MJX physics")
-    env_cfg = dataclasses.replace(cfg.env, physics="mjx")
-    ev = evaluate(env_cfg, make_policy(cfg, ts.actor_params, ts.obs_stats), jax.random.PRNGKey(0), a.episodes,
-                  batch=min(a.episodes, 100))  # fmt: skip
+    from mjx_gap.env import full_distribution
+
+    policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
+    full = dataclasses.replace(full_distribution(cfg.env), physics="mjx")
+    suites = {"train": full}  # SPEC's full reset distribution
+    if cfg.env.gate_roll_max < math.radians(90.0) - 1e-6:  # also the roll range it was trained on
+        suites[f"train_roll{math.degrees(cfg.env.gate_roll_max):g}"] = dataclasses.replace(
+            full, gate_roll_max=cfg.env.gate_roll_max
+        )
+    ev = {name: evaluate(e, policy, jax.random.PRNGKey(0), a.episodes, batch=min(a.episodes, 100))
+          for name, e in suites.items()}  # fmt: skip
     files["evaluation"] = os.path.join(a.out, "eval_cpu.json")
     with open(files["evaluation"], "w") as f:
         json.dump(ev, f, indent=2)
-    print(f"      success {ev['success']:.3f}  clean {ev['clean']:.3f}  collision {ev['collision']:.3f}  "
-          f"traversed {ev['traversed']:.3f}")  # fmt: skip
+    for name, r in ev.items():
+        print(f"      {name:<14} success {r['success']:.3f}  clean {r['clean']:.3f}  collision {r['collision']:.3f}  "
+              f"traversed {r['traversed']:.3f}  stalled {r['stalled']:.3f}")  # fmt: skip
 
     print("[3/4] curves")
     if os.path.exists(os.path.join(run, "eval.csv")):
@@ -76,7 +86,8 @@ def main(argv=None):
         print(f"      no pretrained expert at {a.pretrained}: filming the fresh run only")
     for name, ckpt in targets:
         path = os.path.join(a.out, f"rollout_{name}.mp4")
-        rollout.main(["--checkpoint", ckpt, "--out", path, "--still", path.replace(".mp4", ".png")])
+        extra = ["--roll-from-config"]  # film each expert on the gate-roll range it was trained on
+        rollout.main(["--checkpoint", ckpt, "--out", path, "--still", path.replace(".mp4", ".png"), *extra])
         files[f"video_{name}"] = path
     print(f"\ndone in {(time.time() - t0) / 60:.1f} min. Files:")
     for k, v in files.items():

@@ -151,6 +151,9 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--physics", default="mjx", choices=("mjx", "jax"))
     ap.add_argument("--still", default=None, help="also save one frame (near the crossing) as PNG here")
+    ap.add_argument("--gate-roll-max-deg", type=float, default=None, help="limit the gate roll to ±deg (not SPEC's)")
+    ap.add_argument("--roll-from-config", action="store_true",
+                    help="limit the gate roll to the range the checkpoint was trained on (a roll curriculum)")  # fmt: skip
     a = ap.parse_args(argv)
     _ensure_gl()  # before mujoco is first imported
     import jax
@@ -166,7 +169,14 @@ def main(argv=None):
     else:
         env_cfg = EnvConfig()
         policy = hover_policy(env_cfg.params)
+    trained_roll = env_cfg.gate_roll_max
     env_cfg = suite_configs(dataclasses.replace(env_cfg, physics=a.physics), a.suite)[0][1]
+    roll = math.radians(a.gate_roll_max_deg) if a.gate_roll_max_deg is not None else None
+    if a.roll_from_config and trained_roll < math.radians(90.0) - 1e-6:
+        roll = trained_roll
+    if roll is not None:
+        env_cfg = dataclasses.replace(env_cfg, gate_roll_max=roll, gate_roll_values=())
+        print(f"note: gate roll limited to ±{math.degrees(roll):g}° (not SPEC's full range)")
     traj = rollout(env_cfg, policy, jax.random.PRNGKey(a.seed))
     frames = render_frames(traj, env_cfg.gate_shape)
     write_video(frames, a.out)

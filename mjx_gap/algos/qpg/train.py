@@ -116,17 +116,22 @@ class QPGConfig:
 
 PRESETS = {
     "default": QPGConfig(),
-    # CPU preset: trains end to end in a few minutes on 2 cores (pure-JAX physics, small batch)
+    # CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
+    # level gate: a roll-0 curriculum with near-gate / past-gate starts, a centring term and log σ = -2
+    # (docs/RESULTS.md, run r0std: 0.82 success on level gates with MJX physics; every other reset field is SPEC's)
     "cpu": QPGConfig(
-        env=EnvConfig(physics="jax"),
+        env=EnvConfig(
+            physics="jax", gate_roll_max=0.0, start_near_gate=0.3, start_past_gate=0.2, w_center=4.0, sigma_center=2.0
+        ),
         num_envs=64,
         horizon=32,
-        iterations=300,
-        eval_every=50,
+        iterations=800,
+        eval_every=100,
         eval_envs=64,
         checkpoint_every=50,
         hidden=(128, 128),
         critic_epochs=4,
+        log_std_init=-2.0,
     ),  # fmt: skip
     "bptt": QPGConfig(critic=False, horizon=500, num_envs=256),
     "no_value_grad": QPGConfig(value_grad=False),
