@@ -124,6 +124,7 @@ def build_model(
     shape: str = "rectangle",
     dt: float = DT_CONTROL / SUBSTEPS,
     collisions: bool = True,
+    contact_response: bool = False,
 ) -> mujoco.MjModel:
     """The MuJoCo model of SPEC §4.2 for ``params``, gate ``shape`` and physics interval ``dt``.
 
@@ -142,6 +143,9 @@ def build_model(
         end = xml.index("</body>", start)
         xml = xml[:start] + geoms + "\n    " + xml[end:]
         xml = xml.replace("</asset>", assets + "\n  </asset>")
+    if contact_response:  # viewing only (videos): contacts push, and the floor becomes solid
+        xml = xml.replace('<flag constraint="disable"/>', "")
+        xml = xml.replace('material="grid" contype="0" conaffinity="0"', 'material="grid" contype="2" conaffinity="1"')
     m = mujoco.MjModel.from_xml_string(xml)
     m.opt.timestep = dt
     m.body_mass[m.body("drone").id] = params.mass

@@ -111,3 +111,24 @@ def test_bench_plot_writes_a_png_and_rejects_bad_input(tmp_path):
     out = plot(str(path), str(tmp_path / "b.png"))
     assert (tmp_path / "b.png").stat().st_size > 1000 and out.endswith("b.png")
     assert main([str(tmp_path / "missing.json")]) == 2
+
+
+def test_contact_response_makes_a_crash_look_like_one():
+    """After a collision the viewing-only continuation pushes the drone out of the frame and lets it fall."""
+    from viz.rollout import with_contact_response
+
+    c = np.array([0.0, 0.0, 1.4])
+    level = np.array([1.0, 0.0, 0.0, 0.0])
+    # the box's top edge clips the top bar (opening half height 0.125) while moving through at 2 m/s
+    pos = np.array([c + [-0.4, 0.0, 0.1], c + [-0.02, 0.0, 0.1]])
+    traj = dict(pos=pos, quat=np.stack([level, level]), vel=np.array([[2.0, 0.0, 0.0]]),
+                mask=np.zeros((2, 84, 300), np.uint8), speed=np.array([0.0, 2.0]),
+                traversed=np.array([0, 0]), collided=np.array([0, 1]), success=np.array([0, 0]),
+                gate_center=c, gate_quat=level, goal=c + [1.5, 0, 0])  # fmt: skip
+    out = with_contact_response(traj, seconds=1.0)
+    assert len(out["pos"]) == 2 + 100 and len(out["mask"]) == len(out["pos"]) == len(out["collided"])
+    end = out["pos"][-1]
+    assert 0.0 < end[2] < 0.1 and out["speed"][-1] < 0.1  # fell and came to rest on the floor (half height 0.06)
+    assert out["pos"][10, 2] < traj["pos"][1, 2]  # the top bar pushed it down
+    assert np.all(np.isfinite(out["pos"]))
+    assert with_contact_response(dict(traj, collided=np.array([0, 0]))) is not None

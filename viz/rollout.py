@@ -47,7 +47,7 @@ def rollout(env_cfg, policy, key, steps=None):
             a, hc = pol.step(s.obs, hc)
             nxt = env.step(s, a)
             mask = render_masks(nxt.quad.pos, nxt.quad.quat, nxt.gate, env_cfg.rig).astype(jnp.uint8)
-            out = dict(pos=nxt.quad.pos, quat=nxt.quad.quat, mask=mask, speed=nxt.metrics["speed"],
+            out = dict(pos=nxt.quad.pos, quat=nxt.quad.quat, vel=nxt.quad.vel, mask=mask, speed=nxt.metrics["speed"],
                        traversed=nxt.metrics["traversed"], collided=nxt.metrics["collision"],
                        success=nxt.metrics["success"], done=nxt.done)  # fmt: skip
             return (nxt, hc), out
@@ -66,6 +66,42 @@ def rollout(env_cfg, policy, key, steps=None):
     for k in ("speed", "traversed", "collided", "success"):
         out[k] = np.concatenate([[0 if k != "speed" else 0.0], out[k]])
     out.update(gate_center=np.asarray(gc), gate_quat=np.asarray(gq), goal=np.asarray(goal))
+    return out
+
+
+def with_contact_response(traj, shape="rectangle", seconds=1.0, dt=0.01, substeps=10):
+    """For viewing only: if the episode ended in a collision, continue it for ``seconds`` in MuJoCo on the host
+    with the constraint solver on (the drone, motors cut at impact, hits the frame and falls to the floor), so a
+    crash looks like one. Training and evaluation never use this. Returns a new trajectory dict."""
+    import mujoco
+
+    from mjx_gap.physics import build_model
+
+    hit = np.flatnonzero(np.asarray(traj["collided"]))
+    if hit.size == 0:
+        return traj
+    k = int(hit[0])
+    m = build_model(shape=shape, dt=dt / substeps, contact_response=True)
+    d = mujoco.MjData(m)
+    d.qpos[:3], d.qpos[3:7] = traj["pos"][k], traj["quat"][k]
+    d.qvel[:3] = traj["vel"][k - 1] if k > 0 else 0.0
+    d.mocap_pos[0], d.mocap_quat[0] = traj["gate_center"], traj["gate_quat"]
+    d.mocap_pos[1] = traj["goal"]
+    pos, quat, speed = [], [], []
+    for _ in range(int(round(seconds / dt))):
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+        pos.append(d.qpos[:3].copy())
+        quat.append(d.qpos[3:7].copy())
+        speed.append(float(np.linalg.norm(d.qvel[:3])))
+    n = len(pos)
+    out = dict(traj)
+    out["pos"] = np.concatenate([traj["pos"][: k + 1], np.array(pos)])
+    out["quat"] = np.concatenate([traj["quat"][: k + 1], np.array(quat)])
+    out["speed"] = np.concatenate([traj["speed"][: k + 1], np.array(speed)])
+    out["mask"] = np.concatenate([traj["mask"][: k + 1], np.repeat(traj["mask"][k : k + 1], n, axis=0)])
+    for key in ("traversed", "collided", "success"):
+        out[key] = np.concatenate([traj[key][: k + 1], np.repeat(traj[key][k : k + 1], n)])
     return out
 
 
@@ -152,6 +188,8 @@ def main(argv=None):
     ap.add_argument("--physics", default="mjx", choices=("mjx", "jax"))
     ap.add_argument("--still", default=None, help="also save one frame (near the crossing) as PNG here")
     ap.add_argument("--gate-roll-max-deg", type=float, default=None, help="limit the gate roll to ±deg (not SPEC's)")
+    ap.add_argument("--contact-response", action="store_true",
+                    help="after a collision, continue 1 s in MuJoCo with contacts pushing (viewing only)")  # fmt: skip
     ap.add_argument("--roll-from-config", action="store_true",
                     help="limit the gate roll to the range the checkpoint was trained on (a roll curriculum)")  # fmt: skip
     a = ap.parse_args(argv)
@@ -178,6 +216,8 @@ def main(argv=None):
         env_cfg = dataclasses.replace(env_cfg, gate_roll_max=roll, gate_roll_values=())
         print(f"note: gate roll limited to ±{math.degrees(roll):g}° (not SPEC's full range)")
     traj = rollout(env_cfg, policy, jax.random.PRNGKey(a.seed))
+    if a.contact_response:
+        traj = with_contact_response(traj, env_cfg.gate_shape)
     frames = render_frames(traj, env_cfg.gate_shape)
     write_video(frames, a.out)
     outcome = "success" if traj["success"].any() else ("collision" if traj["collided"].any() else
