@@ -136,6 +136,12 @@ def full_distribution(config: EnvConfig) -> EnvConfig:
     return dataclasses.replace(config, **{k: getattr(default, k) for k in RESET_FIELDS})
 
 
+def limit_gate_roll(config: EnvConfig, roll: float) -> EnvConfig:
+    """The config with the gate roll drawn uniformly in ±``roll`` [rad] (a curriculum or a diagnosis, not a
+    SPEC suite); any fixed roll values are dropped."""
+    return dataclasses.replace(config, gate_roll_max=roll, gate_roll_values=())
+
+
 @struct.dataclass
 class State:
     """One world. Shapes are for a single environment (VecEnv adds a leading (E,))."""

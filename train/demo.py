@@ -55,15 +55,13 @@ def main(argv=None):
     files = {"checkpoint": os.path.join(run, "policy.msgpack"), "metrics": os.path.join(run, "metrics.csv")}
 
     print(f"[2/4] evaluating {a.episodes} episodes with MJX physics")
-    from mjx_gap.env import full_distribution
+    from mjx_gap.env import full_distribution, limit_gate_roll
 
     policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
     full = dataclasses.replace(full_distribution(cfg.env), physics="mjx")
     suites = {"train": full}  # SPEC's full reset distribution
     if cfg.env.gate_roll_max < math.radians(90.0) - 1e-6:  # also the roll range it was trained on
-        suites[f"train_roll{math.degrees(cfg.env.gate_roll_max):g}"] = dataclasses.replace(
-            full, gate_roll_max=cfg.env.gate_roll_max
-        )
+        suites[f"train_roll{math.degrees(cfg.env.gate_roll_max):g}"] = limit_gate_roll(full, cfg.env.gate_roll_max)
     ev = {name: evaluate(e, policy, jax.random.PRNGKey(0), a.episodes, batch=min(a.episodes, 100))
           for name, e in suites.items()}  # fmt: skip
     files["evaluation"] = os.path.join(a.out, "eval_cpu.json")
@@ -86,8 +84,10 @@ def main(argv=None):
         print(f"      no pretrained expert at {a.pretrained}: filming the fresh run only")
     for name, ckpt in targets:
         path = os.path.join(a.out, f"rollout_{name}.mp4")
-        extra = ["--roll-from-config"]  # film each expert on the gate-roll range it was trained on
-        rollout.main(["--checkpoint", ckpt, "--out", path, "--still", path.replace(".mp4", ".png"), *extra])
+        # --roll-from-config: film each expert on the gate-roll range it was trained on
+        rollout.main(
+            ["--checkpoint", ckpt, "--out", path, "--still", path.replace(".mp4", ".png"), "--roll-from-config"]
+        )
         files[f"video_{name}"] = path
     print(f"\ndone in {(time.time() - t0) / 60:.1f} min. Files:")
     for k, v in files.items():

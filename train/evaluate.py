@@ -34,6 +34,7 @@ def suite_configs(env_cfg, suite: str):
 
 def main(argv=None):
     from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
+    from mjx_gap.env import limit_gate_roll
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", required=True, help="run directory with config.json and policy.msgpack")
@@ -56,8 +57,7 @@ def main(argv=None):
     suites = suite_configs(dataclasses.replace(cfg.env, physics=a.physics), a.suite)
     if a.gate_roll_max_deg is not None:
         roll = math.radians(a.gate_roll_max_deg)
-        suites = [(f"{n}-roll{a.gate_roll_max_deg:g}", dataclasses.replace(e, gate_roll_max=roll, gate_roll_values=()))
-                  for n, e in suites]  # fmt: skip
+        suites = [(f"{n}-roll{a.gate_roll_max_deg:g}", limit_gate_roll(e, roll)) for n, e in suites]
         print(f"note: gate roll limited to ±{a.gate_roll_max_deg:g}° (diagnosis; not a SPEC suite)", file=sys.stderr)
     for name, env_cfg in suites:
         prog = lambda i, n, name=name: print(f"  {name}: {i}/{n} episodes", file=sys.stderr)  # noqa: E731

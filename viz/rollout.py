@@ -196,7 +196,7 @@ def main(argv=None):
     _ensure_gl()  # before mujoco is first imported
     import jax
 
-    from mjx_gap.env import EnvConfig
+    from mjx_gap.env import EnvConfig, limit_gate_roll
     from train.evaluate import suite_configs
 
     if a.checkpoint:
@@ -213,7 +213,7 @@ def main(argv=None):
     if a.roll_from_config and trained_roll < math.radians(90.0) - 1e-6:
         roll = trained_roll
     if roll is not None:
-        env_cfg = dataclasses.replace(env_cfg, gate_roll_max=roll, gate_roll_values=())
+        env_cfg = limit_gate_roll(env_cfg, roll)
         print(f"note: gate roll limited to ±{math.degrees(roll):g}° (not SPEC's full range)")
     traj = rollout(env_cfg, policy, jax.random.PRNGKey(a.seed))
     if a.contact_response:
