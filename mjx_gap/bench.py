@@ -28,7 +28,22 @@ def _peak_mb():
         return None
 
 
+def _compiled_mb(fn, *args):
+    """Device memory of one call of the jitted ``fn`` by XLA's memory analysis (arguments + outputs +
+    temporaries) [MiB], or None where the backend does not report it."""
+    try:
+        m = fn.lower(*args).compile().memory_analysis()
+        total = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
+        return total / 2**20
+    except Exception:
+        return None
+
+
+LAST_MB = [None]
+
+
 def _time(fn, *args, reps=3):
+    LAST_MB[0] = _compiled_mb(fn, *args)
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
     compile_s = time.perf_counter() - t0
@@ -59,6 +74,38 @@ def bench_step(backend: str, n: int, steps: int, collisions=True):
             s_, hits = c
             s_, hit = jax.vmap(one)(s_)
             return (s_, hits + hit.sum()), None  # collisions are consumed, so never optimised away
+
+        return jax.lax.scan(body, (sb, 0), None, length=steps)[0]
+
+    dt, comp, _ = _time(run, sb, reps=2)
+    return n * steps / dt, comp
+
+
+def bench_step_gated(n: int, steps: int, near_fraction: float = 0.1, capacity: float = 0.25, backend: str = "mjx"):
+    """MJX full model with the batched broad phase (``physics.batch_collisions``): ``near_fraction`` of the
+    worlds hover within reach of the frame (contacts computed), the rest 2 m in front (skipped). Returns
+    (control steps/s, compile s)."""
+    from mjx_gap.geometry import Gate
+    from mjx_gap.physics import QuadState, batch_collisions, full_step_poses
+    from mjx_gap.plant import PlantParams
+
+    p = PlantParams()
+    gate = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.3, 0.0)
+    gates = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), gate)
+    near = jnp.arange(n) < int(near_fraction * n)
+    x = jnp.where(near, -0.3, -2.0)
+    pos = jnp.stack([x, jnp.linspace(-0.2, 0.2, n), jnp.full(n, 1.4)], -1)
+    sb = jax.vmap(lambda q: QuadState.at_rest(q, jnp.array([1.0, 0.0, 0.0, 0.0]), p))(pos)
+    a = jnp.asarray(p.hover_action)
+    k = max(1, int(capacity * n))
+
+    @jax.jit
+    def run(sb):
+        def body(c, _):
+            s_, hits = c
+            s_, pp, qq = jax.vmap(lambda x_: full_step_poses(p, x_, a, gate, backend))(s_)
+            hit = batch_collisions(pp, qq, gates, k, backend, p)
+            return (s_, hits + hit.sum()), None
 
         return jax.lax.scan(body, (sb, 0), None, length=steps)[0]
 
@@ -122,15 +169,17 @@ def bench_grad(n: int, h: int, backend: str):
     return dt, comp
 
 
-def bench_iteration(n: int, physics: str):
+def bench_iteration(n: int, physics: str, collision_capacity: float = 0.0):
     import dataclasses
 
     from mjx_gap.algos.qpg.train import QPGConfig, make_trainer
     from mjx_gap.env import EnvConfig
 
-    cfg = dataclasses.replace(QPGConfig(), env=EnvConfig(physics=physics), num_envs=n)
+    env = EnvConfig(physics=physics, collision_capacity=collision_capacity)
+    cfg = dataclasses.replace(QPGConfig(), env=env, num_envs=n)
     init, it = make_trainer(cfg)
     ts = init(jax.random.PRNGKey(0))
+    LAST_MB[0] = _compiled_mb(it, ts)
     t0 = time.perf_counter()
     ts, m = it(ts)
     jax.block_until_ready(m)
@@ -173,6 +222,9 @@ def main(argv=None):
     ap.add_argument("--grad-envs", type=int, default=1024)
     ap.add_argument("--iter-envs", type=int, default=1024)
     ap.add_argument("--quick", action="store_true", help="small sizes (CPU)")
+    ap.add_argument("--near-fraction", type=float, default=0.1, help="worlds near the gate in the gated row")
+    ap.add_argument("--capacity", type=float, default=0.25, help="collision_capacity of the gated rows")
+    ap.add_argument("--only", choices=("all", "steps", "iterations"), default="all")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     gpu = jax.default_backend() != "cpu"
@@ -188,24 +240,32 @@ def main(argv=None):
     rows = []
 
     def add(what, n, value, unit, compile_s):
-        rows.append(dict(what=what, envs=n, value=value, unit=unit, compile_s=compile_s, peak_mb=_peak_mb()))
-        print(f"{what:<42}{n:>7}{value:>14.4g} {unit:<16}{compile_s:>8.1f}s", flush=True)
+        mb = LAST_MB[0]
+        rows.append(dict(what=what, envs=n, value=value, unit=unit, compile_s=compile_s, memory_mb=mb,
+                         peak_mb=_peak_mb()))  # fmt: skip
+        mem = f"{mb:>10.1f}" if mb is not None else f"{'-':>10}"
+        print(f"{what:<46}{n:>7}{value:>14.4g} {unit:<16}{compile_s:>8.1f}s{mem}", flush=True)
 
     print(f"device: {info['device']} ({info['backend']}), jax {info['jax']}, mujoco {info['mujoco']}")
-    print(f"{'what':<42}{'envs':>7}{'value':>14} {'unit':<16}{'compile':>9}")
-    for n in sizes:
+    print(f"{'what':<46}{'envs':>7}{'value':>14} {'unit':<16}{'compile':>9}{'MiB':>10}")
+    for n in sizes if a.only != "iterations" else ():
         for name, backend, col in (("MJX full model (N=10)", "mjx", True), ("MJX full model, no collision", "mjx", False),
                                    ("pure-JAX full model (N=10)", "jax", True), ("surrogate", "surrogate", True)):  # fmt: skip
             v, c = bench_step(backend, n, a.steps, col)
             add(name, n, v, "ctrl steps/s", c)
+        v, c = bench_step_gated(n, a.steps, a.near_fraction, a.capacity)
+        add(f"MJX, gated collisions ({a.near_fraction:.0%} near, cap {a.capacity:.0%})", n, v, "ctrl steps/s", c)
         v, c = bench_masks(n)
         add("mask rendering (2 x 84x150)", n, v, "env-frames/s", c)
-    for backend in ("surrogate", "full"):
+    for backend in ("surrogate", "full") if a.only != "steps" else ():
         dt, c = bench_grad(a.grad_envs, 64, backend)
         add(f"actor gradient h=64 through {backend}", a.grad_envs, dt, "s / gradient", c)
-    for physics in ("mjx", "jax"):
+    for physics in ("mjx", "jax") if a.only != "steps" else ():
         dt, c = bench_iteration(a.iter_envs, physics)
         add(f"QPG iteration (h=64, physics={physics})", a.iter_envs, dt, "s / iteration", c)
+        if physics == "mjx":
+            dt, c = bench_iteration(a.iter_envs, physics, a.capacity)
+            add(f"QPG iteration (h=64, mjx, gated cap {a.capacity:.0%})", a.iter_envs, dt, "s / iteration", c)
         times, comps = bench_iteration_split(a.iter_envs, physics)
         for name, t in times.items():
             add(f"  {name} ({physics})", a.iter_envs, t, "s", comps[name])

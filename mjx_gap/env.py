@@ -17,7 +17,7 @@ from flax import struct
 
 from mjx_gap import math as qm
 from mjx_gap.geometry import SHAPES, Gate, obb_corners, point_in_opening
-from mjx_gap.physics import BACKENDS, QuadState, align, full_step, surrogate_step
+from mjx_gap.physics import BACKENDS, QuadState, align, batch_collisions, full_step, full_step_poses, surrogate_step
 from mjx_gap.plant import PlantParams
 from mjx_gap.render import FORWARD_CAMERA, TWO_CAMERAS, render_masks
 
@@ -106,6 +106,11 @@ class EnvConfig:
     """Also compute the visual observation (mask + low-dim values)."""
     cameras: str = "two"
     """Visual rig: "two" (SPEC §8) or "forward" (single-camera ablation)."""
+    # batched stepping (VecEnv)
+    collision_capacity: float = 0.0
+    """Fraction of a VecEnv batch whose contacts are computed per step: worlds whose drone cannot reach the
+    frame (bounding spheres apart at every substep pose) are skipped, up to this many near ones are gathered
+    and tested; if more are near, all are tested. Same flags as 0 (test every world), less collision work."""
 
     def __post_init__(self):
         if self.physics not in BACKENDS:
@@ -118,6 +123,8 @@ class EnvConfig:
             raise ValueError(f"cameras must be 'two' or 'forward', got {self.cameras!r}")
         if self.episode_steps < self.goal_hold_steps:
             raise ValueError("episode_steps must be at least goal_hold_steps")
+        if not 0.0 <= self.collision_capacity <= 1.0:
+            raise ValueError(f"collision_capacity must be in [0, 1], got {self.collision_capacity}")
 
     @property
     def rig(self):
@@ -171,22 +178,27 @@ class GapEnv:
         self.config = config
 
     # ------------------------------------------------------------------ reset
-    def sample_gate(self, key):
+    def sample_gate(self, key, gate_roll_max=None):
+        """(Gate, yaw). ``gate_roll_max`` (a traced scalar [rad]) overrides the config's roll range, for a
+        curriculum that widens it during training without recompiling."""
         c = self.config
         kz, kr, ky = jax.random.split(key, 3)
         z = jax.random.uniform(kz, (), minval=c.gate_z[0], maxval=c.gate_z[1])
         if c.gate_roll_values:
             vals = jnp.asarray(c.gate_roll_values, jnp.float32)
             roll = vals[jax.random.randint(kr, (), 0, len(c.gate_roll_values))]
+        elif gate_roll_max is not None:
+            roll = jax.random.uniform(kr, (), minval=-1.0, maxval=1.0) * jnp.minimum(gate_roll_max, c.gate_roll_max)
         else:
             roll = jax.random.uniform(kr, (), minval=-c.gate_roll_max, maxval=c.gate_roll_max)
         yaw = jax.random.uniform(ky, (), minval=-c.gate_yaw_max, maxval=c.gate_yaw_max)
         return Gate.shape(c.gate_shape, jnp.array([0.0, 0.0, 1.0]) * z, roll, yaw), yaw
 
-    def reset(self, key) -> State:
+    def reset(self, key, gate_roll_max=None) -> State:
+        """A fresh world. ``gate_roll_max``: optional traced roll range [rad], capped at the config's."""
         c = self.config
         key, kg, kd, ky, kz, kv, ka, kn, kp = jax.random.split(key, 9)
-        gate, yaw_g = self.sample_gate(kg)
+        gate, yaw_g = self.sample_gate(kg, gate_roll_max)
         u = lambda k, lo, hi, shape=(): jax.random.uniform(k, shape, minval=lo, maxval=hi)  # noqa: E731
         kp, kn2 = jax.random.split(kp)
         r_start = jax.random.uniform(kp)
@@ -298,12 +310,29 @@ class GapEnv:
     def step(self, state: State, action) -> State:
         """Advance one control step. action: (4,) in [-1, 1] (differentiable through the surrogate)."""
         c = self.config
-        if jnp.shape(action) != (4,):
-            raise ValueError(f"action must have shape (4,) for one world (vmap for batches), got {jnp.shape(action)}")
+        _check_action(action)
         x = state.quad
         x_sim = surrogate_step(c.params, x, action, c.dt)
         sg = jax.lax.stop_gradient
         x_full, hit = full_step(c.params, sg(x), sg(action), state.gate, c.physics, c.substeps, c.dt)
+        return self.finish_step(state, action, x_sim, x_full, hit)
+
+    def advance(self, state: State, action):
+        """The physics of ``step`` without collision detection: (x_sim, x_full, pos (N+1, 3), quat (N+1, 4)),
+        the poses at which ``step`` would test for collisions (``VecEnv`` tests them batched, near gates only)."""
+        c = self.config
+        _check_action(action)
+        x_sim = surrogate_step(c.params, state.quad, action, c.dt)
+        sg = jax.lax.stop_gradient
+        x_full, pos, quat = full_step_poses(c.params, sg(state.quad), sg(action), state.gate, c.physics, c.substeps,
+                                            c.dt)  # fmt: skip
+        return x_sim, x_full, pos, quat
+
+    def finish_step(self, state: State, action, x_sim: QuadState, x_full: QuadState, hit) -> State:
+        """The rest of ``step`` once the physics (x_sim, x_full) and the collision flag ``hit`` are known."""
+        c = self.config
+        x = state.quad
+        sg = jax.lax.stop_gradient
         x_new = align(x_sim, x_full)
 
         gate = state.gate
@@ -352,6 +381,11 @@ class GapEnv:
         return new.replace(key=key, obs=self.observe(new, kn))
 
 
+def _check_action(action):
+    if jnp.shape(action) != (4,):
+        raise ValueError(f"action must have shape (4,) for one world (vmap for batches), got {jnp.shape(action)}")
+
+
 def _bounding_corners(gate: Gate):
     """(4, 3) world corners of the opening's axis-aligned bounding rectangle in the gate plane (the
     rectangle's own corners for the SPEC gate), ordered like Gate.rectangle's."""
@@ -376,31 +410,39 @@ class VecEnv:
         self.env = env
         self.num_envs = num_envs
 
-    def reset(self, key, desync: bool = False) -> State:
+    def reset(self, key, desync: bool = False, gate_roll_max=None) -> State:
         """Reset all worlds. ``desync`` draws each world's step counter uniformly in [0, episode_steps), so
         the first episodes end at different times and the batch covers every phase of an episode at every
         iteration (otherwise all worlds start together and a short-horizon learner sees only the approach
         for the first iterations, then only the hover, and so on: highly correlated batches)."""
         k_reset, k_step = jax.random.split(key)
-        state = jax.vmap(self.env.reset)(jax.random.split(k_reset, self.num_envs))
+        state = jax.vmap(lambda k: self.env.reset(k, gate_roll_max))(jax.random.split(k_reset, self.num_envs))
         if desync:
             steps = jax.random.randint(k_step, (self.num_envs,), 0, self.env.config.episode_steps)
             state = state.replace(step=steps.astype(jnp.int32))
         return state
 
-    def step(self, state: State, action):
+    def step(self, state: State, action, gate_roll_max=None):
         """action: (E, 4). Returns (next, stepped): ``stepped`` holds the reward, done flags, metrics and the
         pre-reset observation of this step; ``next`` is ``stepped`` with done worlds reset."""
         if jnp.shape(action) != (self.num_envs, 4):
             raise ValueError(f"action must have shape ({self.num_envs}, 4), got {jnp.shape(action)}")
-        stepped = jax.vmap(self.env.step)(state, action)
-        return auto_reset(self.env, stepped), stepped
+        c = self.env.config
+        capacity = math.ceil(c.collision_capacity * self.num_envs)
+        if capacity > 0:  # physics for all, contacts only for the worlds near their gates
+            x_sim, x_full, pos, quat = jax.vmap(self.env.advance)(state, action)
+            hit = batch_collisions(jax.lax.stop_gradient(pos), jax.lax.stop_gradient(quat), state.gate, capacity,
+                                   c.physics, c.params, c.dt / c.substeps)  # fmt: skip
+            stepped = jax.vmap(self.env.finish_step)(state, action, x_sim, x_full, hit)
+        else:
+            stepped = jax.vmap(self.env.step)(state, action)
+        return auto_reset(self.env, stepped, gate_roll_max), stepped
 
 
-def auto_reset(env: GapEnv, stepped: State) -> State:
+def auto_reset(env: GapEnv, stepped: State, gate_roll_max=None) -> State:
     """Replace worlds whose episode ended by fresh resets (batched). Gradients do not cross a reset."""
     keys = jax.vmap(lambda k: jax.random.split(k)[1])(stepped.key)
-    fresh = jax.vmap(env.reset)(keys)
+    fresh = jax.vmap(lambda k: env.reset(k, gate_roll_max))(keys)
     done = stepped.done
 
     def pick(a, b):

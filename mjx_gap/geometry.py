@@ -69,7 +69,7 @@ def _frame_pieces_yz(name: str, corners: np.ndarray) -> np.ndarray:
     outward = []
     for i in range(n):
         e = corners[(i + 1) % n] - corners[i]
-        nrm = -orient * np.array([e[1], -e[0]])
+        nrm = orient * np.array([e[1], -e[0]])  # (e_z, -e_y) points out of a counter-clockwise (y, z) polygon
         outward.append(nrm / np.linalg.norm(nrm))
     outer = []
     for i in range(n):

@@ -24,7 +24,7 @@ from flax import struct
 from mujoco import mjx
 
 from mjx_gap import math as qm
-from mjx_gap.geometry import HALF_THICKNESS, Gate, _frame_pieces_yz, _opening_yz, box_gate_collision
+from mjx_gap.geometry import DRONE_HALF, HALF_THICKNESS, Gate, _frame_pieces_yz, _opening_yz, box_gate_collision
 from mjx_gap.plant import GRAVITY, PlantParams, action_to_refs, inner_loop
 
 ASSET = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "assets", "quadrotor_gate.xml")
@@ -197,20 +197,22 @@ def _full_step_mjx(params, state, thrust_ref, rate_ref, gate, substeps, dt_p, co
         rate_dot, rate, thrust = loop.step(rate_dot, rate, thrust, rate_ref, thrust_ref)
         force = qm.quat_to_rot(d.qpos[3:7])[:, 2] * thrust  # thrust axis from the current qpos
         xfrc = d.xfrc_applied.at[drone, :3].set(force)
+        pose = d.qpos[:7]  # the pose whose contacts this mjx.step computes
         d = d.replace(qvel=d.qvel.at[3:6].set(rate), xfrc_applied=xfrc)
         d = mjx.step(mx, d)  # contacts of this substep's start pose
         if collisions:
             hit = hit | jnp.any(_contacts(d).dist < 0)
-        return (d, rate_dot, rate, thrust, hit), None
+        return (d, rate_dot, rate, thrust, hit), pose
 
     init = (d, state.rate_dot, state.rate, state.thrust, jnp.array(False))
-    (d, rate_dot, rate, thrust, hit), _ = jax.lax.scan(substep, init, None, length=substeps)
+    (d, rate_dot, rate, thrust, hit), poses = jax.lax.scan(substep, init, None, length=substeps)
     if collisions:  # the final pose too
         dk = mjx.collision(mx, mjx.kinematics(mx, d))
         hit = hit | jnp.any(_contacts(dk).dist < 0)
     quat = d.qpos[3:7] / jnp.linalg.norm(d.qpos[3:7])
     new = QuadState(d.qpos[:3], d.qvel[:3], quat, rate_dot, rate, thrust)
-    return jax.tree.map(lambda x: x.astype(jnp.float32), new), hit
+    poses = jnp.concatenate([poses, d.qpos[None, :7]]).astype(jnp.float32)
+    return jax.tree.map(lambda x: x.astype(jnp.float32), new), hit, (poses[:, :3], poses[:, 3:7])
 
 
 def _full_step_jax(params, state, thrust_ref, rate_ref, gate, substeps, dt_p, collisions):
@@ -227,11 +229,12 @@ def _full_step_jax(params, state, thrust_ref, rate_ref, gate, substeps, dt_p, co
         quat = qm.normalize(s.quat + qdot * dt_p)
         if collisions:
             hit = hit | box_gate_collision(pos, quat, gate)
-        return (QuadState(pos, vel, quat, rate_dot, rate, thrust), hit), None
+        return (QuadState(pos, vel, quat, rate_dot, rate, thrust), hit), (pos, quat)
 
     init_hit = box_gate_collision(state.pos, state.quat, gate) if collisions else jnp.array(False)
-    (s, hit), _ = jax.lax.scan(substep, (state, init_hit), None, length=substeps)
-    return s, hit
+    (s, hit), (pos, quat) = jax.lax.scan(substep, (state, init_hit), None, length=substeps)
+    poses = (jnp.concatenate([state.pos[None], pos]), jnp.concatenate([state.quat[None], quat]))
+    return s, hit, poses
 
 
 def full_step(
@@ -265,7 +268,83 @@ def full_step(
     check_action(action)
     thrust_ref, rate_ref = action_to_refs(params, jnp.clip(action, -1.0, 1.0))
     fn = _full_step_mjx if backend == "mjx" else _full_step_jax
-    return fn(params, state, thrust_ref, rate_ref, gate, substeps, dt / substeps, collisions)
+    new, hit, _ = fn(params, state, thrust_ref, rate_ref, gate, substeps, dt / substeps, collisions)
+    return new, hit
+
+
+def full_step_poses(
+    params: PlantParams,
+    state: QuadState,
+    action,
+    gate: Gate,
+    backend: str = "mjx",
+    substeps: int = SUBSTEPS,
+    dt: float = DT_CONTROL,
+):
+    """``full_step`` without its collision work, returning instead the poses that ``full_step`` checks:
+    (QuadState, pos (N+1, 3), quat (N+1, 4)): the start pose of every substep, then the final pose.
+    ``collision_at_poses`` on them gives ``full_step``'s flag; ``batch_collisions`` does it for a batch,
+    computing contacts only for the worlds near their gate."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
+    check_state(state)
+    check_action(action)
+    thrust_ref, rate_ref = action_to_refs(params, jnp.clip(action, -1.0, 1.0))
+    fn = _full_step_mjx if backend == "mjx" else _full_step_jax
+    new, _, (pos, quat) = fn(params, state, thrust_ref, rate_ref, gate, substeps, dt / substeps, False)
+    return new, pos, quat
+
+
+def collision_at_poses(pos, quat, gate: Gate, backend: str = "mjx", params: PlantParams = PlantParams(),
+                       dt: float = DT_CONTROL / SUBSTEPS):  # fmt: skip
+    """Whether the drone collides with the gate at any of the poses pos (P, 3), quat (P, 4) (one world)."""
+    _check_shape("pos", pos, (pos.shape[0], 3))
+    _check_shape("quat", quat, (pos.shape[0], 4))
+    if backend == "jax":
+        return jnp.any(jax.vmap(lambda p, q: box_gate_collision(p, q, gate))(pos, quat))
+
+    def one(p, q):
+        mx, d = _mjx_data(params, p, q, jnp.zeros(3), gate, dt)
+        d = mjx.collision(mx, mjx.kinematics(mx, d))
+        return jnp.any(_contacts(d).dist < 0)
+
+    return jnp.any(jax.vmap(one)(pos, quat))
+
+
+@functools.lru_cache(maxsize=16)
+def gate_bound_radius(shape: str) -> float:
+    """Radius of a sphere about the opening centre that holds the whole frame of a gate ``shape`` [m]."""
+    pieces = _frame_pieces_yz(shape, _opening_yz(shape))
+    return float(np.sqrt(np.max(np.sum(pieces**2, -1)) + HALF_THICKNESS**2))
+
+
+def batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str = "mjx",
+                     params: PlantParams = PlantParams(), dt: float = DT_CONTROL / SUBSTEPS):  # fmt: skip
+    """Collision flags (E,) of a batch of worlds at their poses pos (E, P, 3), quat (E, P, 4).
+
+    Broad phase: a world whose every pose keeps the drone's bounding sphere clear of the frame's bounding
+    sphere cannot collide. Contacts are computed for at most ``capacity`` worlds that fail this test,
+    gathered into a fixed-size batch; when more worlds than that are near their gates, for all of them
+    (the same flags, at the ungated cost). Exact either way: the broad phase only skips worlds that
+    cannot touch."""
+    e = pos.shape[0]
+    reach = float(np.linalg.norm(DRONE_HALF)) + gate_bound_radius(gates.name) + 0.01
+    near = jnp.any(jnp.linalg.norm(pos - gates.center[:, None], axis=-1) < reach, axis=-1)  # (E,)
+    collide = jax.vmap(lambda p, q, g: collision_at_poses(p, q, g, backend, params, dt))
+    k = int(min(max(capacity, 1), e))
+
+    def gated(_):
+        idx = jnp.argsort(~near, stable=True)[:k]  # the near worlds first
+        sub = jax.tree.map(lambda x: x[idx], gates)
+        hit = collide(pos[idx], quat[idx], sub) & near[idx]
+        return jnp.zeros(e, bool).at[idx].set(hit)
+
+    def every(_):
+        return collide(pos, quat, gates) & near
+
+    if k >= e:
+        return every(None)
+    return jax.lax.cond(jnp.sum(near) <= k, gated, every, None)
 
 
 def surrogate_step(params: PlantParams, state: QuadState, action, dt: float = DT_CONTROL) -> QuadState:

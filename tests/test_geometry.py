@@ -78,3 +78,26 @@ def test_analytic_matches_mjx_contacts():
     res = crosscheck(2000, "rectangle", seed=1, band=1e-3)
     assert res.disagree_outside_band == 0, res.table()
     assert 200 < res.analytic_collisions < 1800  # both outcomes well represented
+
+
+@pytest.mark.parametrize("shape", ["rectangle", "ellipse", "trapezoid", "triangle"])
+def test_frame_lies_outside_the_opening(shape):
+    """Every shape's frame surrounds its opening: a level drone at the opening centre is clear, a small box at
+    the middle of every bar (half a bar width outside each edge) touches the frame."""
+    import numpy as np
+
+    from mjx_gap.geometry import BAR_WIDTH, _opening_yz
+
+    gate = Gate.shape(shape, jnp.array([0.0, 0.0, 1.4]), 0.0, 0.0)
+    level = jnp.array([1.0, 0.0, 0.0, 0.0])
+    assert not bool(box_gate_collision(gate.center, level, gate))
+    c = _opening_yz(shape)
+    centroid = c.mean(0)
+    for i in range(len(c)):
+        mid = 0.5 * (c[i] + c[(i + 1) % len(c)])
+        edge = c[(i + 1) % len(c)] - c[i]
+        normal = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
+        normal = normal if np.dot(normal, mid - centroid) > 0 else -normal
+        p = mid + 0.5 * BAR_WIDTH * normal
+        pos = gate.center + jnp.array([0.0, p[0], p[1]], jnp.float32)
+        assert bool(box_gate_collision(pos, level, gate, half=(0.01, 0.01, 0.01))), (shape, i)

@@ -161,3 +161,67 @@ def test_evaluation_compiles_once_per_architecture():
     r2 = evaluate(cfg.env, make_policy(cfg, b.actor_params, b.obs_stats), jax.random.PRNGKey(0), 4, batch=4)
     assert _eval_runner.cache_info().misses == before + 1
     assert r1["episodes"] == r2["episodes"] == 4
+
+
+def test_roll_curriculum_widens_on_success_and_caps():
+    import math
+
+    from mjx_gap.algos.qpg.train import QPGConfig, initial_roll, widen_roll
+    from mjx_gap.env import EnvConfig
+
+    cfg = QPGConfig(env=EnvConfig(gate_roll_max=math.radians(25)), roll_curriculum=True, roll_start_deg=10,
+                    roll_step_deg=10, roll_threshold=0.6)  # fmt: skip
+    r0 = initial_roll(cfg)
+    assert r0 == pytest.approx(math.radians(10))
+    assert widen_roll(cfg, r0, 0.59) == r0
+    r1 = widen_roll(cfg, r0, 0.6)
+    assert r1 == pytest.approx(math.radians(20))
+    assert widen_roll(cfg, r1, 0.9) == pytest.approx(math.radians(25))  # capped at the env's range
+    off = dataclasses.replace(cfg, roll_curriculum=False)
+    assert initial_roll(off) == pytest.approx(math.radians(25)) and widen_roll(off, r0, 1.0) == r0
+
+
+def test_reset_takes_a_traced_roll_range():
+    from mjx_gap import math as qm
+    from mjx_gap.env import EnvConfig, GapEnv
+
+    env = GapEnv(EnvConfig())
+    keys = jax.random.split(jax.random.PRNGKey(0), 256)
+
+    @jax.jit
+    def rolls(limit):
+        s = jax.vmap(lambda k: env.reset(k, limit))(keys)
+        return jax.vmap(qm.roll_pitch)(s.gate.quat)[0]
+
+    small, big = np.abs(np.asarray(rolls(0.2))), np.abs(np.asarray(rolls(2.0)))
+    assert small.max() <= 0.2 + 1e-5 and small.max() > 0.15
+    assert big.max() <= np.pi / 2 + 1e-5 and big.max() > 1.4  # capped at the config's ±90°
+
+
+def test_curriculum_run_records_its_range_and_init_from_copies(tmp_path):
+    import math
+    import os
+
+    from mjx_gap.algos.qpg.train import PRESETS, load_policy, make_trainer, train
+
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
+    # threshold 0: every evaluation widens the range by 30 degrees
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, iterations=4, eval_every=1, eval_envs=8,
+                              checkpoint_every=2, hidden=(32, 32), critic_epochs=1, roll_curriculum=True,
+                              roll_start_deg=0, roll_step_deg=30, roll_threshold=0.0)  # fmt: skip
+    ts = train(cfg, str(tmp_path / "a"), log=lambda *_: None)
+    assert float(ts.gate_roll_max) == pytest.approx(math.radians(90), abs=1e-6)
+    with open(tmp_path / "a" / "curriculum.csv") as f:
+        rows = f.read().splitlines()
+    assert [float(r.split(",")[2]) for r in rows[1:]] == pytest.approx([0, 30, 60])
+    assert os.path.exists(tmp_path / "a" / "metrics.csv")
+    # fine-tuning starts from the run's networks
+    ft = dataclasses.replace(cfg, init_from=str(tmp_path / "a"), iterations=1, roll_curriculum=False, seed=5)
+    _, ap, stats, _, _ = load_policy(str(tmp_path / "a"))
+    ts2 = train(ft, str(tmp_path / "b"), log=lambda *_: None, stop_at=0)
+    init, _ = make_trainer(ft)
+    fresh = init(jax.random.PRNGKey(ft.seed))
+    moved = [float(np.abs(a - b).max()) for a, b in zip(jax.tree.leaves(ts2.actor_params), jax.tree.leaves(ap))]
+    assert max(moved) < 0.05  # one small step from the loaded weights ...
+    far = [float(np.abs(a - b).max()) for a, b in zip(jax.tree.leaves(fresh.actor_params), jax.tree.leaves(ap))]
+    assert max(far) > 0.05  # ... which differ from a fresh initialisation

@@ -29,7 +29,7 @@ from flax import struct
 
 from mjx_gap import math as qm
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
-from mjx_gap.env import LOWDIM_DIM, PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv, full_distribution
+from mjx_gap.env import LOWDIM_DIM, PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv, full_distribution, limit_gate_roll
 from mjx_gap.networks import Actor, Critic, RunningStats, VisualActor
 from mjx_gap.plant import PlantParams
 
@@ -87,6 +87,16 @@ class QPGConfig:
     env.visual=True). The critic always sees the privileged observation (asymmetric in stage 2)."""
     critic_from: str = ""
     """Warm start: copy critic, target critic and normaliser from this stage-1 run directory."""
+    init_from: str = ""
+    """Fine-tune: start actor, critic, target critic and normaliser from this run directory (same layer sizes);
+    optimisers and learning-rate schedules start afresh."""
+    roll_curriculum: bool = False
+    """Automatic gate-roll curriculum: train on ±roll_start_deg, widen by roll_step_deg (up to env.gate_roll_max)
+    whenever a periodic evaluation on SPEC's start distribution restricted to the current roll range reaches
+    roll_threshold success. The range is part of the checkpoint (resume continues it)."""
+    roll_start_deg: float = 0.0
+    roll_step_deg: float = 10.0
+    roll_threshold: float = 0.6
     train_critic: bool = True
     """False freezes the critic (the frozen-critic ablation)."""
     seed: int = 0
@@ -151,6 +161,22 @@ class TrainState:
     actor_carry: jax.Array  # (E, carry_dim) recurrent state of the actor (carry_dim 0 for the MLP)
     key: jax.Array
     iteration: jax.Array
+    gate_roll_max: jax.Array  # () current training roll range [rad] (the curriculum's; env.gate_roll_max without)
+
+
+def initial_roll(cfg: QPGConfig) -> float:
+    """The training roll range [rad] at iteration 0."""
+    if cfg.roll_curriculum:
+        return min(math.radians(cfg.roll_start_deg), cfg.env.gate_roll_max)
+    return cfg.env.gate_roll_max
+
+
+def widen_roll(cfg: QPGConfig, current: float, success: float) -> float:
+    """The curriculum's next roll range [rad] after an evaluation on the current range with ``success``."""
+    if not cfg.roll_curriculum or success < cfg.roll_threshold:
+        return current
+    nxt = current + math.radians(cfg.roll_step_deg)
+    return cfg.env.gate_roll_max if nxt >= cfg.env.gate_roll_max - 1e-6 else nxt
 
 
 class ActorSpec:
@@ -231,11 +257,12 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         ka, kc, ke, key = jax.random.split(key, 4)
         ap = actor.init(ka)
         cp = critic.init(kc, jnp.zeros((PRIVILEGED_DIM,)))
-        env_state = venv.reset(ke, desync=cfg.desync)
+        roll = jnp.float32(initial_roll(cfg))
+        env_state = venv.reset(ke, desync=cfg.desync, gate_roll_max=roll if cfg.roll_curriculum else None)
         stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
         carry = jnp.zeros((e, actor.carry_dim))
         return TrainState(ap, cp, cp, actor_opt.init(ap), critic_opt.init(cp), stats, env_state, carry, key,
-                          jnp.zeros((), jnp.int32))  # fmt: skip
+                          jnp.zeros((), jnp.int32), roll)  # fmt: skip
 
     def rollout_loss(actor_params, ts: TrainState, eps):
         stats = ts.obs_stats
@@ -248,7 +275,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             # the recurrent state carries gradient within the horizon (through its own recurrence only)
             mu, log_std, hc = actor.apply(actor_params, obs_all, stats, hc)
             a = jnp.tanh(mu + eps_k * jnp.exp(log_std))
-            nxt, stepped = venv.step(env_state, a)
+            nxt, stepped = venv.step(env_state, a, ts.gate_roll_max if cfg.roll_curriculum else None)
             hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
             c_obs = stepped.obs["privileged"]
             if cfg.value_grad_state_only:
@@ -327,10 +354,20 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         if not cfg.train_critic:
             stats = ts.obs_stats  # a frozen critic keeps its normaliser too
         new = TrainState(ap, cp, tp, aopt, copt, stats, jax.lax.stop_gradient(env_final), carry_final, key,
-                         ts.iteration + 1)  # fmt: skip
+                         ts.iteration + 1, ts.gate_roll_max)  # fmt: skip
         return new, metrics
 
     return dict(init=init, rollout_loss=rollout_loss, critic_update=critic_update, iteration=iteration)
+
+
+def init_from_run(ts: TrainState, run_dir: str) -> TrainState:
+    """Copy actor, critic, target critic and normaliser of another run into ``ts`` (fine-tuning); the
+    optimisers, the environment batch and the iteration counter stay those of ``ts``."""
+    _, ap, stats, cp, tp = load_policy(run_dir)
+    shapes = lambda t: jax.tree.map(jnp.shape, t)  # noqa: E731
+    if shapes(ap) != shapes(ts.actor_params) or shapes(cp) != shapes(ts.critic_params):
+        raise ValueError(f"networks in {run_dir} have other layer sizes than this config's (set hidden to match)")
+    return ts.replace(actor_params=ap, critic_params=cp, target_params=tp, obs_stats=stats)
 
 
 def warm_start_critic(ts: TrainState, run_dir: str) -> TrainState:
@@ -570,6 +607,9 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
         with open(os.path.join(out_dir, "config.json")) as f:
             elapsed_before = json.load(f).get("train_seconds", 0.0)
         log(f"resumed from {ckpt} at iteration {int(ts.iteration)}")
+    elif cfg.init_from:
+        ts = init_from_run(ts, cfg.init_from)
+        log(f"actor, critic, target critic and normaliser initialised from {cfg.init_from}")
     elif cfg.critic_from:
         ts = warm_start_critic(ts, cfg.critic_from)
         log(f"critic, target critic and normaliser warm-started from {cfg.critic_from}")
@@ -582,6 +622,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
     if start_it >= cfg.iterations:
         log(f"already at iteration {start_it} >= {cfg.iterations}")
         return ts
+    roll = float(ts.gate_roll_max)
     mf = open(metrics_path, "a", newline="")
     writer = None
     train_seconds = elapsed_before
@@ -594,7 +635,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
             if it > start_it or start_it > 0:  # the first call of a process includes compilation
                 train_seconds += now - t_last
             t_last = now
-            row = dict(iteration=it + 1, minutes=train_seconds / 60, **m)
+            row = dict(iteration=it + 1, minutes=train_seconds / 60, gate_roll_max_deg=math.degrees(roll), **m)
             if writer is None:
                 writer = csv.DictWriter(mf, fieldnames=list(row))
                 if mf.tell() == 0:
@@ -613,6 +654,25 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
             )
             if cfg.eval_every and ((it + 1) % cfg.eval_every == 0 or last or over):
                 policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
+                if cfg.roll_curriculum and roll < cfg.env.gate_roll_max - 1e-6:
+                    stage_env = limit_gate_roll(full_distribution(cfg.env) if cfg.eval_full else cfg.env, roll)
+                    sev = evaluate(
+                        stage_env, policy, jax.random.PRNGKey(20_000 + it), cfg.eval_envs, batch=cfg.eval_envs
+                    )
+                    new_roll = widen_roll(cfg, roll, sev["success"])
+                    log(
+                        f"  curriculum @ {it + 1}: success {sev['success']:.3f} on roll ±{math.degrees(roll):.0f}°"
+                        + (f" -> widening to ±{math.degrees(new_roll):.0f}°" if new_roll > roll else "")
+                    )
+                    with open(os.path.join(out_dir, "curriculum.csv"), "a", newline="") as cf:
+                        cw = csv.writer(cf)
+                        if cf.tell() == 0:
+                            cw.writerow(["iteration", "minutes", "roll_deg", "success", "clean", "collision", "stalled",
+                                         "next_roll_deg"])  # fmt: skip
+                        cw.writerow([it + 1, train_seconds / 60, math.degrees(roll), sev["success"], sev["clean"],
+                                     sev["collision"], sev["stalled"], math.degrees(new_roll)])  # fmt: skip
+                    roll = new_roll
+                    ts = ts.replace(gate_roll_max=jnp.asarray(roll, jnp.float32))
                 # always on the full reset distribution, whatever curriculum trains
                 ev = evaluate(full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, jax.random.PRNGKey(10_000 + it), cfg.eval_envs,
                               batch=cfg.eval_envs)  # fmt: skip

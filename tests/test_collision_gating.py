@@ -1,0 +1,125 @@
+"""Collision work only near the gate: the batched broad phase must give exactly the ungated flags."""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_gap import math as qm
+from mjx_gap.env import EnvConfig, GapEnv, VecEnv
+from mjx_gap.geometry import Gate
+from mjx_gap.physics import (
+    QuadState,
+    batch_collisions,
+    collision_at_poses,
+    full_step,
+    full_step_poses,
+    gate_bound_radius,
+)
+from mjx_gap.plant import PlantParams
+
+
+def _near_gate_states(key, n, gate):
+    """n drones within ±0.4 m of the opening, random attitude and velocity (about half collide in a step)."""
+    kp, kq, kv = jax.random.split(key, 3)
+    local = jax.random.uniform(kp, (n, 3), minval=jnp.array([-0.3, -0.4, -0.3]), maxval=jnp.array([0.3, 0.4, 0.3]))
+    pos = gate.center + local @ gate.rot().T
+    ang = jax.random.uniform(kq, (n, 3), minval=-1.2, maxval=1.2)
+    quat = jax.vmap(qm.euler_quat)(ang[:, 0], ang[:, 1], ang[:, 2])
+    vel = jax.random.uniform(kv, (n, 3), minval=-3.0, maxval=3.0)
+    return jax.vmap(lambda p, q, v: QuadState.at_rest(p, q, PlantParams()).replace(vel=v))(pos, quat, vel)
+
+
+@pytest.mark.parametrize("backend", ["jax", "mjx"])
+def test_poses_reproduce_full_step(backend):
+    gate = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.4, 0.1)
+    states = _near_gate_states(jax.random.PRNGKey(0), 24, gate)
+    action = jnp.array([0.2, 0.5, -0.3, 0.1])
+    params = PlantParams()
+
+    def both(s):
+        ref, hit = full_step(params, s, action, gate, backend)
+        new, pos, quat = full_step_poses(params, s, action, gate, backend)
+        return ref, hit, new, collision_at_poses(pos, quat, gate, backend), pos
+
+    ref, hit, new, hit2, pos = jax.jit(jax.vmap(both))(states)
+    assert pos.shape == (24, 11, 3)
+    np.testing.assert_array_equal(np.asarray(hit), np.asarray(hit2))
+    assert 0 < int(hit.sum()) < 24  # the poses must exercise both answers
+    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(new)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+
+
+def test_bound_radius_rectangle():
+    # outer frame 0.68 x 0.45, slab 0.05 thick
+    assert gate_bound_radius("rectangle") == pytest.approx(math.sqrt(0.34**2 + 0.225**2 + 0.025**2))
+    for shape in ("ellipse", "trapezoid", "triangle"):
+        assert gate_bound_radius(shape) > 0.3
+
+
+@pytest.mark.parametrize("n_near", [3, 12])  # under and over the capacity of 6 (the fallback branch)
+def test_batch_collisions_equal_ungated(n_near):
+    e, cap = 16, 6
+    key = jax.random.PRNGKey(1)
+    gates = jax.vmap(lambda r: Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), r, 0.0))(jnp.linspace(-1.5, 1.5, e))
+    near = jax.vmap(lambda k, g: _near_gate_states(k, 1, g))(jax.random.split(key, e), gates)
+    near = jax.tree.map(lambda x: x[:, 0], near)
+    # worlds beyond n_near start 2 m in front of their gate (far from any contact)
+    far = jnp.arange(e) >= n_near
+    pos = jnp.where(far[:, None], gates.center + jnp.array([-2.0, 0.0, 0.0]), near.pos)
+    states = near.replace(pos=pos)
+    action = jnp.array([0.0, 0.3, 0.3, 0.0])
+    _, p, q = jax.vmap(lambda s, g: full_step_poses(PlantParams(), s, action, g, "jax"))(states, gates)
+    ref = jax.vmap(lambda a, b, g: collision_at_poses(a, b, g, "jax"))(p, q, gates)
+    got = jax.jit(lambda p, q, g: batch_collisions(p, q, g, cap, "jax"))(p, q, gates)
+    np.testing.assert_array_equal(np.asarray(ref), np.asarray(got))
+    assert int(ref.sum()) > 0
+    assert not np.any(np.asarray(ref)[np.asarray(far)])
+
+
+@pytest.mark.parametrize("physics", ["jax", "mjx"])
+def test_vecenv_gated_steps_identical(physics):
+    """A batch of worlds, some started at the gate: every stepped field equal with and without gating."""
+    cfg = EnvConfig(physics=physics, start_near_gate=0.5, near_gate_distance=(0.0, 0.3), near_gate_lateral=0.3)
+    e = 16
+    plain = VecEnv(GapEnv(cfg), e)
+    gated = VecEnv(GapEnv(dataclasses.replace(cfg, collision_capacity=0.25)), e)
+    state = plain.reset(jax.random.PRNGKey(2))
+    actions = jax.random.uniform(jax.random.PRNGKey(3), (5, e, 4), minval=-1.0, maxval=1.0)
+
+    def roll(venv, s):
+        def body(s, a):
+            nxt, stepped = venv.step(s, a)
+            return nxt, (stepped.metrics["collision"], stepped.quad.pos, stepped.reward)
+
+        return jax.lax.scan(body, s, actions)[1]
+
+    a = jax.jit(lambda s: roll(plain, s))(state)
+    b = jax.jit(lambda s: roll(gated, s))(state)
+    assert int(a[0].sum()) > 0  # some worlds collide
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-6)
+
+
+def test_capacity_validated():
+    with pytest.raises(ValueError, match="collision_capacity"):
+        EnvConfig(collision_capacity=1.5)
+
+
+def test_qpg_iteration_same_with_gating():
+    """The differentiated rollout through the gated batch step gives the ungated loss and gradient."""
+    from mjx_gap.algos.qpg.train import QPGConfig, make_trainer
+
+    env = EnvConfig(physics="jax", start_near_gate=0.5, near_gate_distance=(0.0, 0.3))
+    cfg = QPGConfig(env=env, num_envs=8, horizon=4, hidden=(16, 16), critic_epochs=1, critic_minibatches=1)
+    out = []
+    for capacity in (0.0, 0.25):
+        c = dataclasses.replace(cfg, env=dataclasses.replace(env, collision_capacity=capacity))
+        init, it = make_trainer(c)
+        _, m = it(init(jax.random.PRNGKey(0)))
+        out.append(m)
+    for k in ("actor_loss", "grad_norm", "reward"):
+        assert float(out[0][k]) == pytest.approx(float(out[1][k]), rel=1e-5, abs=1e-7), k
