@@ -600,7 +600,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
     elapsed_before = 0.0
     if resume and os.path.exists(ckpt):
         saved = load_config(out_dir)
-        if saved != cfg:
+        if dataclasses.replace(saved, max_minutes=cfg.max_minutes) != cfg:  # a time limit may change per call
             raise ValueError(f"{out_dir} holds a run with a different config; use another --out or --no-resume")
         with open(ckpt, "rb") as f:
             ts = flax.serialization.from_bytes(ts, f.read())
