@@ -66,6 +66,10 @@ class EnvConfig:
     """Lateral offset range ± of the near-gate starts [m]."""
     near_gate_speed: tuple[float, float] = (1.0, 2.5)
     """Speed range through the opening of the near-gate starts [m/s]."""
+    near_gate_roll_slack: float = 0.0
+    """The near-gate starts' drone roll falls short of the gate's by up to this much [rad] (0: fully aligned). A
+    drone rolled like a steep gate cannot hold its line (gravity pulls it across the opening); one rolled just
+    enough to fit (the tolerance is 22.8°) drifts far less, so these starts show the critic passes that work."""
     start_past_gate: float = 0.0
     """Training curriculum: probability that an episode starts already past the gate (0.3-2.0 m beyond it,
     lateral and vertical offsets as above, P = 1, counted as a clean crossing), so the critic sees the
@@ -133,7 +137,7 @@ class EnvConfig:
 
 RESET_FIELDS = ("gate_z", "gate_roll_max", "gate_roll_values", "gate_yaw_max", "start_distance", "start_lateral",
                 "start_vertical", "start_speed", "start_yaw_dev", "start_tilt", "start_past_gate", "start_near_gate",
-                "near_gate_distance", "near_gate_lateral", "near_gate_speed")  # fmt: skip
+                "near_gate_distance", "near_gate_lateral", "near_gate_speed", "near_gate_roll_slack")  # fmt: skip
 
 
 def full_distribution(config: EnvConfig) -> EnvConfig:
@@ -218,7 +222,10 @@ class GapEnv:
         near_local = jnp.stack([-u(kn_d, *c.near_gate_distance), u(kn_y, -lat, lat), 0.0])
         pos = jnp.where(near, gate.center + g_rot @ near_local, pos)
         vel = jnp.where(near, g_rot[:, 0] * u(kn_v, *c.near_gate_speed), vel)
-        quat = jnp.where(near, gate.quat, quat)
+        g_roll = qm.roll_pitch(gate.quat)[0]
+        shortfall = jnp.sign(g_roll) * jnp.minimum(jnp.abs(g_roll), c.near_gate_roll_slack)
+        near_quat = qm.quat_mul(gate.quat, qm.axis_angle_quat(jnp.array([1.0, 0.0, 0.0]), -shortfall))
+        quat = jnp.where(near, near_quat, quat)
         quad = QuadState.at_rest(pos, quat, c.params).replace(vel=vel)
         goal = gate.center + rz @ jnp.array([c.goal_offset, 0.0, 0.0])
         hover = jnp.asarray(c.params.hover_action)

@@ -20,7 +20,8 @@ COMMON="--preset cpu --num-envs 1024 --iterations 6000 --eval-every 100 --eval-e
   --set roll_step_deg=10 --set roll_threshold=0.6"
 python3 -m train.expert $COMMON --out $OUT/g_scratch --set roll_start_deg=0 > $OUT/g_scratch.log 2>&1 &
 python3 -m train.expert $COMMON --out $OUT/g_ft --set init_from=runs/snap/cur2 --set roll_start_deg=30 \
-  --set value_grad_warmup=0 --set value_grad_ramp=1 --set actor_lr=2e-4 --set critic_lr=1e-3 > $OUT/g_ft.log 2>&1 &
+  --set value_grad_warmup=0 --set value_grad_ramp=1 --set actor_lr=2e-4 --set critic_lr=1e-3 \
+  --set env.near_gate_roll_slack=0.26 > $OUT/g_ft.log 2>&1 &
 wait
 for r in g_scratch g_ft; do echo "== $r"; grep -E "curriculum|eval @" $OUT/$r.log | tail -6; tail -2 $OUT/$r.log; done
 rm -f $OUT/*/checkpoint.msgpack.tmp

@@ -114,6 +114,18 @@ def test_start_near_gate_curriculum_coasts_through_cleanly():
         assert bool(s.metrics["clean"]) and not bool(s.terminated)
 
 
+def test_near_gate_roll_slack():
+    """With a slack, near starts are rolled short of the gate by min(|gate roll|, slack), towards level."""
+    slack = math.radians(15.0)
+    for deg in (-50.0, -10.0, 30.0):
+        cfg = EnvConfig(physics="jax", start_near_gate=1.0, gate_roll_values=(math.radians(deg),),
+                        gate_yaw_max=0.0, near_gate_roll_slack=slack)  # fmt: skip
+        s = GapEnv(cfg).reset(jax.random.PRNGKey(0))
+        drone_roll = float(qm.roll_pitch(s.quad.quat)[0])
+        expect = math.radians(deg) - math.copysign(min(abs(math.radians(deg)), slack), deg)
+        assert drone_roll == pytest.approx(expect, abs=1e-5), deg
+
+
 def test_reward_audit():
     """SPEC §6: the default reward passes the audit; the paper's margin fails it (parking wins), and the
     speed-weighted margin without a collision penalty fails its second part (ramming beats not trying)."""
