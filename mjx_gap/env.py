@@ -18,7 +18,7 @@ from flax import struct
 from mjx_gap import math as qm
 from mjx_gap.geometry import SHAPES, Gate, obb_corners, point_in_opening
 from mjx_gap.physics import BACKENDS, QuadState, align, batch_collisions, full_step, full_step_poses, surrogate_step
-from mjx_gap.plant import PlantParams
+from mjx_gap.plant import GRAVITY, PlantParams
 from mjx_gap.render import FORWARD_CAMERA, TWO_CAMERAS, render_masks
 
 PRIVILEGED_DIM = 29
@@ -66,6 +66,10 @@ class EnvConfig:
     """Lateral offset range ± of the near-gate starts [m]."""
     near_gate_speed: tuple[float, float] = (1.0, 2.5)
     """Speed range through the opening of the near-gate starts [m/s]."""
+    near_gate_ballistic: float = 0.0
+    """Probability that a near-gate start is ballistic: thrust state 0, started ½·g·t_c² below the axis and rising at
+    g·t_c (t_c = distance / speed), so that the free-fall parabola has its apex at the opening's centre; a rolled
+    drone then passes if it keeps its thrust low until through (gravity is the only force, and it is planned for)."""
     near_gate_roll_slack: float = 0.0
     """The near-gate starts' drone roll falls short of the gate's by up to this much [rad] (0: fully aligned). A
     drone rolled like a steep gate cannot hold its line (gravity pulls it across the opening); one rolled just
@@ -137,7 +141,8 @@ class EnvConfig:
 
 RESET_FIELDS = ("gate_z", "gate_roll_max", "gate_roll_values", "gate_yaw_max", "start_distance", "start_lateral",
                 "start_vertical", "start_speed", "start_yaw_dev", "start_tilt", "start_past_gate", "start_near_gate",
-                "near_gate_distance", "near_gate_lateral", "near_gate_speed", "near_gate_roll_slack")  # fmt: skip
+                "near_gate_distance", "near_gate_lateral", "near_gate_speed", "near_gate_roll_slack",
+                "near_gate_ballistic")  # fmt: skip
 
 
 def full_distribution(config: EnvConfig) -> EnvConfig:
@@ -226,7 +231,14 @@ class GapEnv:
         shortfall = jnp.sign(g_roll) * jnp.minimum(jnp.abs(g_roll), c.near_gate_roll_slack)
         near_quat = qm.quat_mul(gate.quat, qm.axis_angle_quat(jnp.array([1.0, 0.0, 0.0]), -shortfall))
         quat = jnp.where(near, near_quat, quat)
+        kn_b = jax.random.fold_in(kn_v, 1)
+        ballistic = near & (jax.random.uniform(kn_b) < c.near_gate_ballistic)
+        t_cross = -near_local[0] / u(kn_v, *c.near_gate_speed)  # same draw as the speed above
+        up = jnp.array([0.0, 0.0, 1.0])  # apex of the parabola at the crossing: start ½ g t_c² low, rising at g t_c
+        pos = jnp.where(ballistic, pos - up * 0.5 * GRAVITY * t_cross**2, pos)
+        vel = jnp.where(ballistic, vel + up * GRAVITY * t_cross, vel)
         quad = QuadState.at_rest(pos, quat, c.params).replace(vel=vel)
+        quad = quad.replace(thrust=jnp.where(ballistic, 0.0, quad.thrust))
         goal = gate.center + rz @ jnp.array([c.goal_offset, 0.0, 0.0])
         hover = jnp.asarray(c.params.hover_action)
         f = jnp.array(False)

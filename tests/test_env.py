@@ -126,6 +126,27 @@ def test_near_gate_roll_slack():
         assert drone_roll == pytest.approx(expect, abs=1e-5), deg
 
 
+def test_ballistic_near_starts_pass_a_steep_gate_with_thrust_cut():
+    """A ballistic near start (thrust 0, upward velocity ½ g t_c) at a 60° gate, rolled like it, passes cleanly
+    when the policy keeps the thrust at 0 and the rates at 0; the same start with hover thrust does not."""
+    cfg = EnvConfig(physics="jax", start_near_gate=1.0, near_gate_ballistic=1.0, gate_roll_values=(math.radians(60),),
+                    near_gate_distance=(0.4, 0.6), near_gate_speed=(2.0, 2.5))  # fmt: skip
+    env = GapEnv(cfg)
+    step = jax.jit(env.step)
+    cut = jnp.array([-1.0, 0.0, 0.0, 0.0])
+    hover = jnp.asarray(cfg.params.hover_action)
+    for i in range(3):
+        s0 = env.reset(jax.random.PRNGKey(i))
+        assert float(s0.quad.thrust) == 0.0 and float(s0.quad.vel[2]) > 0.5
+        for action, clean in ((cut, True), (hover, False)):
+            s = s0
+            for _ in range(40):
+                s = step(s, action)
+                if bool(s.done):
+                    break
+            assert bool(s.metrics["clean"]) is clean, (i, clean)
+
+
 def test_reward_audit():
     """SPEC §6: the default reward passes the audit; the paper's margin fails it (parking wins), and the
     speed-weighted margin without a collision penalty fails its second part (ramming beats not trying)."""
