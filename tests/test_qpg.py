@@ -110,6 +110,8 @@ def test_trainer_runs_resumes_exactly_and_evaluates(tmp_path):
     import os
 
     assert os.path.exists(tmp_path / "a" / "eval.csv") and os.path.exists(tmp_path / "a" / "metrics.csv")
+    events = [f for f in os.listdir(tmp_path / "a" / "tb") if f.startswith("events.out.tfevents")]
+    assert events and os.path.getsize(tmp_path / "a" / "tb" / events[0]) > 100
     cfg2, ap, stats, _, _ = load_policy(str(tmp_path / "a"))
     assert cfg2 == cfg
     ev = evaluate(cfg.env, make_policy(cfg, ap, stats), jax.random.PRNGKey(0), 4, batch=4)

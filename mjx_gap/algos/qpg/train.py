@@ -110,6 +110,9 @@ class QPGConfig:
     eval_full: bool = True
     """Evaluate on SPEC §5's full reset distribution (False: on the training distribution, for diagnosis)."""
     checkpoint_every: int = 50
+    tensorboard: bool = True
+    """Also write the per-iteration and evaluation metrics as TensorBoard events under <out>/tb (tensorboardX; skipped
+    with a note where it is not installed). The CSVs are always written."""
     max_minutes: float = 0.0
     """Stop (and checkpoint) after this many minutes of this run (0: no limit)."""
 
@@ -584,6 +587,16 @@ def load_policy(ckpt_dir: str):
 # ------------------------------------------------------------------------------------------- host loop
 
 
+def _tensorboard(out_dir: str, log):
+    """A tensorboardX SummaryWriter on <out_dir>/tb, or None (with a note) if tensorboardX is missing."""
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        log("note: tensorboardX is not installed; metrics go to the CSVs only")
+        return None
+    return SummaryWriter(os.path.join(out_dir, "tb"))
+
+
 def _fmt_time(s: float) -> str:
     return f"{int(s // 60)}m{int(s % 60):02d}s"
 
@@ -623,6 +636,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
         log(f"already at iteration {start_it} >= {cfg.iterations}")
         return ts
     roll = float(ts.gate_roll_max)
+    tb = _tensorboard(out_dir, log) if cfg.tensorboard else None
     mf = open(metrics_path, "a", newline="")
     writer = None
     train_seconds = elapsed_before
@@ -641,6 +655,10 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
                 if mf.tell() == 0:
                     writer.writeheader()
             writer.writerow(row)
+            if tb is not None:
+                for k, v in row.items():
+                    if k != "iteration":
+                        tb.add_scalar(f"train/{k}", v, it + 1)
             done_its = it + 1 - start_it
             rate = (now - t_start) / done_its
             if (it + 1) % max(1, min(10, cfg.eval_every or 10)) == 0 or it == start_it:
@@ -684,6 +702,11 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
                     if new:
                         w.writeheader()
                     w.writerow(erow)
+                if tb is not None:
+                    for k, v in erow.items():
+                        if k != "iteration":
+                            tb.add_scalar(f"eval/{k}", v, it + 1)
+                    tb.flush()
                 log(f"  eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
                     f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
                     f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m ({cfg.eval_envs} episodes)")  # fmt: skip
@@ -696,5 +719,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
                 break
     finally:
         mf.close()
+        if tb is not None:
+            tb.close()
     sys.stdout.flush()
     return ts
