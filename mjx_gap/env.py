@@ -115,10 +115,11 @@ class EnvConfig:
     cameras: str = "two"
     """Visual rig: "two" (SPEC §8) or "forward" (single-camera ablation)."""
     # batched stepping (VecEnv)
-    collision_capacity: float = 0.0
-    """Fraction of a VecEnv batch whose contacts are computed per step: worlds whose drone cannot reach the
-    frame (bounding spheres apart at every substep pose) are skipped, up to this many near ones are gathered
-    and tested; if more are near, all are tested. Same flags as 0 (test every world), less collision work."""
+    collision_capacity: float = 0.25
+    """Fraction of a batch (VecEnv, evaluation) whose contacts are computed per step: worlds whose drone cannot reach
+    the frame (bounding spheres apart at every substep pose) are skipped, up to this many near ones are gathered and
+    tested; if more are near, all are tested. The flags equal those of 0 (test every world, per-world ``step``);
+    only the work differs (docs/results/bench.md)."""
 
     def __post_init__(self):
         if self.physics not in BACKENDS:
@@ -446,16 +447,23 @@ class VecEnv:
         pre-reset observation of this step; ``next`` is ``stepped`` with done worlds reset."""
         if jnp.shape(action) != (self.num_envs, 4):
             raise ValueError(f"action must have shape ({self.num_envs}, 4), got {jnp.shape(action)}")
-        c = self.env.config
-        capacity = math.ceil(c.collision_capacity * self.num_envs)
-        if capacity > 0:  # physics for all, contacts only for the worlds near their gates
-            x_sim, x_full, pos, quat = jax.vmap(self.env.advance)(state, action)
-            hit = batch_collisions(jax.lax.stop_gradient(pos), jax.lax.stop_gradient(quat), state.gate, capacity,
-                                   c.physics, c.params, c.dt / c.substeps)  # fmt: skip
-            stepped = jax.vmap(self.env.finish_step)(state, action, x_sim, x_full, hit)
-        else:
-            stepped = jax.vmap(self.env.step)(state, action)
+        stepped = step_batch(self.env, state, action)
         return auto_reset(self.env, stepped, gate_roll_max), stepped
+
+
+def step_batch(env: GapEnv, state: State, action, active=None) -> State:
+    """``env.step`` over a batch (leading axis), without resets. With ``collision_capacity > 0`` the physics runs for
+    every world and contacts only for those near their gates (``physics.batch_collisions``; same flags). ``active``
+    (E,) bool, optional: worlds whose step result will be discarded (their collision flag is then left False)."""
+    c = env.config
+    n = jax.tree.leaves(state.quad)[0].shape[0]
+    capacity = math.ceil(c.collision_capacity * n)
+    if capacity <= 0:
+        return jax.vmap(env.step)(state, action)
+    x_sim, x_full, pos, quat = jax.vmap(env.advance)(state, action)
+    sg = jax.lax.stop_gradient
+    hit = batch_collisions(sg(pos), sg(quat), state.gate, capacity, c.physics, c.params, c.dt / c.substeps, active)
+    return jax.vmap(env.finish_step)(state, action, x_sim, x_full, hit)
 
 
 def auto_reset(env: GapEnv, stepped: State, gate_roll_max=None) -> State:

@@ -319,17 +319,20 @@ def gate_bound_radius(shape: str) -> float:
 
 
 def batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str = "mjx",
-                     params: PlantParams = PlantParams(), dt: float = DT_CONTROL / SUBSTEPS):  # fmt: skip
+                     params: PlantParams = PlantParams(), dt: float = DT_CONTROL / SUBSTEPS, active=None):  # fmt: skip
     """Collision flags (E,) of a batch of worlds at their poses pos (E, P, 3), quat (E, P, 4).
 
     Broad phase: a world whose every pose keeps the drone's bounding sphere clear of the frame's bounding
     sphere cannot collide. Contacts are computed for at most ``capacity`` worlds that fail this test,
     gathered into a fixed-size batch; when more worlds than that are near their gates, for all of them
     (the same flags, at the ungated cost). Exact either way: the broad phase only skips worlds that
-    cannot touch."""
+    cannot touch. ``active`` (E,) bool, optional: worlds whose flag is not needed (finished episodes of an
+    evaluation) count as far and get False."""
     e = pos.shape[0]
     reach = float(np.linalg.norm(DRONE_HALF)) + gate_bound_radius(gates.name) + 0.01
     near = jnp.any(jnp.linalg.norm(pos - gates.center[:, None], axis=-1) < reach, axis=-1)  # (E,)
+    if active is not None:
+        near = near & active
     collide = jax.vmap(lambda p, q, g: collision_at_poses(p, q, g, backend, params, dt))
     k = int(min(max(capacity, 1), e))
 

@@ -29,7 +29,16 @@ from flax import struct
 
 from mjx_gap import math as qm
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
-from mjx_gap.env import LOWDIM_DIM, PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv, full_distribution, limit_gate_roll
+from mjx_gap.env import (
+    LOWDIM_DIM,
+    PRIVILEGED_DIM,
+    EnvConfig,
+    GapEnv,
+    VecEnv,
+    full_distribution,
+    limit_gate_roll,
+    step_batch,
+)
 from mjx_gap.networks import Actor, Critic, RunningStats, VisualActor
 from mjx_gap.plant import PlantParams
 
@@ -463,7 +472,7 @@ def _eval_runner(env_cfg: EnvConfig, apply, carry_dim: int, batch: int):
         def body(carry, _):
             s, fin, final, vmax, hc = carry
             a, hc = step(s.obs, hc)
-            nxt = jax.vmap(env.step)(s, a)
+            nxt = step_batch(env, s, a, active=~fin)  # finished worlds are frozen below
             newly = nxt.done & ~fin
             final = jax.tree.map(lambda f, x: jnp.where(newly, x, f), final, nxt.metrics)
             vmax = jnp.where(fin, vmax, jnp.maximum(vmax, nxt.metrics["speed"]))
