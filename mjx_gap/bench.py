@@ -28,11 +28,11 @@ def _peak_mb():
         return None
 
 
-def _compiled_mb(fn, *args):
-    """Device memory of one call of the jitted ``fn`` by XLA's memory analysis (arguments + outputs +
+def _memory_mb(compiled):
+    """Device memory of one call of a compiled function by XLA's memory analysis (arguments + outputs +
     temporaries) [MiB], or None where the backend does not report it."""
     try:
-        m = fn.lower(*args).compile().memory_analysis()
+        m = compiled.memory_analysis()
         total = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
         return total / 2**20
     except Exception:
@@ -43,13 +43,15 @@ LAST_MB = [None]
 
 
 def _time(fn, *args, reps=3):
-    LAST_MB[0] = _compiled_mb(fn, *args)
+    """(seconds per call, compile seconds, output) of the jitted ``fn``; records the call's memory in LAST_MB."""
     t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
+    compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
+    LAST_MB[0] = _memory_mb(compiled)
+    out = jax.block_until_ready(compiled(*args))  # first run (allocation, transfers)
     t0 = time.perf_counter()
     for _ in range(reps):
-        out = jax.block_until_ready(fn(*args))
+        out = jax.block_until_ready(compiled(*args))
     return (time.perf_counter() - t0) / reps, compile_s, out
 
 
@@ -179,11 +181,13 @@ def bench_iteration(n: int, physics: str, collision_capacity: float = 0.0):
     cfg = dataclasses.replace(QPGConfig(), env=env, num_envs=n)
     init, it = make_trainer(cfg)
     ts = init(jax.random.PRNGKey(0))
-    LAST_MB[0] = _compiled_mb(it, ts)
     t0 = time.perf_counter()
+    compiled = it.lower(ts).compile()
+    comp = time.perf_counter() - t0
+    LAST_MB[0] = _memory_mb(compiled)
+    it = compiled
     ts, m = it(ts)
     jax.block_until_ready(m)
-    comp = time.perf_counter() - t0
     t0 = time.perf_counter()
     for _ in range(2):
         ts, m = it(ts)

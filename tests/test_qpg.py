@@ -227,3 +227,21 @@ def test_curriculum_run_records_its_range_and_init_from_copies(tmp_path):
     assert max(moved) < 0.05  # one small step from the loaded weights ...
     far = [float(np.abs(a - b).max()) for a, b in zip(jax.tree.leaves(fresh.actor_params), jax.tree.leaves(ap))]
     assert max(far) > 0.05  # ... which differ from a fresh initialisation
+
+
+def test_mastered_roll_reads_the_curriculum(tmp_path):
+    import math
+
+    from mjx_gap.algos.qpg.train import QPGConfig, mastered_roll
+    from mjx_gap.env import EnvConfig
+
+    cfg = QPGConfig(env=EnvConfig(gate_roll_max=math.radians(90)), roll_curriculum=True, roll_threshold=0.6)
+    d = tmp_path / "run"
+    d.mkdir()
+    (d / "curriculum.csv").write_text(
+        "iteration,minutes,roll_deg,success,clean,collision,stalled,next_roll_deg\n"
+        "100,1,0,0.8,0.8,0.2,0,10\n200,2,10,0.7,0.7,0.3,0,20\n300,3,20,0.3,0.3,0.7,0,20\n"
+    )
+    assert mastered_roll(str(d), cfg) == pytest.approx(math.radians(10))  # the widest range that passed
+    plain = dataclasses.replace(cfg, roll_curriculum=False, env=EnvConfig(gate_roll_max=0.0))
+    assert mastered_roll(str(d), plain) == 0.0

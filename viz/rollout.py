@@ -191,7 +191,8 @@ def main(argv=None):
     ap.add_argument("--contact-response", action="store_true",
                     help="after a collision, continue 1 s in MuJoCo with contacts pushing (viewing only)")  # fmt: skip
     ap.add_argument("--roll-from-config", action="store_true",
-                    help="limit the gate roll to the range the checkpoint was trained on (a roll curriculum)")  # fmt: skip
+                    help="limit the gate roll to the range the checkpoint was trained on (for a roll-curriculum run: "
+                         "the widest range its curriculum evaluation passed)")  # fmt: skip
     a = ap.parse_args(argv)
     _ensure_gl()  # before mujoco is first imported
     import jax
@@ -200,14 +201,15 @@ def main(argv=None):
     from train.evaluate import suite_configs
 
     if a.checkpoint:
-        from mjx_gap.algos.qpg.train import load_policy, make_policy
+        from mjx_gap.algos.qpg.train import load_policy, make_policy, mastered_roll
 
         cfg, ap_, stats, _, _ = load_policy(a.checkpoint)
         env_cfg, policy = cfg.env, make_policy(cfg, ap_, stats)
+        trained_roll = mastered_roll(a.checkpoint, cfg)
     else:
         env_cfg = EnvConfig()
         policy = hover_policy(env_cfg.params)
-    trained_roll = env_cfg.gate_roll_max
+        trained_roll = env_cfg.gate_roll_max
     env_cfg = suite_configs(dataclasses.replace(env_cfg, physics=a.physics), a.suite)[0][1]
     roll = math.radians(a.gate_roll_max_deg) if a.gate_roll_max_deg is not None else None
     if a.roll_from_config and trained_roll < math.radians(90.0) - 1e-6:

@@ -578,6 +578,20 @@ def load_config(ckpt_dir: str) -> QPGConfig:
         return config_from_dict(json.load(f)["config"])
 
 
+def mastered_roll(ckpt_dir: str, cfg: QPGConfig | None = None) -> float:
+    """The gate-roll range [rad] a checkpoint was trained to: for a roll-curriculum run, the widest range whose
+    curriculum evaluation reached the threshold (``curriculum.csv``; the start range if none did); otherwise the
+    config's ``env.gate_roll_max``."""
+    cfg = cfg or load_config(ckpt_dir)
+    path = os.path.join(ckpt_dir, "curriculum.csv")
+    if not cfg.roll_curriculum or not os.path.exists(path):
+        return cfg.env.gate_roll_max
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    passed = [float(r["roll_deg"]) for r in rows if float(r["success"]) >= cfg.roll_threshold]
+    return math.radians(max(passed)) if passed else initial_roll(cfg)
+
+
 def load_policy(ckpt_dir: str):
     """(config, actor_params, obs_stats, critic_params, target_params) from a checkpoint directory."""
     cfg = load_config(ckpt_dir)
