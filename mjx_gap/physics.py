@@ -260,6 +260,12 @@ def full_step(
     Returns:
       (QuadState after the step, collided: bool () at any substep pose, start and end included).
     """
+    new, hit, _ = _run_full(params, state, action, gate, backend, substeps, dt, collisions)
+    return new, hit
+
+
+def _run_full(params, state, action, gate, backend, substeps, dt, collisions):
+    """Checked inputs, then (QuadState, hit, (pos (N+1, 3), quat (N+1, 4))) of the chosen backend."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
     if not (isinstance(substeps, int) and substeps >= 1):
@@ -268,30 +274,16 @@ def full_step(
     check_action(action)
     thrust_ref, rate_ref = action_to_refs(params, jnp.clip(action, -1.0, 1.0))
     fn = _full_step_mjx if backend == "mjx" else _full_step_jax
-    new, hit, _ = fn(params, state, thrust_ref, rate_ref, gate, substeps, dt / substeps, collisions)
-    return new, hit
+    return fn(params, state, thrust_ref, rate_ref, gate, substeps, dt / substeps, collisions)
 
 
-def full_step_poses(
-    params: PlantParams,
-    state: QuadState,
-    action,
-    gate: Gate,
-    backend: str = "mjx",
-    substeps: int = SUBSTEPS,
-    dt: float = DT_CONTROL,
-):
+def full_step_poses(params: PlantParams, state: QuadState, action, gate: Gate, backend: str = "mjx",
+                    substeps: int = SUBSTEPS, dt: float = DT_CONTROL):  # fmt: skip
     """``full_step`` without its collision work, returning instead the poses that ``full_step`` checks:
     (QuadState, pos (N+1, 3), quat (N+1, 4)): the start pose of every substep, then the final pose.
     ``collision_at_poses`` on them gives ``full_step``'s flag; ``batch_collisions`` does it for a batch,
     computing contacts only for the worlds near their gate."""
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
-    check_state(state)
-    check_action(action)
-    thrust_ref, rate_ref = action_to_refs(params, jnp.clip(action, -1.0, 1.0))
-    fn = _full_step_mjx if backend == "mjx" else _full_step_jax
-    new, _, (pos, quat) = fn(params, state, thrust_ref, rate_ref, gate, substeps, dt / substeps, False)
+    new, _, (pos, quat) = _run_full(params, state, action, gate, backend, substeps, dt, False)
     return new, pos, quat
 
 
