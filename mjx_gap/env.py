@@ -226,15 +226,16 @@ class GapEnv:
         g_rot = gate.rot()
         lat = c.near_gate_lateral
         near_local = jnp.stack([-u(kn_d, *c.near_gate_distance), u(kn_y, -lat, lat), 0.0])
+        near_speed = u(kn_v, *c.near_gate_speed)
         pos = jnp.where(near, gate.center + g_rot @ near_local, pos)
-        vel = jnp.where(near, g_rot[:, 0] * u(kn_v, *c.near_gate_speed), vel)
+        vel = jnp.where(near, g_rot[:, 0] * near_speed, vel)
         g_roll = qm.roll_pitch(gate.quat)[0]
         shortfall = jnp.sign(g_roll) * jnp.minimum(jnp.abs(g_roll), c.near_gate_roll_slack)
         near_quat = qm.quat_mul(gate.quat, qm.axis_angle_quat(jnp.array([1.0, 0.0, 0.0]), -shortfall))
         quat = jnp.where(near, near_quat, quat)
         kn_b = jax.random.fold_in(kn_v, 1)
         ballistic = near & (jax.random.uniform(kn_b) < c.near_gate_ballistic)
-        t_cross = -near_local[0] / u(kn_v, *c.near_gate_speed)  # same draw as the speed above
+        t_cross = -near_local[0] / near_speed
         up = jnp.array([0.0, 0.0, 1.0])  # apex of the parabola at the crossing: start ½ g t_c² low, rising at g t_c
         pos = jnp.where(ballistic, pos - up * 0.5 * GRAVITY * t_cross**2, pos)
         vel = jnp.where(ballistic, vel + up * GRAVITY * t_cross, vel)
@@ -444,7 +445,8 @@ class VecEnv:
 
     def step(self, state: State, action, gate_roll_max=None):
         """action: (E, 4). Returns (next, stepped): ``stepped`` holds the reward, done flags, metrics and the
-        pre-reset observation of this step; ``next`` is ``stepped`` with done worlds reset."""
+        pre-reset observation of this step; ``next`` is ``stepped`` with done worlds reset (their gate roll drawn in
+        ±``gate_roll_max`` when given: the curriculum's traced range)."""
         if jnp.shape(action) != (self.num_envs, 4):
             raise ValueError(f"action must have shape ({self.num_envs}, 4), got {jnp.shape(action)}")
         stepped = step_batch(self.env, state, action)

@@ -182,7 +182,12 @@ def mjx_collision(pos, quat, gate: Gate):
     quat = jnp.asarray(quat, jnp.float32)
     _check_shape("pos", pos, (3,))
     _check_shape("quat", quat, (4,))
-    mx, d = _mjx_data(PlantParams(), pos, quat, jnp.zeros(3), gate, DT_CONTROL / SUBSTEPS)
+    return _mjx_penetrating(PlantParams(), pos, quat, gate, DT_CONTROL / SUBSTEPS)
+
+
+def _mjx_penetrating(params, pos, quat, gate: Gate, dt):
+    """MJX kinematics and collision at one pose: any contact with dist < 0."""
+    mx, d = _mjx_data(params, pos, quat, jnp.zeros(3), gate, dt)
     d = mjx.collision(mx, mjx.kinematics(mx, d))
     return jnp.any(_contacts(d).dist < 0)
 
@@ -294,13 +299,7 @@ def collision_at_poses(pos, quat, gate: Gate, backend: str = "mjx", params: Plan
     _check_shape("quat", quat, (pos.shape[0], 4))
     if backend == "jax":
         return jnp.any(jax.vmap(lambda p, q: box_gate_collision(p, q, gate))(pos, quat))
-
-    def one(p, q):
-        mx, d = _mjx_data(params, p, q, jnp.zeros(3), gate, dt)
-        d = mjx.collision(mx, mjx.kinematics(mx, d))
-        return jnp.any(_contacts(d).dist < 0)
-
-    return jnp.any(jax.vmap(one)(pos, quat))
+    return jnp.any(jax.vmap(lambda p, q: _mjx_penetrating(params, p, q, gate, dt))(pos, quat))
 
 
 @functools.lru_cache(maxsize=16)
