@@ -86,6 +86,10 @@ class EnvConfig:
     w_action: float = 0.01
     w_collision: float = 1000.0
     """One-time terminal collision penalty (SPEC §6 deviation; value from the reward audit)."""
+    miss_terminates: bool = True
+    """Crossing the gate plane with the centroid outside the opening (flying around the frame) ends the episode
+    with the collision penalty, as a collision would (DEVIATIONS 20). Without it the latched P of SPEC §5 also
+    latches for a drone that flies around the frame, and the hover reward pays for it: a GPU run learnt that."""
     w_crash: float = 1000.0
     """One-time penalty for the other terminations (floor, out of bounds, non-finite): without it, fleeing
     out of bounds (value 0) beats a risky pass once the critic has learnt the collision penalty."""
@@ -254,7 +258,7 @@ class GapEnv:
 
     def _zero_metrics(self):
         names = ("r_prog", "r_align", "r_margin", "r_hover", "r_action", "r_center", "r_collision", "r_crash", "speed")
-        flags = ("traversed", "clean", "collision", "crashed_floor", "out_of_bounds", "nonfinite", "success")
+        flags = ("traversed", "clean", "collision", "crashed_floor", "out_of_bounds", "nonfinite", "missed", "success")
         m = {k: jnp.zeros(()) for k in names}
         m.update({k: jnp.array(False) for k in flags})
         m["pass_step"] = jnp.full((), -1, jnp.int32)
@@ -373,9 +377,10 @@ class GapEnv:
         floor = x_new.pos[2] < c.z_min
         oob = dist_gate > c.max_distance
         crashed = floor | oob | ~finite
-        terminated = hit | crashed
+        missed = crossing & ~inside & c.miss_terminates
+        terminated = hit | missed | crashed
         terms = self.reward_terms(x_new, gate, state.goal, passed, action, state.prev_action)
-        reward = self.total_reward(terms, hit, crashed)
+        reward = self.total_reward(terms, hit | missed, crashed)
         reward = jnp.where(finite, reward, -c.w_crash)
 
         step = state.step + 1
@@ -387,10 +392,10 @@ class GapEnv:
 
         metrics = dict(terms)
         metrics.update(
-            r_collision=-c.w_collision * hit.astype(jnp.float32),
-            r_crash=-c.w_crash * (crashed & ~hit).astype(jnp.float32), speed=qm.safe_norm(sg(x_new.vel)),
+            r_collision=-c.w_collision * (hit | missed).astype(jnp.float32),
+            r_crash=-c.w_crash * (crashed & ~(hit | missed)).astype(jnp.float32), speed=qm.safe_norm(sg(x_new.vel)),
             traversed=passed, clean=clean, collision=collided, crashed_floor=floor, out_of_bounds=oob,
-            nonfinite=~finite, success=success,
+            nonfinite=~finite, missed=missed, success=success,
             pass_step=jnp.where(crossing, step, state.metrics["pass_step"]),
         )  # fmt: skip
         new = state.replace(

@@ -98,9 +98,14 @@ class VisualActor(nn.Module):
     """Stage-2 actor (SPEC §10): CNN over the (84, W) binary mask, concat the 12 low-dim values (already
     ×10), GRU(256), 2-layer head -> (μ (4,), log σ (4,)), and the new recurrent state.
 
+    ``features > 0`` projects the flattened CNN output (7 × 34 × 64 = 15,232 values for the two-camera mask) to
+    that many values (dense + ELU) before the concatenation; ``features = 0`` feeds it to the GRU directly as
+    SPEC §10 states (12 M parameters, most of them in the GRU's input weights; DEVIATIONS 19).
+
     Call with mask (..., 84, W) (bool/uint8/float), lowdim (..., 12) and carry (..., 256)."""
 
     gru: int = 256
+    features: int = 32
     head: Sequence[int] = (256, 256)
     mean_bias: Sequence[float] = (0.0, 0.0, 0.0, 0.0)
     log_std_init: float = -3.5
@@ -111,6 +116,8 @@ class VisualActor(nn.Module):
         for feat, k, s in ((32, 8, 4), (64, 4, 2), (64, 3, 1)):
             x = nn.elu(nn.Conv(feat, (k, k), strides=(s, s), padding="VALID")(x))
         x = x.reshape(x.shape[:-3] + (-1,))
+        if self.features:
+            x = nn.elu(nn.Dense(self.features)(x))
         x = jnp.concatenate([x, lowdim], -1)
         carry, y = nn.GRUCell(self.gru)(carry, x)
         mu = MLP(self.head, 4, layer_norm=False, out_scale=0.01, out_bias=self.mean_bias)(y)

@@ -199,6 +199,22 @@ def test_clean_traversal_and_collision(physics):
     assert float(s.metrics["r_collision"]) == -env.config.w_collision
 
 
+def test_flying_around_the_frame_is_a_miss():
+    """Crossing the gate plane beside the frame: with miss_terminates (default) the episode ends with the collision
+    penalty and P never pays the hover reward; without it P latches (SPEC §5 as written) and the hover term pays."""
+    beside = ([-0.3, 0.6, 1.4], [3.0, 0.0, 0.0])  # 0.6 m to the side: clear of the 0.68 m wide frame
+    env = GapEnv(EnvConfig(physics="jax"))
+    s = scripted(env, *beside, 30)
+    assert bool(s.terminated) and bool(s.metrics["missed"]) and not bool(s.metrics["collision"])
+    assert float(s.metrics["r_collision"]) == -env.config.w_collision and not bool(s.metrics["clean"])
+    old = GapEnv(EnvConfig(physics="jax", miss_terminates=False))
+    s = scripted(old, *beside, 30)
+    assert not bool(s.terminated) and bool(s.metrics["traversed"]) and not bool(s.metrics["clean"])
+    assert float(s.metrics["r_hover"]) > 0.0
+    s = scripted(env, [-0.5, 0.0, 1.4], [3.0, 0.0, 0.0], 30)  # through the opening: no miss
+    assert not bool(s.metrics["missed"]) and bool(s.metrics["clean"]) and not bool(s.terminated)
+
+
 def test_nonfinite_state_terminates_and_is_counted():
     env = GapEnv(EnvConfig(physics="jax"))
     s = env.reset(jax.random.PRNGKey(1))

@@ -245,3 +245,37 @@ def test_mastered_roll_reads_the_curriculum(tmp_path):
     assert mastered_roll(str(d), cfg) == pytest.approx(math.radians(10))  # the widest range that passed
     plain = dataclasses.replace(cfg, roll_curriculum=False, env=EnvConfig(gate_roll_max=0.0))
     assert mastered_roll(str(d), plain) == 0.0
+
+
+def test_csv_rows_keep_the_columns_of_an_existing_file(tmp_path):
+    import csv
+
+    from mjx_gap.algos.qpg.train import append_csv_row
+
+    path = str(tmp_path / "eval.csv")
+    append_csv_row(path, {"iteration": 1, "success": 0.5})
+    append_csv_row(path, {"iteration": 2, "success": 0.75, "missed": 0.1})  # a newer metric: dropped
+    append_csv_row(path, {"iteration": 3})  # a missing one: left empty
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows == [["iteration", "success"], ["1", "0.5"], ["2", "0.75"], ["3", ""]]
+
+
+def test_tensorboard_scalars_skip_undefined_values():
+    from mjx_gap.algos.qpg.train import _tb_scalars
+
+    class Writer:
+        def __init__(self):
+            self.got, self.flushed = {}, False
+
+        def add_scalar(self, tag, value, step):
+            self.got[tag] = (value, step)
+
+        def flush(self):
+            self.flushed = True
+
+    w = Writer()
+    row = {"iteration": 5, "time_to_pass_s": float("nan"), "success": np.float32(0.25), "note": "x", "n": 3}
+    _tb_scalars(w, "eval", row, 5, flush=True)
+    assert w.got == {"eval/success": (0.25, 5), "eval/n": (3.0, 5)} and w.flushed
+    _tb_scalars(None, "eval", row, 5)  # no writer: nothing to do

@@ -60,6 +60,43 @@ def test_warm_start_copies_critic_and_visual_policy_evaluates(tmp_path):
         train(bad, str(tmp_path / "s3"), log=lambda *_: None)
 
 
+def test_visual_actor_feature_projection_sizes():
+    """features=0 is SPEC §10's direct flatten (12.1 M parameters at 84 x 300, almost all GRU input weights); the
+    default projection to 32 features keeps the checkpoint small (DEVIATIONS 19). Same outputs' shapes."""
+    from mjx_gap.networks import VisualActor
+
+    def size(features):
+        net = VisualActor(features=features)
+        p = net.init(jax.random.PRNGKey(0), jnp.zeros((84, 300)), jnp.zeros(12), jnp.zeros(256))
+        mu, log_std, carry = net.apply(p, jnp.ones((84, 300), bool), jnp.ones(12), jnp.zeros(256))
+        assert mu.shape == (4,) and log_std.shape == (4,) and carry.shape == (256,)
+        return sum(x.size for x in jax.tree.leaves(p))
+
+    flat = 7 * 34 * 64  # the CNN's output for one 84 x 300 mask
+    gru_in = lambda n: 3 * (n + 256) * 256 + 3 * 256 * 256  # noqa: E731  flax GRUCell: input and hidden kernels
+    spec, small = size(0), size(32)
+    assert spec > 12_000_000 and small < 1_000_000
+    assert spec - small == gru_in(flat + 12) - gru_in(32 + 12) - (flat * 32 + 32)
+
+
+def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
+    from train.visual import build_config, make_parser
+
+    s1 = dataclasses.replace(tiny_stage1(), log_std_init=-2.5, value_grad_warmup=7)
+    train(s1, str(tmp_path / "s1"), log=lambda *_: None)
+
+    def cfg(*argv):
+        return build_config(make_parser().parse_args(["--critic-from", str(tmp_path / "s1"), *argv]))
+
+    warm = cfg()
+    assert warm.actor == "visual" and warm.env.visual and warm.critic_from == str(tmp_path / "s1")
+    assert warm.log_std_init == -2.5 and warm.hidden == s1.hidden and warm.value_grad_warmup == 0
+    cold = cfg("--cold-start")
+    assert cold.critic_from == "" and cold.value_grad_warmup == 7 and cold.env == warm.env
+    assert cfg("--set", "env.w_hover=40", "--gate-roll-max-deg", "0").env.w_hover == 40.0
+    assert cfg("--single-camera").env.cameras == "forward"
+
+
 def test_visual_cli_rejects_missing_critic(capsys):
     from train.visual import main
 

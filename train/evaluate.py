@@ -68,7 +68,7 @@ def main(argv=None):
         print(f"{name:<10} success {res['success']:.3f}  clean {res['clean']:.3f}  collision {res['collision']:.3f}  "
               f"traversed {res['traversed']:.3f}  speed mean {res['mean_speed']:.2f} max {res['max_speed']:.2f} m/s  "
               f"time to pass {res['time_to_pass_s']:.2f} s  ({res['episodes']} episodes, physics={a.physics})")  # fmt: skip
-        print(f"           stalled in front {res['stalled']:.3f}  floor {res['floor']:.3f}  out of bounds "
+        print(f"           stalled in front {res['stalled']:.3f}  flew around {res['missed']:.3f}  floor {res['floor']:.3f}  out of bounds "
               f"{res['out_of_bounds']:.3f}  median end distance to goal {res['median_d_goal_end']:.2f} m")  # fmt: skip
         print(
             "           success by |gate roll| [deg]: "

@@ -1,7 +1,7 @@
 """Stage 2: the visual policy (CNN+GRU on binary gate masks) with the privileged critic warm-started.
 
     python -m train.visual --critic-from runs/expert --out runs/visual             # warm-started (the method)
-    python -m train.visual --cold-start ...        # ablation: critic from scratch
+    python -m train.visual --critic-from runs/expert --cold-start ...               # ablation: critic from scratch
     python -m train.visual --critic-from CKPT --frozen-critic ...                  # ablation: frozen critic
     python -m train.visual --critic-from CKPT --single-camera ...                  # ablation: one forward view
     python -m train.visual --bptt ...              # ablation: full-episode BPTT, no critic
@@ -13,35 +13,55 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 
 from mjx_gap.algos.qpg.train import QPGConfig, load_config, train
+from mjx_gap.env import EnvConfig
+from train.expert import parse_field
+
+# Training fields a stage-2 run inherits from the stage-1 run it starts from (the recipe the critic was trained
+# with); everything else is QPGConfig's default or set on the command line.
+INHERITED = ("hidden", "layer_norm", "reward_scale", "gamma", "lam", "critic_epochs", "critic_minibatches",
+             "target_alpha", "log_std_init", "horizon", "num_envs", "value_grad_warmup", "value_grad_ramp")  # fmt: skip
 
 
 def build_config(a) -> QPGConfig:
     if a.critic_from:
         stage1 = load_config(a.critic_from)
-        env, hidden, layer_norm = stage1.env, stage1.hidden, stage1.layer_norm
+        over = {k: getattr(stage1, k) for k in INHERITED}
+        env = stage1.env
     else:
-        base = QPGConfig()
-        env, hidden, layer_norm = base.env, base.hidden, base.layer_norm
+        over, env = {}, QPGConfig().env
     env = dataclasses.replace(env, visual=True, cameras="forward" if a.single_camera else "two")
+    env_over = {}
     if a.physics:
-        env = dataclasses.replace(env, physics=a.physics)
-    over = dict(actor="visual", env=env, hidden=hidden, layer_norm=layer_norm,
-                critic_from=a.critic_from or "", train_critic=not a.frozen_critic)  # fmt: skip
+        env_over["physics"] = a.physics
+    if a.gate_roll_max_deg is not None:
+        env_over["gate_roll_max"] = math.radians(a.gate_roll_max_deg)
+    warm = bool(a.critic_from) and not a.cold_start
+    over.update(actor="visual", critic_from=a.critic_from if warm else "", train_critic=not a.frozen_critic)
+    if warm:  # a fitted critic needs no value-gradient warm-up (the point of the warm start)
+        over.update(value_grad_warmup=0, value_grad_ramp=0)
     if a.bptt:
         over.update(critic=False, horizon=500, critic_from="")
-    for k in ("num_envs", "horizon", "iterations", "seed", "eval_every", "eval_envs", "max_minutes"):
+    for k in ("num_envs", "horizon", "iterations", "seed", "eval_every", "eval_envs", "max_minutes", "log_std_init"):
         if getattr(a, k) is not None:
             over[k] = getattr(a, k)
-    return QPGConfig(**over)
+    for item in a.set or ():
+        key, _, value = item.partition("=")
+        if key.startswith("env."):
+            env_over[key[4:]] = parse_field(EnvConfig, key[4:], value)
+        else:
+            over[key] = parse_field(QPGConfig, key, value)
+    return QPGConfig(env=dataclasses.replace(env, **env_over), **over)
 
 
-def main(argv=None):
+def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--critic-from", default=None, help="stage-1 run directory to warm-start the critic from")
-    ap.add_argument("--cold-start", action="store_true", help="train the critic from scratch (ablation)")
+    ap.add_argument("--cold-start", action="store_true",
+                    help="critic from scratch (ablation); with --critic-from, only the stage-1 environment and recipe are taken")  # fmt: skip
     ap.add_argument("--frozen-critic", action="store_true", help="keep the warm-started critic fixed (ablation)")
     ap.add_argument("--single-camera", action="store_true", help="one 84x150 forward view (ablation)")
     ap.add_argument("--bptt", action="store_true", help="full-episode BPTT without a critic (ablation)")
@@ -50,14 +70,20 @@ def main(argv=None):
     for k in ("num-envs", "horizon", "iterations", "seed", "eval-every", "eval-envs"):
         ap.add_argument(f"--{k}", type=int)
     ap.add_argument("--max-minutes", type=float)
+    ap.add_argument("--log-std-init", type=float)
+    ap.add_argument("--gate-roll-max-deg", type=float, help="training gate roll range ±deg (a recorded curriculum)")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="any QPGConfig or env.FIELD; repeatable")
     ap.add_argument("--no-resume", action="store_true")
+    return ap
+
+
+def main(argv=None):
+    ap = make_parser()
     a = ap.parse_args(argv)
     if not a.critic_from and not (a.cold_start or a.bptt):
         ap.error("give --critic-from STAGE1_RUN (the method), or --cold-start / --bptt for the ablations")
-    if a.critic_from and a.cold_start:
-        ap.error("--cold-start and --critic-from exclude each other")
-    if a.frozen_critic and not a.critic_from:
-        ap.error("--frozen-critic needs --critic-from")
+    if a.frozen_critic and (not a.critic_from or a.cold_start):
+        ap.error("--frozen-critic needs a warm-started critic (--critic-from without --cold-start)")
     cfg = build_config(a)
     print(f"stage 2 (visual, {'warm' if cfg.critic_from else 'cold'} critic{', frozen' if not cfg.train_critic else ''}, "
           f"cameras={cfg.env.cameras}) physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {a.out}")  # fmt: skip

@@ -94,6 +94,9 @@ class QPGConfig:
     actor: str = "mlp"
     """"mlp": privileged expert (stage 1); "visual": CNN+GRU on masks + low-dim values (stage 2; needs
     env.visual=True). The critic always sees the privileged observation (asymmetric in stage 2)."""
+    visual_features: int = 32
+    """Visual actor: the flattened CNN output is projected to this many features before the GRU (0: fed directly,
+    as SPEC §10 states; 12 M parameters). DEVIATIONS 19."""
     critic_from: str = ""
     """Warm start: copy critic, target critic and normaliser from this stage-1 run directory."""
     init_from: str = ""
@@ -200,7 +203,7 @@ class ActorSpec:
         bias = (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0)
         self.visual = cfg.actor == "visual"
         if self.visual:
-            self.net = VisualActor(mean_bias=bias, log_std_init=cfg.log_std_init)
+            self.net = VisualActor(features=cfg.visual_features, mean_bias=bias, log_std_init=cfg.log_std_init)
             self.carry_dim = self.net.gru
             self.mask_shape = cfg.env.rig.shape
         else:
@@ -521,6 +524,8 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
         stalled=float(((final["pass_step"] < 0) & (final["x_gate_end"] < 0) & ~final["collision"]
                        & ~final["crashed_floor"] & ~final["out_of_bounds"]).mean()),
         median_d_goal_end=float(np.median(final["d_goal_end"])),
+        # crossed the gate plane outside the opening without touching the frame (flew around it)
+        missed=float((final["traversed"] & ~final["clean"] & ~final["collision"]).mean()),
     )  # fmt: skip
     bins = {}
     for lo, hi in zip(ROLL_BINS[:-1], ROLL_BINS[1:]):
@@ -620,6 +625,39 @@ def _tensorboard(out_dir: str, log):
     return SummaryWriter(os.path.join(out_dir, "tb"))
 
 
+def append_csv_row(path: str, row: dict):
+    """Append ``row`` to a CSV file, writing the header for a new file; an existing file keeps its columns (a run
+    resumed by a newer version of the code does not shift them: new keys are dropped, missing ones left empty)."""
+    fields = list(row)
+    if os.path.exists(path) and os.path.getsize(path) > 0:
+        with open(path, newline="") as f:
+            fields = next(csv.reader(f))
+        new = False
+    else:
+        new = True
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
+def _tb_scalars(tb, prefix: str, row: dict, step: int, flush: bool = False):
+    """Write the finite numeric entries of a CSV row as TensorBoard scalars (a metric that is undefined at this
+    step, e.g. the time to pass when nothing passed, is NaN in the CSV and absent from the events)."""
+    if tb is None:
+        return
+    for k, v in row.items():
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            continue
+        if k != "iteration" and math.isfinite(v):
+            tb.add_scalar(f"{prefix}/{k}", v, step)
+    if flush:
+        tb.flush()
+
+
 def _fmt_time(s: float) -> str:
     return f"{int(s // 60)}m{int(s % 60):02d}s"
 
@@ -673,15 +711,16 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
                 train_seconds += now - t_last
             t_last = now
             row = dict(iteration=it + 1, minutes=train_seconds / 60, gate_roll_max_deg=math.degrees(roll), **m)
-            if writer is None:
-                writer = csv.DictWriter(mf, fieldnames=list(row))
+            if writer is None:  # a resumed run keeps the columns of its metrics.csv (see append_csv_row)
+                fields = list(row)
+                if mf.tell() > 0:
+                    with open(metrics_path, newline="") as f:
+                        fields = next(csv.reader(f))
+                writer = csv.DictWriter(mf, fieldnames=fields, extrasaction="ignore")
                 if mf.tell() == 0:
                     writer.writeheader()
             writer.writerow(row)
-            if tb is not None:
-                for k, v in row.items():
-                    if k != "iteration":
-                        tb.add_scalar(f"train/{k}", v, it + 1)
+            _tb_scalars(tb, "train", row, it + 1)
             done_its = it + 1 - start_it
             rate = (now - t_start) / done_its
             if (it + 1) % max(1, min(10, cfg.eval_every or 10)) == 0 or it == start_it:
@@ -719,17 +758,8 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
                               batch=cfg.eval_envs)  # fmt: skip
                 erow = dict(iteration=it + 1, minutes=train_seconds / 60,
                             **{k: v for k, v in ev.items() if not isinstance(v, dict)})  # fmt: skip
-                new = not os.path.exists(eval_path)
-                with open(eval_path, "a", newline="") as ef:
-                    w = csv.DictWriter(ef, fieldnames=list(erow))
-                    if new:
-                        w.writeheader()
-                    w.writerow(erow)
-                if tb is not None:
-                    for k, v in erow.items():
-                        if k != "iteration":
-                            tb.add_scalar(f"eval/{k}", v, it + 1)
-                    tb.flush()
+                append_csv_row(eval_path, erow)
+                _tb_scalars(tb, "eval", erow, it + 1, flush=True)
                 log(f"  eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
                     f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
                     f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m ({cfg.eval_envs} episodes)")  # fmt: skip
