@@ -8,10 +8,14 @@ trapezoidal speed profile (cruise speed v, ±4 m/s² acceleration), level and al
   (the best-scoring ram: nearly full clearance margin right up to contact);
 - ``park_inside_v``: the same approach, stopping with the centroid 1 cm before the gate plane, hovering there;
 - ``park_front_v``: the same approach, stopping 0.25 m in front of the gate, hovering there;
+- ``around_v``: the same flight 0.6 m to the side (clear of the frame), turning back onto the axis after the gate
+  plane to end at the goal: it crosses the plane outside the opening (a miss; ends the episode when
+  ``miss_terminates``, otherwise it goes on to hover at the goal);
 - ``hover_start``: hover at the start.
 
 The default reward must rank ``clean_v`` above every other sequence flown at the same cruise speed v and
-above ``hover_start``, and every ``ram_v`` below ``hover_start`` (a crash never beats not trying). ``python -m mjx_gap.audit`` prints the table.
+above ``hover_start``, and every ``ram_v`` and ``around_v`` below ``hover_start`` (a failed attempt never beats not
+trying). ``python -m mjx_gap.audit`` prints the table.
 """
 
 from __future__ import annotations
@@ -23,12 +27,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_gap.env import EnvConfig, GapEnv
-from mjx_gap.geometry import Gate, box_gate_collision
+from mjx_gap.geometry import Gate, box_gate_collision, point_in_opening
 from mjx_gap.physics import QuadState
 
 GAMMA = 0.99
 START_X = -2.0
 GATE_Z = 1.4
+AROUND_Y = 0.6  # beside the frame: outer half width 0.34 m + the box's half diagonal in y 0.18 m < 0.6 m
 
 
 def _profile(x_end: float, v: float, steps: int, dt: float, accel: float = 4.0):
@@ -63,28 +68,35 @@ def _batched_rewards(config: EnvConfig):
     def one(pos, vel, passed):
         s = QuadState.at_rest(pos, q, config.params).replace(vel=vel)
         r = env.total_reward(env.reward_terms(s, gate, goal, passed, hover, hover), jnp.array(False))
-        return r, box_gate_collision(pos, q, gate)
+        inside = point_in_opening(gate.to_gate_frame(pos)[1:], gate)  # the env's test (at the sampled state)
+        return r, box_gate_collision(pos, q, gate), inside
 
     return jax.jit(jax.vmap(one))
 
 
-def sequence_return(config: EnvConfig, x_end: float, v: float, z_offset: float = 0.0, gamma: float = GAMMA):
-    """Discounted return of one scripted sequence and whether it ended in a collision."""
+def sequence_return(config: EnvConfig, x_end: float, v: float, z_offset: float = 0.0, y_offset: float = 0.0,
+                    gamma: float = GAMMA):  # fmt: skip
+    """Discounted return of one scripted sequence and whether it failed (a collision, or a miss that ends the
+    episode). ``y_offset``: fly that far to the side and turn back onto the axis between x = 0.4 m and the goal."""
     xs, vs = _profile(x_end, v, config.episode_steps, config.dt)
     xs, vs = xs[1:], vs[1:]  # R_k is evaluated on the state after step k
     n = len(xs)
-    pos = np.stack([xs, np.zeros(n), np.full(n, GATE_Z + z_offset)], 1)
+    ys = y_offset * np.clip((config.goal_offset - xs) / (config.goal_offset - 0.4), 0.0, 1.0)
+    pos = np.stack([xs, ys, np.full(n, GATE_Z + z_offset)], 1)
     vel = np.stack([vs, np.zeros(n), np.zeros(n)], 1)
     passed = np.maximum.accumulate(xs >= 0.0)
-    r, hit = (np.asarray(a, np.float64) for a in _batched_rewards(config)(jnp.asarray(pos, jnp.float32),
-                                                                           jnp.asarray(vel, jnp.float32),
-                                                                           jnp.asarray(passed)))  # fmt: skip
-    hit = hit.astype(bool)
-    steps = n if not hit.any() else int(np.argmax(hit)) + 1  # terminated at the first collision
+    r, hit, inside = (np.asarray(a, np.float64) for a in _batched_rewards(config)(jnp.asarray(pos, jnp.float32),
+                                                                                   jnp.asarray(vel, jnp.float32),
+                                                                                   jnp.asarray(passed)))  # fmt: skip
+    fail = hit.astype(bool)
+    if config.miss_terminates and passed.any():
+        cross = int(np.argmax(passed))
+        fail[cross] |= not bool(inside[cross])
+    steps = n if not fail.any() else int(np.argmax(fail)) + 1  # terminated at the first collision or miss
     r = r[:steps]
-    if hit.any():
+    if fail.any():
         r[-1] -= config.w_collision
-    return float(np.sum(gamma ** np.arange(steps) * r)), bool(hit.any())
+    return float(np.sum(gamma ** np.arange(steps) * r)), bool(fail.any())
 
 
 def audit(config: EnvConfig = EnvConfig(), speeds=(1.0, 2.0, 4.0)) -> dict:
@@ -95,21 +107,20 @@ def audit(config: EnvConfig = EnvConfig(), speeds=(1.0, 2.0, 4.0)) -> dict:
         out[f"ram_{v:g}"] = sequence_return(config, config.goal_offset, v, z_offset=0.07)
         out[f"park_inside_{v:g}"] = sequence_return(config, -0.01, v)
         out[f"park_front_{v:g}"] = sequence_return(config, -0.25, v)
+        out[f"around_{v:g}"] = sequence_return(config, config.goal_offset, v, y_offset=AROUND_Y)
     out["hover_start"] = sequence_return(config, START_X, 0.0)
     return out
 
 
 def verdict(results: dict) -> tuple[bool, bool]:
-    """(each clean_v beats every other sequence at speed v and hover_start, every ram below hover_start)."""
+    """(each clean_v beats every other sequence at speed v and hover_start, every ram_v and around_v below
+    hover_start)."""
     hover = results["hover_start"][0]
     speeds = [k.split("_", 1)[1] for k in results if k.startswith("clean_")]
-    clean_ok = all(
-        results[f"clean_{v}"][0] > max(results[f"ram_{v}"][0], results[f"park_inside_{v}"][0],
-                                       results[f"park_front_{v}"][0], hover)
-        for v in speeds
-    )  # fmt: skip
-    rams = max(r for k, (r, _) in results.items() if k.startswith("ram"))
-    return clean_ok, rams < hover
+    others = ("ram", "park_inside", "park_front", "around")
+    clean_ok = all(results[f"clean_{v}"][0] > max(max(results[f"{o}_{v}"][0] for o in others), hover) for v in speeds)
+    failed = max(r for k, (r, _) in results.items() if k.startswith(("ram", "around")))
+    return clean_ok, failed < hover
 
 
 def collision_threshold(config: EnvConfig, speeds=(1.0, 2.0, 4.0)) -> float:
@@ -142,7 +153,7 @@ def main():
         print(f"{k:<14}{r:>12.1f}  {c}")
     print(f"smallest w_collision with every ram below hover_start: {collision_threshold(cfg):.1f}")
     ok1, ok2 = verdict(res)
-    print(f"clean beats all others: {ok1};  every ram below hover_start: {ok2}")
+    print(f"clean beats all others: {ok1};  every ram and miss below hover_start: {ok2}")
 
 
 if __name__ == "__main__":

@@ -156,6 +156,13 @@ def test_reward_audit():
     assert verdict(audit(dataclasses.replace(cfg, w_collision=0.0), speeds=(2.0,)))[1] is False
     w = collision_threshold(cfg)
     assert w < cfg.w_collision < w + 250  # the threshold (825) rounded up to a round value
+    # the gpu preset's hover weight passes too; without the miss termination, flying around the frame and
+    # hovering at the goal beats not trying (the GPU run that learnt it: DEVIATIONS 20)
+    h40 = dataclasses.replace(cfg, w_hover=40.0)
+    res = audit(h40, speeds=(2.0,))
+    assert verdict(res) == (True, True) and res["around_2"][1]
+    res = audit(dataclasses.replace(h40, miss_terminates=False), speeds=(2.0,))
+    assert verdict(res) == (True, False) and res["around_2"][0] > res["hover_start"][0] and not res["around_2"][1]
 
 
 def test_reset_bounds():

@@ -158,6 +158,26 @@ PRESETS = {
         critic_epochs=4,
         log_std_init=-2.0,
     ),  # fmt: skip
+    # GPU preset: the cpu recipe at 1,024 envs with MJX physics, the automatic roll curriculum from 0° and the hover
+    # weight 40 (docs/results/stage1/README.md, run h40: ±50° mastered in 6,000 iterations on one H100, 0.375 on the
+    # train suite; DEVIATIONS 21). Resumable: repeat the command with the same --out and --max-minutes per call.
+    "gpu": QPGConfig(
+        env=EnvConfig(physics="mjx", start_near_gate=0.3, start_past_gate=0.2, w_center=4.0, sigma_center=2.0,
+                      w_hover=40.0),
+        num_envs=1024,
+        horizon=32,
+        iterations=6000,
+        eval_every=100,
+        eval_envs=256,
+        checkpoint_every=50,
+        hidden=(128, 128),
+        critic_epochs=4,
+        log_std_init=-2.0,
+        roll_curriculum=True,
+        roll_start_deg=0.0,
+        roll_step_deg=10.0,
+        roll_threshold=0.6,
+    ),  # fmt: skip
     "bptt": QPGConfig(critic=False, horizon=500, num_envs=256),
     "no_value_grad": QPGConfig(value_grad=False),
     "gpu_short": QPGConfig(num_envs=1024, eval_every=100, eval_envs=1024, checkpoint_every=100),
@@ -546,6 +566,7 @@ def config_from_dict(d: dict) -> QPGConfig:
     d = dict(d)
     env = dict(d.pop("env"))
     env["params"] = PlantParams(**env["params"])
+    env.setdefault("miss_terminates", False)  # written before the option existed: those runs trained without it
     for k, v in list(env.items()):
         if isinstance(v, list):
             env[k] = tuple(v)
