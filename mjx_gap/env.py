@@ -185,6 +185,13 @@ class State:
     key: jax.Array  # (2,) uint32 PRNG key
 
 
+def roll_error(gate: Gate, quat):
+    """Roll of the gate minus roll of the drone about the gate normal [rad], from the drone's z axis seen in the
+    gate frame (0 when aligned; for a level drone in front of a gate rolled by φ_g: φ_g)."""
+    z = gate.rot().T @ qm.quat_to_rot(quat)[:, 2]
+    return jnp.arctan2(z[1], z[2])
+
+
 class GapEnv:
     """Single-world environment. ``reset`` and ``step`` are pure; the caller vmaps and jits."""
 
@@ -262,6 +269,7 @@ class GapEnv:
         m = {k: jnp.zeros(()) for k in names}
         m.update({k: jnp.array(False) for k in flags})
         m["pass_step"] = jnp.full((), -1, jnp.int32)
+        m["roll_error_at_gate"] = jnp.full((), jnp.nan)
         return m
 
     # -------------------------------------------------------------- observe
@@ -397,6 +405,10 @@ class GapEnv:
             traversed=passed, clean=clean, collision=collided, crashed_floor=floor, out_of_bounds=oob,
             nonfinite=~finite, missed=missed, success=success,
             pass_step=jnp.where(crossing, step, state.metrics["pass_step"]),
+            # gate roll minus drone roll about the gate normal [rad] at the first crossing or the termination,
+            # whichever comes first (NaN before): > 0 for a gate rolled positively means under-rolled
+            roll_error_at_gate=jnp.where(jnp.isnan(state.metrics["roll_error_at_gate"]) & (crossing | terminated),
+                                         roll_error(gate, sg(x_new.quat)), state.metrics["roll_error_at_gate"]),
         )  # fmt: skip
         new = state.replace(
             quad=x_new, prev_action=action, step=step, passed=passed, clean_cross=clean_cross, collided=collided,

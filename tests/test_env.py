@@ -222,6 +222,22 @@ def test_flying_around_the_frame_is_a_miss():
     assert not bool(s.metrics["missed"]) and bool(s.metrics["clean"]) and not bool(s.terminated)
 
 
+def test_roll_error_at_the_gate():
+    """Gate roll minus drone roll about the gate normal: φ_g for a level drone, 0 when aligned, any yaw; the env
+    latches it at the first crossing (the scripted clean pass of a level gate: 0)."""
+    from mjx_gap.env import roll_error
+
+    for roll, yaw in ((0.5, 0.0), (-1.2, 0.3)):
+        gate = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), roll, yaw)
+        assert float(roll_error(gate, LEVEL)) == pytest.approx(roll, abs=1e-5)
+        assert float(roll_error(gate, gate.quat)) == pytest.approx(0.0, abs=1e-5)
+        assert float(roll_error(gate, qm.euler_quat(0.3 * roll, 0.0, yaw))) == pytest.approx(0.7 * roll, abs=1e-5)
+    env = GapEnv(EnvConfig(physics="jax"))
+    s = scripted(env, [-0.5, 0.0, 1.4], [3.0, 0.0, 0.0], 30)
+    assert bool(s.metrics["traversed"]) and abs(float(s.metrics["roll_error_at_gate"])) < 1e-4
+    assert np.isnan(float(env.reset(jax.random.PRNGKey(0)).metrics["roll_error_at_gate"]))
+
+
 def test_nonfinite_state_terminates_and_is_counted():
     env = GapEnv(EnvConfig(physics="jax"))
     s = env.reset(jax.random.PRNGKey(1))

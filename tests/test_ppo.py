@@ -54,3 +54,27 @@ def test_ppo_iterations_run():
     for _ in range(3):
         st, m = it(st)
     assert np.isfinite(float(m["loss"])) and int(st.iteration) == 3
+
+
+@pytest.mark.slow
+def test_ppo_run_resumes_exactly_and_refuses_another_config(tmp_path):
+    import os
+
+    from mjx_gap.algos.ppo.train import PPOConfig, train_ppo
+    from mjx_gap.env import EnvConfig
+
+    cfg = PPOConfig(env=dataclasses.replace(EnvConfig(physics="jax"), episode_steps=40, goal_hold_steps=10),
+                    num_envs=8, horizon=8, hidden=(16, 16), iterations=4, epochs=1, minibatches=2)  # fmt: skip
+    quiet = lambda *_: None  # noqa: E731
+    full = train_ppo(cfg, str(tmp_path / "a"), eval_every=0, log=quiet)
+    half = train_ppo(cfg, str(tmp_path / "b"), eval_every=0, stop_at=2, log=quiet)
+    assert int(half.iteration) == 2
+    with pytest.raises(ValueError, match="another config"):
+        train_ppo(dataclasses.replace(cfg, seed=1), str(tmp_path / "b"), eval_every=0, log=quiet)
+    res = train_ppo(cfg, str(tmp_path / "b"), eval_every=0, log=quiet)
+    assert int(res.iteration) == 4
+    for a_, b_ in zip(jax.tree.leaves(full.actor_params), jax.tree.leaves(res.actor_params)):
+        np.testing.assert_allclose(a_, b_, rtol=1e-5, atol=1e-6)
+    with open(tmp_path / "b" / "metrics.csv") as f:
+        assert [line.split(",")[0] for line in f][1:] == ["1", "2", "3", "4"]
+    assert os.path.exists(tmp_path / "b" / "config.json")

@@ -74,6 +74,10 @@ def main(argv=None):
             "           success by |gate roll| [deg]: "
             + "  ".join(f"{k}: {v:.2f}" for k, v in res["success_by_roll_deg"].items())
         )
+        print(
+            "           under-roll at the gate [deg] (gate roll − drone roll at the crossing or the end, median): "
+            + "  ".join(f"{k}: {v:+.0f}" for k, v in res["under_roll_by_roll_deg"].items())
+        )
     out = dict(checkpoint=a.checkpoint, suite=a.suite, seed=a.seed, physics=a.physics, results=results)
     if a.json:
         with open(a.json, "w") as f:

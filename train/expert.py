@@ -106,7 +106,8 @@ def main(argv=None):
         pcfg = PPOConfig(env=cfg.env, num_envs=cfg.num_envs, horizon=cfg.horizon, iterations=cfg.iterations,
                          seed=cfg.seed, hidden=cfg.hidden)  # fmt: skip
         print(f"stage 1 (PPO) physics={cfg.env.physics} envs={pcfg.num_envs} h={pcfg.horizon} -> {out}")
-        train_ppo(pcfg, out, eval_every=cfg.eval_every, eval_envs=cfg.eval_envs, max_minutes=cfg.max_minutes)
+        train_ppo(pcfg, out, eval_every=cfg.eval_every, eval_envs=cfg.eval_envs, max_minutes=cfg.max_minutes,
+                  checkpoint_every=cfg.checkpoint_every, resume=not a.no_resume)  # fmt: skip
         print(f"metrics: {out}/metrics.csv  eval: {out}/eval.csv")
         return 0
     print(f"stage 1 ({'QPG' if cfg.critic else 'BPTT'}{'' if cfg.value_grad else ', no value grad'}) "

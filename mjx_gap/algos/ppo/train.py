@@ -141,51 +141,75 @@ def make_ppo(cfg: PPOConfig):
     return jax.jit(init), jax.jit(iteration)
 
 
+def ppo_config_from_dict(d: dict) -> PPOConfig:
+    from mjx_gap.algos.qpg.train import config_from_dict
+
+    d = dict(d)
+    env = config_from_dict({"env": d.pop("env")}).env  # the same EnvConfig reader as QPG's
+    return PPOConfig(env=env, **{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
 def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: int = 256, max_minutes: float = 0.0,
-              log=print) -> PPOState:  # fmt: skip
-    """Host loop: metrics.csv and eval.csv in the same format as QPG's (for viz.curves), progress lines.
-    Checkpoints of the baseline are not written (it is a comparison curve, not a product)."""
-    import csv
+              checkpoint_every: int = 100, resume: bool = True, stop_at: int = 0, log=print) -> PPOState:  # fmt: skip
+    """Host loop: metrics.csv and eval.csv in the same format as QPG's (for viz.curves), progress lines,
+    config.json and checkpoint.msgpack (the whole PPOState: re-running with the same ``out_dir`` resumes
+    exactly; a different config is refused). ``stop_at``: stop (and checkpoint) after that iteration."""
+    import json
     import os
     import time
 
-    from mjx_gap.algos.qpg.train import Policy, evaluate
+    import flax.serialization
+
+    from mjx_gap.algos.qpg.train import Policy, _atomic_write, append_csv_row, config_to_dict, evaluate
 
     os.makedirs(out_dir, exist_ok=True)
     init, iteration = make_ppo(cfg)
     st = init(jax.random.PRNGKey(cfg.seed))
+    ckpt, cfg_path = os.path.join(out_dir, "checkpoint.msgpack"), os.path.join(out_dir, "config.json")
+    if resume and os.path.exists(ckpt):
+        with open(cfg_path) as f:
+            saved = ppo_config_from_dict(json.load(f)["config"])
+        if saved != cfg:
+            raise ValueError(f"{out_dir} holds a PPO run with another config; use another --out or --no-resume")
+        with open(ckpt, "rb") as f:
+            st = flax.serialization.from_bytes(st, f.read())
+        log(f"resumed PPO from {ckpt} at iteration {int(st.iteration)}")
+    else:
+        for name in ("metrics.csv", "eval.csv"):
+            if os.path.exists(os.path.join(out_dir, name)):
+                os.remove(os.path.join(out_dir, name))
+
+    def save():
+        _atomic_write(ckpt, flax.serialization.to_bytes(jax.device_get(st)))
+        _atomic_write(cfg_path, json.dumps({"algo": "ppo", "config": config_to_dict(cfg)}, indent=2).encode())
+
     t0 = time.time()
+    start = int(st.iteration)
     train_s = 0.0
-    with open(os.path.join(out_dir, "metrics.csv"), "w", newline="") as mf:
-        w = None
-        for it in range(cfg.iterations):
-            t = time.time()
-            st, m = iteration(st)
-            m = {k: float(v) for k, v in jax.device_get(m).items()}
-            if it:
-                train_s += time.time() - t
-            row = dict(iteration=it + 1, minutes=train_s / 60, **m)
-            if w is None:
-                w = csv.DictWriter(mf, fieldnames=list(row))
-                w.writeheader()
-            w.writerow(row)
-            if (it + 1) % 10 == 0:
-                log(f"[{it + 1}/{cfg.iterations}] PPO reward {m['reward']:+.2f} loss {m['loss']:.3f}")
-            over = max_minutes > 0 and (time.time() - t0) / 60 > max_minutes
-            if eval_every and ((it + 1) % eval_every == 0 or it + 1 == cfg.iterations or over):
-                policy = Policy(_policy_apply(cfg), (st.actor_params, st.obs_stats), 0)
-                ev = evaluate(cfg.env, policy, jax.random.PRNGKey(10_000 + it), eval_envs, batch=eval_envs)
-                path = os.path.join(out_dir, "eval.csv")
-                erow = dict(
-                    iteration=it + 1, minutes=train_s / 60, **{k: v for k, v in ev.items() if not isinstance(v, dict)}
-                )
-                new = not os.path.exists(path)
-                with open(path, "a", newline="") as ef:
-                    ew = csv.DictWriter(ef, fieldnames=list(erow))
-                    if new:
-                        ew.writeheader()
-                    ew.writerow(erow)
-                log(f"  eval @ {it + 1}: success {ev['success']:.3f} traversed {ev['traversed']:.3f}")
-            if over:
-                break
+    for it in range(start, cfg.iterations):
+        t = time.time()
+        st, m = iteration(st)
+        m = {k: float(v) for k, v in jax.device_get(m).items()}
+        if it > start:  # the first call of a process includes compilation
+            train_s += time.time() - t
+        append_csv_row(os.path.join(out_dir, "metrics.csv"), dict(iteration=it + 1, minutes=train_s / 60, **m))
+        if (it + 1) % 10 == 0:
+            eta = (time.time() - t0) / (it + 1 - start) * (cfg.iterations - it - 1)
+            log(
+                f"[{it + 1}/{cfg.iterations}] PPO reward {m['reward']:+.2f} loss {m['loss']:.3f}  ETA {eta / 60:.1f} min"
+            )
+        over = (max_minutes > 0 and (time.time() - t0) / 60 > max_minutes) or (stop_at > 0 and it + 1 >= stop_at)
+        if eval_every and ((it + 1) % eval_every == 0 or it + 1 == cfg.iterations or over):
+            policy = Policy(_policy_apply(cfg), (st.actor_params, st.obs_stats), 0)
+            ev = evaluate(cfg.env, policy, jax.random.PRNGKey(10_000 + it), eval_envs, batch=eval_envs)
+            erow = dict(
+                iteration=it + 1, minutes=train_s / 60, **{k: v for k, v in ev.items() if not isinstance(v, dict)}
+            )
+            append_csv_row(os.path.join(out_dir, "eval.csv"), erow)
+            log(f"  eval @ {it + 1}: success {ev['success']:.3f} traversed {ev['traversed']:.3f}")
+        if (checkpoint_every and (it + 1) % checkpoint_every == 0) or it + 1 == cfg.iterations or over:
+            save()
+        if over:
+            log(f"stopping at iteration {it + 1} (resume with the same command)")
+            break
     return st

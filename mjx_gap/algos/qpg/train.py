@@ -162,8 +162,9 @@ PRESETS = {
     # weight 40 (docs/results/stage1/README.md, run h40: ±50° mastered in 6,000 iterations on one H100, 0.375 on the
     # train suite; DEVIATIONS 21). Resumable: repeat the command with the same --out and --max-minutes per call.
     "gpu": QPGConfig(
-        env=EnvConfig(physics="mjx", start_near_gate=0.3, start_past_gate=0.2, w_center=4.0, sigma_center=2.0,
-                      w_hover=40.0),
+        env=EnvConfig(
+            physics="mjx", start_near_gate=0.3, start_past_gate=0.2, w_center=4.0, sigma_center=2.0, w_hover=40.0
+        ),
         num_envs=1024,
         horizon=32,
         iterations=6000,
@@ -507,7 +508,7 @@ def _eval_runner(env_cfg: EnvConfig, apply, carry_dim: int, batch: int):
         roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
         final = dict(final, d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1),
                      x_gate_end=jax.vmap(lambda g, p: g.to_gate_frame(p)[0])(s.gate, s.quad.pos))  # fmt: skip
-        return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), jnp.abs(roll)
+        return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), roll
 
     return run
 
@@ -531,7 +532,10 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
     final = {k: np.concatenate([o[0][k] for o in outs])[:episodes] for k in outs[0][0]}
     vmax = np.concatenate([o[1] for o in outs])[:episodes]
     vmean = np.concatenate([o[2] for o in outs])[:episodes]
-    roll = np.degrees(np.concatenate([o[3] for o in outs])[:episodes])
+    signed_roll = np.degrees(np.concatenate([o[3] for o in outs])[:episodes])
+    roll = np.abs(signed_roll)
+    # gate roll minus drone roll at the first crossing or termination, signed so that > 0 means under-rolled
+    under = np.degrees(final["roll_error_at_gate"]) * np.where(signed_roll < 0, -1.0, 1.0)
     passed = final["pass_step"] >= 0
     res = dict(
         episodes=int(episodes), success=float(final["success"].mean()), clean=float(final["clean"].mean()),
@@ -546,13 +550,25 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
         median_d_goal_end=float(np.median(final["d_goal_end"])),
         # crossed the gate plane outside the opening without touching the frame (flew around it)
         missed=float((final["traversed"] & ~final["clean"] & ~final["collision"]).mean()),
+        under_roll_deg=_nanmedian(under),
     )  # fmt: skip
     bins = {}
     for lo, hi in zip(ROLL_BINS[:-1], ROLL_BINS[1:]):
         sel = (roll >= lo) & (roll < hi + (1e-6 if hi == 90 else 0))
         bins[f"{lo}-{hi}"] = float(final["success"][sel].mean()) if sel.any() else float("nan")
     res["success_by_roll_deg"] = bins
+    res["under_roll_by_roll_deg"] = {
+        k: _nanmedian(under[(roll >= lo) & (roll < hi + (1e-6 if hi == 90 else 0))])
+        for k, lo, hi in zip(bins, ROLL_BINS[:-1], ROLL_BINS[1:])
+    }
     return res
+
+
+def _nanmedian(x) -> float:
+    """Median of the finite entries (NaN if none)."""
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else float("nan")
 
 
 # ------------------------------------------------------------------------------------- checkpoints / IO
