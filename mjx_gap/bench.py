@@ -195,6 +195,33 @@ def bench_iteration(n: int, physics: str, collision_capacity: float = 0.0):
     return (time.perf_counter() - t0) / 2, comp
 
 
+def bench_visual_iteration(n: int, h: int, physics: str, time_it: bool = True):
+    """One stage-2 QPG iteration (visual actor on two-camera masks rendered inside the rollout, privileged critic):
+    (seconds per iteration, or NaN with ``time_it=False``: compile only, for the memory of a size this machine
+    cannot run in reasonable time; compile seconds). Records XLA's memory analysis in LAST_MB."""
+    import dataclasses
+
+    from mjx_gap.algos.qpg.train import QPGConfig, make_trainer
+    from mjx_gap.env import EnvConfig
+
+    env = EnvConfig(physics=physics, visual=True, cameras="two")
+    cfg = dataclasses.replace(QPGConfig(), env=env, actor="visual", num_envs=n, horizon=h)
+    init, it = make_trainer(cfg)
+    ts = jax.eval_shape(init, jax.random.PRNGKey(0)) if not time_it else init(jax.random.PRNGKey(0))
+    t0 = time.perf_counter()
+    compiled = it.lower(ts).compile()
+    comp = time.perf_counter() - t0
+    LAST_MB[0] = _memory_mb(compiled)
+    if not time_it:
+        return float("nan"), comp
+    ts, m = compiled(ts)
+    jax.block_until_ready(m)
+    t0 = time.perf_counter()
+    ts, m = compiled(ts)
+    jax.block_until_ready(m)
+    return time.perf_counter() - t0, comp
+
+
 def bench_iteration_split(n: int, physics: str):
     """One QPG iteration split into its parts (seconds each): rollout (forward only), rollout + actor
     backward, critic update (epochs x minibatches). Returns (dict of times, dict of compile times)."""
@@ -228,7 +255,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="small sizes (CPU)")
     ap.add_argument("--near-fraction", type=float, default=0.1, help="worlds near the gate in the gated row")
     ap.add_argument("--capacity", type=float, default=0.25, help="collision_capacity of the gated rows")
-    ap.add_argument("--only", choices=("all", "steps", "iterations"), default="all")
+    ap.add_argument("--only", choices=("all", "steps", "iterations", "visual"), default="all")
+    ap.add_argument("--visual-horizon", type=int, default=64, help="h of the stage-2 iteration row")
+    ap.add_argument("--compile-only", action="store_true", help="stage-2 row: memory analysis without running it")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     gpu = jax.default_backend() != "cpu"
@@ -252,7 +281,7 @@ def main(argv=None):
 
     print(f"device: {info['device']} ({info['backend']}), jax {info['jax']}, mujoco {info['mujoco']}")
     print(f"{'what':<46}{'envs':>7}{'value':>14} {'unit':<16}{'compile':>9}{'MiB':>10}")
-    for n in sizes if a.only != "iterations" else ():
+    for n in sizes if a.only in ("all", "steps") else ():
         for name, backend, col in (("MJX full model (N=10)", "mjx", True), ("MJX full model, no collision", "mjx", False),
                                    ("pure-JAX full model (N=10)", "jax", True), ("surrogate", "surrogate", True)):  # fmt: skip
             v, c = bench_step(backend, n, a.steps, col)
@@ -261,10 +290,13 @@ def main(argv=None):
         add(f"MJX, gated collisions ({a.near_fraction:.0%} near, cap {a.capacity:.0%})", n, v, "ctrl steps/s", c)
         v, c = bench_masks(n)
         add("mask rendering (2 x 84x150)", n, v, "env-frames/s", c)
-    for backend in ("surrogate", "full") if a.only != "steps" else ():
+    if a.only in ("all", "iterations", "visual"):
+        dt, c = bench_visual_iteration(a.iter_envs, a.visual_horizon, "mjx", time_it=not a.compile_only)
+        add(f"stage-2 QPG iteration (h={a.visual_horizon}, mjx, 2 cameras)", a.iter_envs, dt, "s / iteration", c)
+    for backend in ("surrogate", "full") if a.only in ("all", "iterations") else ():
         dt, c = bench_grad(a.grad_envs, 64, backend)
         add(f"actor gradient h=64 through {backend}", a.grad_envs, dt, "s / gradient", c)
-    for physics in ("mjx", "jax") if a.only != "steps" else ():
+    for physics in ("mjx", "jax") if a.only in ("all", "iterations") else ():
         dt, c = bench_iteration(a.iter_envs, physics)
         add(f"QPG iteration (h=64, physics={physics})", a.iter_envs, dt, "s / iteration", c)
         if physics == "mjx":

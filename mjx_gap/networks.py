@@ -94,6 +94,23 @@ class RunningStats:
         return jnp.clip((x - mean) / jnp.maximum(jnp.sqrt(var), min_std), -clip, clip)
 
 
+class MaskEncoder(nn.Module):
+    """SPEC §10's CNN over a (..., 84, W) mask (32/64/64 filters, kernels 8/4/3, strides 4/2/1, ELU), flattened,
+    optionally projected to ``features`` values (dense + ELU)."""
+
+    features: int = 32
+
+    @nn.compact
+    def __call__(self, mask):
+        x = mask.astype(jnp.float32)[..., None]
+        for feat, k, s in ((32, 8, 4), (64, 4, 2), (64, 3, 1)):
+            x = nn.elu(nn.Conv(feat, (k, k), strides=(s, s), padding="VALID")(x))
+        x = x.reshape(x.shape[:-3] + (-1,))
+        if self.features:
+            x = nn.elu(nn.Dense(self.features)(x))
+        return x
+
+
 class VisualActor(nn.Module):
     """Stage-2 actor (SPEC §10): CNN over the (84, W) binary mask, concat the 12 low-dim values (already
     ×10), GRU(256), 2-layer head -> (μ (4,), log σ (4,)), and the new recurrent state.
@@ -102,22 +119,22 @@ class VisualActor(nn.Module):
     that many values (dense + ELU) before the concatenation; ``features = 0`` feeds it to the GRU directly as
     SPEC §10 states (12 M parameters, most of them in the GRU's input weights; DEVIATIONS 19).
 
+    ``remat`` recomputes the CNN in the backward pass instead of storing its activations (same values and
+    gradients; the activations of 1,024 environments × h steps dominate the iteration's memory).
+
     Call with mask (..., 84, W) (bool/uint8/float), lowdim (..., 12) and carry (..., 256)."""
 
     gru: int = 256
     features: int = 32
+    remat: bool = True
     head: Sequence[int] = (256, 256)
     mean_bias: Sequence[float] = (0.0, 0.0, 0.0, 0.0)
     log_std_init: float = -3.5
 
     @nn.compact
     def __call__(self, mask, lowdim, carry):
-        x = mask.astype(jnp.float32)[..., None]
-        for feat, k, s in ((32, 8, 4), (64, 4, 2), (64, 3, 1)):
-            x = nn.elu(nn.Conv(feat, (k, k), strides=(s, s), padding="VALID")(x))
-        x = x.reshape(x.shape[:-3] + (-1,))
-        if self.features:
-            x = nn.elu(nn.Dense(self.features)(x))
+        encoder = nn.remat(MaskEncoder) if self.remat else MaskEncoder
+        x = encoder(self.features, name="encoder")(mask)
         x = jnp.concatenate([x, lowdim], -1)
         carry, y = nn.GRUCell(self.gru)(carry, x)
         mu = MLP(self.head, 4, layer_norm=False, out_scale=0.01, out_bias=self.mean_bias)(y)

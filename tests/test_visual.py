@@ -79,6 +79,26 @@ def test_visual_actor_feature_projection_sizes():
     assert spec - small == gru_in(flat + 12) - gru_in(32 + 12) - (flat * 32 + 32)
 
 
+def test_visual_actor_remat_matches_stored_activations():
+    """Recomputing the CNN in the backward pass changes neither the outputs nor the gradients."""
+    from mjx_gap.networks import VisualActor
+
+    mask = jax.random.uniform(jax.random.PRNGKey(1), (3, 84, 150)) > 0.9
+    low, carry = jnp.ones((3, 12)), jnp.zeros((3, 256))
+    nets = [VisualActor(remat=r, mean_bias=(0.1, 0.0, 0.0, 0.0)) for r in (True, False)]
+    params = nets[0].init(jax.random.PRNGKey(0), mask, low, carry)
+
+    def loss(p, net):
+        mu, _, c = net.apply(p, mask, low, carry)
+        return jnp.sum(mu**2) + jnp.sum(c**2)
+
+    (l1, g1), (l0, g0) = (jax.value_and_grad(loss)(params, n) for n in nets)
+    assert float(l1) == pytest.approx(float(l0), rel=1e-6) and float(l1) > 0
+    for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
+    assert any(float(jnp.abs(g).max()) > 0 for g in jax.tree.leaves(g1["params"]["encoder"]))
+
+
 def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
     from train.visual import build_config, make_parser
 
