@@ -53,3 +53,21 @@ def test_suites():
     assert train.gate_roll_max == pytest.approx(math.pi / 2)  # curriculum removed
     with pytest.raises(ValueError, match="suite"):
         suite_configs(EnvConfig(), "moon")
+
+
+def test_evaluate_at_fixed_gate_rolls(tmp_path, capsys):
+    import json
+
+    from train.evaluate import main
+
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", "pretrained/expert", "--gate-roll-deg", "45", "--gate-roll-max-deg", "10"])
+    assert "exclude each other" in capsys.readouterr().err
+    out = tmp_path / "e.json"
+    main(["--checkpoint", "pretrained/expert", "--gate-roll-deg", "50", "--episodes", "4", "--physics", "jax",
+          "--json", str(out)])  # fmt: skip
+    ((name, res),) = json.loads(out.read_text())["results"].items()
+    assert name == "train-roll±50" and res["episodes"] == 4
+    bins = res["success_by_roll_deg"]
+    assert not math.isnan(bins["45-60"]) and all(math.isnan(v) for k, v in bins.items() if k != "45-60")
+    assert "gate roll exactly ±50°" in capsys.readouterr().err

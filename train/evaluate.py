@@ -46,7 +46,11 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--gate-roll-max-deg", type=float, default=None,
                     help="diagnosis only: gate roll range ±deg instead of SPEC's (the output says so)")  # fmt: skip
+    ap.add_argument("--gate-roll-deg", type=float, nargs="+", default=None,
+                    help="diagnosis only: the gate roll is exactly ±each of these [deg], as in the real suite")  # fmt: skip
     a = ap.parse_args(argv)
+    if a.gate_roll_max_deg is not None and a.gate_roll_deg:
+        ap.error("--gate-roll-max-deg and --gate-roll-deg exclude each other")
     if a.episodes < 1:
         ap.error("--episodes must be positive")
     if not os.path.isdir(a.checkpoint):
@@ -59,6 +63,11 @@ def main(argv=None):
         roll = math.radians(a.gate_roll_max_deg)
         suites = [(f"{n}-roll{a.gate_roll_max_deg:g}", limit_gate_roll(e, roll)) for n, e in suites]
         print(f"note: gate roll limited to ±{a.gate_roll_max_deg:g}° (diagnosis; not a SPEC suite)", file=sys.stderr)
+    if a.gate_roll_deg:
+        values = tuple(math.radians(s * r) for r in a.gate_roll_deg for s in (1.0, -1.0))
+        tag = "/".join(f"{r:g}" for r in a.gate_roll_deg)
+        suites = [(f"{n}-roll±{tag}", dataclasses.replace(e, gate_roll_values=values)) for n, e in suites]
+        print(f"note: gate roll exactly ±{tag}° (diagnosis; not a SPEC suite)", file=sys.stderr)
     for name, env_cfg in suites:
         prog = lambda i, n, name=name: print(f"  {name}: {i}/{n} episodes", file=sys.stderr)  # noqa: E731
         res = evaluate(
