@@ -43,21 +43,8 @@ def test_ppo_loss_hand_worked():
 
 
 @pytest.mark.slow
-def test_ppo_iterations_run():
-    from mjx_gap.algos.ppo.train import PPOConfig, make_ppo
-    from mjx_gap.env import EnvConfig
-
-    cfg = PPOConfig(env=dataclasses.replace(EnvConfig(physics="jax"), episode_steps=40, goal_hold_steps=10),
-                    num_envs=8, horizon=8, hidden=(16, 16), iterations=3)  # fmt: skip
-    init, it = make_ppo(cfg)
-    st = init(jax.random.PRNGKey(0))
-    for _ in range(3):
-        st, m = it(st)
-    assert np.isfinite(float(m["loss"])) and int(st.iteration) == 3
-
-
-@pytest.mark.slow
 def test_ppo_run_resumes_exactly_and_refuses_another_config(tmp_path):
+    import csv
     import os
 
     from mjx_gap.algos.ppo.train import PPOConfig, train_ppo
@@ -76,5 +63,6 @@ def test_ppo_run_resumes_exactly_and_refuses_another_config(tmp_path):
     for a_, b_ in zip(jax.tree.leaves(full.actor_params), jax.tree.leaves(res.actor_params)):
         np.testing.assert_allclose(a_, b_, rtol=1e-5, atol=1e-6)
     with open(tmp_path / "b" / "metrics.csv") as f:
-        assert [line.split(",")[0] for line in f][1:] == ["1", "2", "3", "4"]
+        rows = list(csv.DictReader(f))
+    assert [r["iteration"] for r in rows] == ["1", "2", "3", "4"] and all(np.isfinite(float(r["loss"])) for r in rows)
     assert os.path.exists(tmp_path / "b" / "config.json")

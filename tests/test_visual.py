@@ -100,10 +100,14 @@ def test_visual_actor_remat_matches_stored_activations():
 
 
 def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
+    import json
+
+    from mjx_gap.algos.qpg.train import config_to_dict
     from train.visual import build_config, make_parser
 
     s1 = dataclasses.replace(tiny_stage1(), log_std_init=-2.5, value_grad_warmup=7)
-    train(s1, str(tmp_path / "s1"), log=lambda *_: None)
+    (tmp_path / "s1").mkdir()
+    (tmp_path / "s1" / "config.json").write_text(json.dumps({"config": config_to_dict(s1)}))  # as train writes it
 
     def cfg(*argv):
         return build_config(make_parser().parse_args(["--critic-from", str(tmp_path / "s1"), *argv]))

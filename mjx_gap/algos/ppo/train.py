@@ -163,14 +163,16 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
     from mjx_gap.algos.qpg.train import Policy, _atomic_write, append_csv_row, config_to_dict, evaluate
 
     os.makedirs(out_dir, exist_ok=True)
-    init, iteration = make_ppo(cfg)
-    st = init(jax.random.PRNGKey(cfg.seed))
     ckpt, cfg_path = os.path.join(out_dir, "checkpoint.msgpack"), os.path.join(out_dir, "config.json")
-    if resume and os.path.exists(ckpt):
+    resuming = resume and os.path.exists(ckpt)
+    if resuming:
         with open(cfg_path) as f:
             saved = ppo_config_from_dict(json.load(f)["config"])
         if saved != cfg:
             raise ValueError(f"{out_dir} holds a PPO run with another config; use another --out or --no-resume")
+    init, iteration = make_ppo(cfg)
+    st = init(jax.random.PRNGKey(cfg.seed))
+    if resuming:
         with open(ckpt, "rb") as f:
             st = flax.serialization.from_bytes(st, f.read())
         log(f"resumed PPO from {ckpt} at iteration {int(st.iteration)}")
