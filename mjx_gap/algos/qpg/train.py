@@ -146,10 +146,17 @@ PRESETS = {
     "default": QPGConfig(),
     # CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
     # level gate: a roll-0 curriculum with near-gate / past-gate starts, a centring term and log σ = -2
-    # (docs/RESULTS.md, run r0std: 0.82 success on level gates with MJX physics; every other reset field is SPEC's)
+    # (docs/RESULTS.md, run r0std: 0.82 success on level gates with MJX physics; every other reset field is SPEC's).
+    # It keeps the miss termination off, as it was validated (DEVIATIONS 20: on, the 800-iteration run hovers short)
     "cpu": QPGConfig(
         env=EnvConfig(
-            physics="jax", gate_roll_max=0.0, start_near_gate=0.3, start_past_gate=0.2, w_center=4.0, sigma_center=2.0
+            physics="jax",
+            gate_roll_max=0.0,
+            start_near_gate=0.3,
+            start_past_gate=0.2,
+            w_center=4.0,
+            sigma_center=2.0,
+            miss_terminates=False,
         ),
         num_envs=64,
         horizon=32,
