@@ -38,15 +38,21 @@ def build_config(a) -> QPGConfig:
         import math
 
         env_over["gate_roll_max"] = math.radians(a.gate_roll_max_deg)
-    for item in a.set or ():
+    apply_sets(a.set, over, env_over)
+    if env_over:
+        over["env"] = dataclasses.replace(over.get("env", cfg.env), **env_over)
+    return dataclasses.replace(cfg, **over)
+
+
+def apply_sets(items, over: dict, env_over: dict):
+    """Parse ``--set KEY=VALUE`` items into the QPGConfig overrides ``over`` and, for ``env.FIELD``, the EnvConfig
+    overrides ``env_over`` (both updated in place)."""
+    for item in items or ():
         key, _, value = item.partition("=")
         if key.startswith("env."):
             env_over[key[4:]] = parse_field(EnvConfig, key[4:], value)
         else:
             over[key] = parse_field(QPGConfig, key, value)
-    if env_over:
-        over["env"] = dataclasses.replace(over.get("env", cfg.env), **env_over)
-    return dataclasses.replace(cfg, **over)
 
 
 def parse_field(cls, name: str, value: str):

@@ -17,8 +17,7 @@ import math
 import sys
 
 from mjx_gap.algos.qpg.train import QPGConfig, load_config, train
-from mjx_gap.env import EnvConfig
-from train.expert import parse_field
+from train.expert import apply_sets
 
 # Training fields a stage-2 run inherits from the stage-1 run it starts from (the recipe the critic was trained
 # with); everything else is QPGConfig's default or set on the command line.
@@ -48,12 +47,7 @@ def build_config(a) -> QPGConfig:
     for k in ("num_envs", "horizon", "iterations", "seed", "eval_every", "eval_envs", "max_minutes", "log_std_init"):
         if getattr(a, k) is not None:
             over[k] = getattr(a, k)
-    for item in a.set or ():
-        key, _, value = item.partition("=")
-        if key.startswith("env."):
-            env_over[key[4:]] = parse_field(EnvConfig, key[4:], value)
-        else:
-            over[key] = parse_field(QPGConfig, key, value)
+    apply_sets(a.set, over, env_over)
     return QPGConfig(env=dataclasses.replace(env, **env_over), **over)
 
 

@@ -142,11 +142,10 @@ def make_ppo(cfg: PPOConfig):
 
 
 def ppo_config_from_dict(d: dict) -> PPOConfig:
-    from mjx_gap.algos.qpg.train import config_from_dict
+    from mjx_gap.algos.qpg.train import env_config_from_dict
 
-    d = dict(d)
-    env = config_from_dict({"env": d.pop("env")}).env  # the same EnvConfig reader as QPG's
-    return PPOConfig(env=env, **{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+    d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return PPOConfig(env=env_config_from_dict(d.pop("env")), **d)
 
 
 def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: int = 256, max_minutes: float = 0.0,

@@ -142,52 +142,46 @@ class QPGConfig:
             raise ValueError("horizon * num_envs must divide into critic_minibatches")
 
 
+# CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
+# level gate: a roll-0 curriculum with near-gate / past-gate starts, a centring term and log σ = -2
+# (docs/RESULTS.md, run r0std: 0.82 success on level gates with MJX physics; every other reset field is SPEC's).
+# It keeps the miss termination off, as it was validated (DEVIATIONS 20: on, the 800-iteration run hovers short)
+_CPU = QPGConfig(
+    env=EnvConfig(
+        physics="jax",
+        gate_roll_max=0.0,
+        start_near_gate=0.3,
+        start_past_gate=0.2,
+        w_center=4.0,
+        sigma_center=2.0,
+        miss_terminates=False,
+    ),
+    num_envs=64,
+    horizon=32,
+    iterations=800,
+    eval_every=100,
+    eval_envs=64,
+    checkpoint_every=50,
+    hidden=(128, 128),
+    critic_epochs=4,
+    log_std_init=-2.0,
+)  # fmt: skip
+
 PRESETS = {
     "default": QPGConfig(),
-    # CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
-    # level gate: a roll-0 curriculum with near-gate / past-gate starts, a centring term and log σ = -2
-    # (docs/RESULTS.md, run r0std: 0.82 success on level gates with MJX physics; every other reset field is SPEC's).
-    # It keeps the miss termination off, as it was validated (DEVIATIONS 20: on, the 800-iteration run hovers short)
-    "cpu": QPGConfig(
-        env=EnvConfig(
-            physics="jax",
-            gate_roll_max=0.0,
-            start_near_gate=0.3,
-            start_past_gate=0.2,
-            w_center=4.0,
-            sigma_center=2.0,
-            miss_terminates=False,
-        ),
-        num_envs=64,
-        horizon=32,
-        iterations=800,
-        eval_every=100,
-        eval_envs=64,
-        checkpoint_every=50,
-        hidden=(128, 128),
-        critic_epochs=4,
-        log_std_init=-2.0,
-    ),  # fmt: skip
+    "cpu": _CPU,
     # GPU preset: the cpu recipe at 1,024 envs with MJX physics, the automatic roll curriculum from 0° and the hover
     # weight 40 (docs/results/stage1/README.md, run h40: ±50° mastered in 6,000 iterations on one H100, 0.375 on the
     # train suite; DEVIATIONS 21). Resumable: repeat the command with the same --out and --max-minutes per call.
-    "gpu": QPGConfig(
-        env=EnvConfig(
-            physics="mjx", start_near_gate=0.3, start_past_gate=0.2, w_center=4.0, sigma_center=2.0, w_hover=40.0
+    "gpu": dataclasses.replace(
+        _CPU,
+        env=dataclasses.replace(
+            _CPU.env, physics="mjx", gate_roll_max=EnvConfig().gate_roll_max, w_hover=40.0, miss_terminates=True
         ),
         num_envs=1024,
-        horizon=32,
         iterations=6000,
-        eval_every=100,
         eval_envs=256,
-        checkpoint_every=50,
-        hidden=(128, 128),
-        critic_epochs=4,
-        log_std_init=-2.0,
         roll_curriculum=True,
-        roll_start_deg=0.0,
-        roll_step_deg=10.0,
-        roll_threshold=0.6,
     ),  # fmt: skip
     "bptt": QPGConfig(critic=False, horizon=500, num_envs=256),
     "no_value_grad": QPGConfig(value_grad=False),
@@ -589,18 +583,17 @@ def config_to_dict(cfg) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def config_from_dict(d: dict) -> QPGConfig:
-    d = dict(d)
-    env = dict(d.pop("env"))
+def env_config_from_dict(d: dict) -> EnvConfig:
+    """The EnvConfig of a config.json (lists back to tuples)."""
+    env = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
     env["params"] = PlantParams(**env["params"])
     env.setdefault("miss_terminates", False)  # written before the option existed: those runs trained without it
-    for k, v in list(env.items()):
-        if isinstance(v, list):
-            env[k] = tuple(v)
-    for k, v in list(d.items()):
-        if isinstance(v, list):
-            d[k] = tuple(v)
-    return QPGConfig(env=EnvConfig(**env), **d)
+    return EnvConfig(**env)
+
+
+def config_from_dict(d: dict) -> QPGConfig:
+    d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return QPGConfig(env=env_config_from_dict(d.pop("env")), **d)
 
 
 def _atomic_write(path: str, data: bytes):
@@ -676,18 +669,20 @@ def _tensorboard(out_dir: str, log):
 def append_csv_row(path: str, row: dict):
     """Append ``row`` to a CSV file, writing the header for a new file; an existing file keeps its columns (a run
     resumed by a newer version of the code does not shift them: new keys are dropped, missing ones left empty)."""
-    fields = list(row)
-    if os.path.exists(path) and os.path.getsize(path) > 0:
-        with open(path, newline="") as f:
-            fields = next(csv.reader(f))
-        new = False
-    else:
-        new = True
     with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-        if new:
-            w.writeheader()
-        w.writerow(row)
+        csv_writer(f, path, row).writerow(row)
+
+
+def csv_writer(f, path: str, row: dict) -> csv.DictWriter:
+    """A DictWriter on ``f`` (``path`` opened for appending) with the columns of the existing file, or those of
+    ``row`` for a new file, whose header it then writes."""
+    if f.tell() > 0:
+        with open(path, newline="") as g:
+            fields = next(csv.reader(g))
+        return csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+    w = csv.DictWriter(f, fieldnames=list(row), extrasaction="ignore")
+    w.writeheader()
+    return w
 
 
 def _tb_scalars(tb, prefix: str, row: dict, step: int, flush: bool = False):
@@ -759,14 +754,8 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
                 train_seconds += now - t_last
             t_last = now
             row = dict(iteration=it + 1, minutes=train_seconds / 60, gate_roll_max_deg=math.degrees(roll), **m)
-            if writer is None:  # a resumed run keeps the columns of its metrics.csv (see append_csv_row)
-                fields = list(row)
-                if mf.tell() > 0:
-                    with open(metrics_path, newline="") as f:
-                        fields = next(csv.reader(f))
-                writer = csv.DictWriter(mf, fieldnames=fields, extrasaction="ignore")
-                if mf.tell() == 0:
-                    writer.writeheader()
+            if writer is None:  # a resumed run keeps the columns of its metrics.csv
+                writer = csv_writer(mf, metrics_path, row)
             writer.writerow(row)
             _tb_scalars(tb, "train", row, it + 1)
             done_its = it + 1 - start_it
