@@ -45,6 +45,7 @@ def test_ppo_loss_hand_worked():
 @pytest.mark.slow
 def test_ppo_run_resumes_exactly_and_refuses_another_config(tmp_path):
     import csv
+    import json
     import os
 
     from mjx_gap.algos.ppo.train import PPOConfig, train_ppo
@@ -65,4 +66,9 @@ def test_ppo_run_resumes_exactly_and_refuses_another_config(tmp_path):
     with open(tmp_path / "b" / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["iteration"] for r in rows] == ["1", "2", "3", "4"] and all(np.isfinite(float(r["loss"])) for r in rows)
+    # the training minutes go on from where the first call stopped (they once restarted at 0)
+    minutes = [float(r["minutes"]) for r in rows]
+    assert minutes[1] > 0 and all(b >= a for a, b in zip(minutes, minutes[1:])), minutes
+    with open(tmp_path / "b" / "config.json") as f:
+        assert json.load(f)["train_seconds"] == pytest.approx(60 * minutes[-1], rel=1e-6)
     assert os.path.exists(tmp_path / "b" / "config.json")

@@ -182,17 +182,24 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
 
     def save():
         _atomic_write(ckpt, flax.serialization.to_bytes(jax.device_get(st)))
-        _atomic_write(cfg_path, json.dumps({"algo": "ppo", "config": config_to_dict(cfg)}, indent=2).encode())
+        meta = {"algo": "ppo", "config": config_to_dict(cfg), "train_seconds": train_s}
+        _atomic_write(cfg_path, json.dumps(meta, indent=2).encode())
 
     t0 = time.time()
     start = int(st.iteration)
+    # wall-clock minutes of training, evaluations included, as QPG counts them; carried over a resume
     train_s = 0.0
+    if resuming:
+        with open(cfg_path) as f:
+            train_s = float(json.load(f).get("train_seconds", 0.0))
+    t_last = t0
     for it in range(start, cfg.iterations):
-        t = time.time()
         st, m = iteration(st)
         m = {k: float(v) for k, v in jax.device_get(m).items()}
-        if it > start:  # the first call of a process includes compilation
-            train_s += time.time() - t
+        now = time.time()
+        if it > start:  # the first iteration of a process includes compilation
+            train_s += now - t_last
+        t_last = now
         append_csv_row(os.path.join(out_dir, "metrics.csv"), dict(iteration=it + 1, minutes=train_s / 60, **m))
         if (it + 1) % 10 == 0:
             eta = (time.time() - t0) / (it + 1 - start) * (cfg.iterations - it - 1)

@@ -750,7 +750,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
             ts, m = iteration(ts)
             m = {k: float(v) for k, v in jax.device_get(m).items()}
             now = time.time()
-            if it > start_it or start_it > 0:  # the first call of a process includes compilation
+            if it > start_it:  # the first iteration of each process (a resumed one too) includes compilation
                 train_seconds += now - t_last
             t_last = now
             row = dict(iteration=it + 1, minutes=train_seconds / 60, gate_roll_max_deg=math.degrees(roll), **m)
