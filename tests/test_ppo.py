@@ -43,7 +43,7 @@ def test_ppo_loss_hand_worked():
 
 
 @pytest.mark.slow
-def test_ppo_run_resumes_exactly_and_refuses_another_config(tmp_path):
+def test_ppo_run_resumes_exactly_evaluates_spec_starts_and_loads(tmp_path):
     import csv
     import json
     import os
@@ -51,10 +51,15 @@ def test_ppo_run_resumes_exactly_and_refuses_another_config(tmp_path):
     from mjx_gap.algos.ppo.train import PPOConfig, train_ppo
     from mjx_gap.env import EnvConfig
 
-    cfg = PPOConfig(env=dataclasses.replace(EnvConfig(physics="jax"), episode_steps=40, goal_hold_steps=10),
-                    num_envs=8, horizon=8, hidden=(16, 16), iterations=4, epochs=1, minibatches=2)  # fmt: skip
+    # every training world starts past the gate (traversed and clean from the start): an evaluation on the training
+    # distribution would report traversed = 1; SPEC's starts are 1.5-2.5 m in front, out of reach in 0.4 s
+    env = dataclasses.replace(EnvConfig(physics="jax"), episode_steps=40, goal_hold_steps=10, start_past_gate=1.0)
+    cfg = PPOConfig(env=env, num_envs=8, horizon=8, hidden=(16, 16), iterations=4, epochs=1, minibatches=2)
     quiet = lambda *_: None  # noqa: E731
-    full = train_ppo(cfg, str(tmp_path / "a"), eval_every=0, log=quiet)
+    full = train_ppo(cfg, str(tmp_path / "a"), eval_every=4, eval_envs=8, log=quiet)
+    with open(tmp_path / "a" / "eval.csv") as f:
+        (ev,) = list(csv.DictReader(f))
+    assert int(ev["iteration"]) == 4 and float(ev["traversed"]) == 0.0, ev
     half = train_ppo(cfg, str(tmp_path / "b"), eval_every=0, stop_at=2, log=quiet)
     assert int(half.iteration) == 2
     with pytest.raises(ValueError, match="another config"):
@@ -72,3 +77,17 @@ def test_ppo_run_resumes_exactly_and_refuses_another_config(tmp_path):
     with open(tmp_path / "b" / "config.json") as f:
         assert json.load(f)["train_seconds"] == pytest.approx(60 * minutes[-1], rel=1e-6)
     assert os.path.exists(tmp_path / "b" / "config.json")
+    # the deterministic policy loads from policy.msgpack, and from checkpoint.msgpack alone (older runs)
+    from mjx_gap.algos.ppo.train import load_ppo_policy
+
+    for drop in (False, True):
+        if drop:
+            os.remove(tmp_path / "a" / "policy.msgpack")
+        loaded_cfg, policy = load_ppo_policy(str(tmp_path / "a"))
+        assert loaded_cfg == cfg
+        for a_, b_ in zip(jax.tree.leaves(full.actor_params), jax.tree.leaves(policy.params[0])):
+            np.testing.assert_array_equal(a_, b_)
+    with pytest.raises(ValueError, match="not a PPO run"):
+        (tmp_path / "c").mkdir()
+        (tmp_path / "c" / "config.json").write_text(json.dumps({"config": {}}))
+        load_ppo_policy(str(tmp_path / "c"))

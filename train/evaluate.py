@@ -32,12 +32,20 @@ def suite_configs(env_cfg, suite: str):
     raise ValueError(f"unknown suite {suite!r}; expected one of {SUITES}")
 
 
+def _is_ppo_run(run_dir: str) -> bool:
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        return False
+    with open(path) as f:
+        return json.load(f).get("algo") == "ppo"
+
+
 def main(argv=None):
     from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
     from mjx_gap.env import limit_gate_roll
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", required=True, help="run directory with config.json and policy.msgpack")
+    ap.add_argument("--checkpoint", required=True, help="run directory with config.json and policy.msgpack (QPG, BPTT or PPO)")
     ap.add_argument("--suite", default="train", choices=SUITES)
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
@@ -55,8 +63,13 @@ def main(argv=None):
         ap.error("--episodes must be positive")
     if not os.path.isdir(a.checkpoint):
         ap.error(f"checkpoint directory not found: {a.checkpoint}")
-    cfg, actor_params, stats, _, _ = load_policy(a.checkpoint)
-    policy = make_policy(cfg, actor_params, stats)
+    if _is_ppo_run(a.checkpoint):
+        from mjx_gap.algos.ppo.train import load_ppo_policy
+
+        cfg, policy = load_ppo_policy(a.checkpoint)
+    else:
+        cfg, actor_params, stats, _, _ = load_policy(a.checkpoint)
+        policy = make_policy(cfg, actor_params, stats)
     results = {}
     suites = suite_configs(dataclasses.replace(cfg.env, physics=a.physics), a.suite)
     if a.gate_roll_max_deg is not None:

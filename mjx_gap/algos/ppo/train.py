@@ -13,7 +13,7 @@ import optax
 from flax import struct
 
 from mjx_gap.algos.ppo.losses import gae, ppo_loss, tanh_gaussian_logprob
-from mjx_gap.env import PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv
+from mjx_gap.env import PRIVILEGED_DIM, EnvConfig, GapEnv, VecEnv, full_distribution
 from mjx_gap.networks import Actor, Critic, RunningStats
 
 
@@ -141,6 +141,41 @@ def make_ppo(cfg: PPOConfig):
     return jax.jit(init), jax.jit(iteration)
 
 
+def load_ppo_policy(run_dir: str):
+    """(PPOConfig, deterministic Policy) of a PPO run directory: from its policy.msgpack (actor, critic,
+    normaliser), or, for runs written before that file existed, from the full checkpoint.msgpack."""
+    import json
+    import os
+
+    import flax.serialization
+
+    from mjx_gap.algos.qpg.train import Policy
+
+    cfg_path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(cfg_path):
+        raise FileNotFoundError(f"no config.json in {run_dir!r}: not a run directory")
+    with open(cfg_path) as f:
+        meta = json.load(f)
+    if meta.get("algo") != "ppo":
+        raise ValueError(f'{run_dir!r} is not a PPO run (config.json has no "algo": "ppo")')
+    cfg = ppo_config_from_dict(meta["config"])
+    dummy = jnp.zeros((PRIVILEGED_DIM,))
+    template = dict(actor_params=_actor(cfg).init(jax.random.PRNGKey(0), dummy),
+                    critic_params=Critic(cfg.hidden).init(jax.random.PRNGKey(0), dummy),
+                    obs_stats=RunningStats.create(PRIVILEGED_DIM), iteration=jnp.zeros((), jnp.int32))  # fmt: skip
+    path, ckpt = os.path.join(run_dir, "policy.msgpack"), os.path.join(run_dir, "checkpoint.msgpack")
+    if os.path.exists(path):
+        with open(path, "rb") as f:
+            p = flax.serialization.from_bytes(template, f.read())
+    elif os.path.exists(ckpt):
+        with open(ckpt, "rb") as f:
+            raw = flax.serialization.msgpack_restore(f.read())
+        p = flax.serialization.from_state_dict(template, {k: raw[k] for k in template})
+    else:
+        raise FileNotFoundError(f"no policy.msgpack or checkpoint.msgpack in {run_dir!r}")
+    return cfg, Policy(_policy_apply(cfg), (p["actor_params"], p["obs_stats"]), 0)
+
+
 def ppo_config_from_dict(d: dict) -> PPOConfig:
     from mjx_gap.algos.qpg.train import env_config_from_dict
 
@@ -181,7 +216,11 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
                 os.remove(os.path.join(out_dir, name))
 
     def save():
-        _atomic_write(ckpt, flax.serialization.to_bytes(jax.device_get(st)))
+        host = jax.device_get(st)
+        _atomic_write(ckpt, flax.serialization.to_bytes(host))
+        policy = dict(actor_params=host.actor_params, critic_params=host.critic_params, obs_stats=host.obs_stats,
+                      iteration=host.iteration)  # fmt: skip
+        _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(policy))
         meta = {"algo": "ppo", "config": config_to_dict(cfg), "train_seconds": train_s}
         _atomic_write(cfg_path, json.dumps(meta, indent=2).encode())
 
@@ -209,7 +248,10 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
         over = (max_minutes > 0 and (time.time() - t0) / 60 > max_minutes) or (stop_at > 0 and it + 1 >= stop_at)
         if eval_every and ((it + 1) % eval_every == 0 or it + 1 == cfg.iterations or over):
             policy = Policy(_policy_apply(cfg), (st.actor_params, st.obs_stats), 0)
-            ev = evaluate(cfg.env, policy, jax.random.PRNGKey(10_000 + it), eval_envs, batch=eval_envs)
+            # on SPEC's full reset distribution, as QPG evaluates (the training one may start drones past the gate)
+            ev = evaluate(
+                full_distribution(cfg.env), policy, jax.random.PRNGKey(10_000 + it), eval_envs, batch=eval_envs
+            )
             erow = dict(
                 iteration=it + 1, minutes=train_s / 60, **{k: v for k, v in ev.items() if not isinstance(v, dict)}
             )
