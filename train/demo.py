@@ -84,9 +84,9 @@ def main(argv=None):
         print(f"      no pretrained expert at {a.pretrained}: filming the fresh run only")
     for name, ckpt in targets:
         path = os.path.join(a.out, f"rollout_{name}.mp4")
-        # the fresh run on the gate-roll range it was trained on; the pretrained expert on level gates, the part of
-        # SPEC's distribution it masters (0.95 success over 1,000 MJX episodes; it does not yet pass rolled gates)
-        roll = ["--roll-from-config"] if name == "fresh" else ["--gate-roll-max-deg", "0"]
+        # the fresh run on the gate-roll range it was trained on; the pretrained expert on gates rolled up to ±45°, the
+        # part of SPEC's distribution it passes (0.72-0.83 success by roll bin over 1,000 MJX episodes; steeper: < 0.2)
+        roll = ["--roll-from-config"] if name == "fresh" else ["--gate-roll-max-deg", "45"]
         rollout.main(["--checkpoint", ckpt, "--out", path, "--still", path.replace(".mp4", ".png"), *roll])
         files[f"video_{name}"] = path
     print(f"\ndone in {(time.time() - t0) / 60:.1f} min. Files:")
