@@ -14,8 +14,9 @@ venv: $(BIN)/python
 demo: $(BIN)/python
 	$(BIN)/python -m train.demo
 
+# the suite is dominated by XLA compilation, one test file per worker (pytest-xdist; -n auto = one per CPU core)
 test: $(BIN)/python
-	$(BIN)/python -m pytest tests
+	$(BIN)/python -m pytest -n auto --dist loadfile tests
 
 lint: $(BIN)/python
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

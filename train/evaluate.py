@@ -45,7 +45,9 @@ def main(argv=None):
     from mjx_gap.env import limit_gate_roll
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", required=True, help="run directory with config.json and policy.msgpack (QPG, BPTT or PPO)")
+    ap.add_argument(
+        "--checkpoint", required=True, help="run directory with config.json and policy.msgpack (QPG, BPTT or PPO)"
+    )
     ap.add_argument("--suite", default="train", choices=SUITES)
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)

@@ -226,7 +226,7 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
 
     t0 = time.time()
     start = int(st.iteration)
-    # wall-clock minutes of training, evaluations included, as QPG counts them; carried over a resume
+    # wall-clock minutes of the iterations (evaluations and compilation left out, as QPG counts them); carried over a resume
     train_s = 0.0
     if resuming:
         with open(cfg_path) as f:
@@ -257,6 +257,7 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
             )
             append_csv_row(os.path.join(out_dir, "eval.csv"), erow)
             log(f"  eval @ {it + 1}: success {ev['success']:.3f} traversed {ev['traversed']:.3f}")
+            t_last = time.time()
         if (checkpoint_every and (it + 1) % checkpoint_every == 0) or it + 1 == cfg.iterations or over:
             save()
         if over:
