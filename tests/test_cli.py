@@ -6,15 +6,13 @@ import pytest
 
 
 def test_expert_overrides_build_a_config():
-    import argparse
+    from train.expert import build_config, make_parser
 
-    from train.expert import build_config, main  # noqa: F401
-
-    ns = argparse.Namespace(preset="cpu", num_envs=16, horizon=8, iterations=3, seed=2, eval_every=None,
-                            max_minutes=None, log_std_init=None, reward_scale=None, eval_envs=None, no_critic=True,
-                            no_value_grad=False, physics="mjx", gate_roll_max_deg=30.0, w_crash=0.0,
-                            w_collision=None, margin="paper",
-                            set=["critic_epochs=2", "env.w_center=4", "env.gate_z=1.3,1.5", "eval_full=false"])  # fmt: skip
+    argv = ["--preset", "cpu", "--num-envs", "16", "--horizon", "8", "--iterations", "3", "--seed", "2", "--no-critic",
+            "--physics", "mjx", "--gate-roll-max-deg", "30", "--w-crash", "0", "--margin", "paper",
+            "--set", "critic_epochs=2", "--set", "env.w_center=4", "--set", "env.gate_z=1.3,1.5",
+            "--set", "eval_full=false"]  # fmt: skip
+    ns = make_parser().parse_args(argv)
     cfg = build_config(ns)
     assert (cfg.num_envs, cfg.horizon, cfg.iterations, cfg.seed, cfg.critic) == (16, 8, 3, 2, False)
     assert cfg.env.physics == "mjx" and cfg.env.w_crash == 0.0 and cfg.env.margin == "paper"
@@ -23,7 +21,24 @@ def test_expert_overrides_build_a_config():
     assert cfg.eval_full is False and cfg.env.margin == "paper"
     for bad in (["nope=1"], ["env.w_center=abc"], ["eval_full=maybe"]):
         with pytest.raises(SystemExit, match="--set"):
-            build_config(argparse.Namespace(**{**vars(ns), "set": bad}))
+            build_config(make_parser().parse_args(["--preset", "cpu", "--set", *bad]))
+
+
+def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
+    """`--preset gpu_continue --init-from RUN` resolves to the config stored with pretrained/expert (phase 2 of its
+    training, DEVIATIONS 22) apart from the per-call time limit; it refuses to run without a run to start from."""
+    import dataclasses
+
+    from mjx_gap.algos.qpg.train import load_config
+    from train.expert import build_config, make_parser
+
+    cfg = build_config(make_parser().parse_args(["--preset", "gpu_continue", "--init-from", "pretrained/expert",
+                                                 "--seed", "10"]))  # fmt: skip
+    assert cfg == dataclasses.replace(load_config("pretrained/expert"), max_minutes=0.0)
+    with pytest.raises(SystemExit, match="--init-from"):
+        build_config(make_parser().parse_args(["--preset", "gpu_continue"]))
+    with pytest.raises(SystemExit, match="no policy.msgpack"):
+        build_config(make_parser().parse_args(["--preset", "gpu", "--init-from", str(tmp_path)]))
 
 
 def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):

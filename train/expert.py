@@ -3,6 +3,7 @@
     python -m train.expert --preset cpu --out runs/expert_cpu
     python -m train.expert --preset default --out runs/expert --max-minutes 9      # resumable
     python -m train.expert --preset bptt | no_value_grad ...                        # baselines
+    python -m train.expert --preset gpu_continue --init-from RUN_DIR ...            # fine-tune (phase 2)
 
 Common fields have flags (``--num-envs 256 --horizon 32 --physics jax``); any QPGConfig or EnvConfig field
 can be set with ``--set``, e.g. ``--set critic_epochs=4 --set env.w_center=4 --set env.gate_z=1.3,1.5``.
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 
 from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, evaluate, make_policy, train
@@ -23,7 +25,12 @@ from mjx_gap.env import EnvConfig
 def build_config(a) -> QPGConfig:
     cfg = PRESETS[a.preset]
     over = {k: getattr(a, k) for k in ("num_envs", "horizon", "iterations", "seed", "eval_every", "max_minutes",
-                                        "log_std_init", "reward_scale", "eval_envs") if getattr(a, k) is not None}  # fmt: skip
+                                        "log_std_init", "reward_scale", "eval_envs", "init_from", "roll_start_deg")
+            if getattr(a, k) is not None}  # fmt: skip
+    if a.preset == "gpu_continue" and not a.init_from:
+        raise SystemExit("--preset gpu_continue fine-tunes a trained run: pass --init-from RUN_DIR")
+    if a.init_from and not os.path.exists(os.path.join(a.init_from, "policy.msgpack")):
+        raise SystemExit(f"--init-from {a.init_from}: no policy.msgpack there (not a run directory)")
     if a.no_critic:
         over["critic"] = False
     if a.no_value_grad:
@@ -73,7 +80,7 @@ def parse_field(cls, name: str, value: str):
         raise SystemExit(f"--set {name}={value}: expected a {type(default).__name__}") from None
 
 
-def main(argv=None):
+def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="default", choices=sorted(PRESETS))
     ap.add_argument("--algo", default="qpg", choices=("qpg", "ppo"), help="ppo: the PPO baseline (same env)")
@@ -89,6 +96,9 @@ def main(argv=None):
     ap.add_argument("--reward-scale", type=float)
     ap.add_argument("--physics", choices=("mjx", "jax"))
     ap.add_argument("--gate-roll-max-deg", type=float, help="training curriculum: gate roll range ±deg")
+    ap.add_argument("--roll-start-deg", type=float, help="roll curriculum: the first range ±deg")
+    ap.add_argument("--init-from", metavar="RUN_DIR",
+                    help="fine-tune: start actor, critic, target critic and normaliser from this run (fresh optimisers)")  # fmt: skip
     ap.add_argument("--w-crash", type=float, help="penalty of floor / out-of-bounds / non-finite terminations")
     ap.add_argument("--w-collision", type=float, help="one-time collision penalty")
     ap.add_argument("--margin", choices=("speed", "paper"), help="clearance-margin form (SPEC §6)")
@@ -103,7 +113,11 @@ def main(argv=None):
     ap.add_argument("--no-resume", action="store_true")
     ap.add_argument("--final-eval", type=int, default=0, help="episodes of a final evaluation (0: none)")
     ap.add_argument("--json", default=None, help="write the final evaluation as JSON here")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None):
+    a = make_parser().parse_args(argv)
     cfg = build_config(a)
     out = a.out or f"runs/expert_{a.preset}"
     if a.algo == "ppo":

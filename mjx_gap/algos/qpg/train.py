@@ -167,22 +167,35 @@ _CPU = QPGConfig(
     log_std_init=-2.0,
 )  # fmt: skip
 
+# GPU preset: the cpu recipe at 1,024 envs with MJX physics, the automatic roll curriculum from 0° and the hover weight
+# 40 (docs/results/stage1/README.md, run h40: ±50° mastered in 6,000 iterations on one H100, 0.375 on the train suite;
+# DEVIATIONS 21). Resumable: repeat the command with the same --out and --max-minutes per call.
+_GPU = dataclasses.replace(
+    _CPU,
+    env=dataclasses.replace(
+        _CPU.env, physics="mjx", gate_roll_max=EnvConfig().gate_roll_max, w_hover=40.0, miss_terminates=True
+    ),
+    num_envs=1024,
+    iterations=6000,
+    eval_envs=256,
+    roll_curriculum=True,
+)
+
 PRESETS = {
     "default": QPGConfig(),
     "cpu": _CPU,
-    # GPU preset: the cpu recipe at 1,024 envs with MJX physics, the automatic roll curriculum from 0° and the hover
-    # weight 40 (docs/results/stage1/README.md, run h40: ±50° mastered in 6,000 iterations on one H100, 0.375 on the
-    # train suite; DEVIATIONS 21). Resumable: repeat the command with the same --out and --max-minutes per call.
-    "gpu": dataclasses.replace(
-        _CPU,
-        env=dataclasses.replace(
-            _CPU.env, physics="mjx", gate_roll_max=EnvConfig().gate_roll_max, w_hover=40.0, miss_terminates=True
-        ),
-        num_envs=1024,
-        iterations=6000,
-        eval_envs=256,
-        roll_curriculum=True,
-    ),  # fmt: skip
+    "gpu": _GPU,
+    # phase 2 of the committed expert (DEVIATIONS 22): fine-tune a `gpu` run (init_from: train.expert's --init-from)
+    # with fresh optimisers, lower learning rates, no value-gradient warm-up and the roll curriculum from ±60°
+    "gpu_continue": dataclasses.replace(
+        _GPU,
+        iterations=3500,
+        actor_lr=2e-4,
+        critic_lr=1e-3,
+        value_grad_warmup=0,
+        value_grad_ramp=0,
+        roll_start_deg=60.0,
+    ),
     "bptt": QPGConfig(critic=False, horizon=500, num_envs=256),
     "no_value_grad": QPGConfig(value_grad=False),
     "gpu_short": QPGConfig(num_envs=1024, eval_every=100, eval_envs=1024, checkpoint_every=100),
