@@ -17,7 +17,15 @@ from flax import struct
 
 from mjx_gap import math as qm
 from mjx_gap.geometry import SHAPES, Gate, obb_corners, point_in_opening
-from mjx_gap.physics import BACKENDS, QuadState, align, batch_collisions, full_step, full_step_poses, surrogate_step
+from mjx_gap.physics import (
+    BACKENDS,
+    QuadState,
+    align,
+    batch_collisions,
+    collision_at_poses,
+    full_step_poses,
+    surrogate_step,
+)
 from mjx_gap.plant import GRAVITY, PlantParams
 from mjx_gap.render import FORWARD_CAMERA, TWO_CAMERAS, render_masks
 
@@ -343,11 +351,9 @@ class GapEnv:
     def step(self, state: State, action) -> State:
         """Advance one control step. action: (4,) in [-1, 1] (differentiable through the surrogate)."""
         c = self.config
-        _check_action(action)
-        x = state.quad
-        x_sim = surrogate_step(c.params, x, action, c.dt)
+        x_sim, x_full, pos, quat = self.advance(state, action)
         sg = jax.lax.stop_gradient
-        x_full, hit = full_step(c.params, sg(x), sg(action), state.gate, c.physics, c.substeps, c.dt)
+        hit = collision_at_poses(sg(pos), sg(quat), state.gate, c.physics, c.params, c.dt / c.substeps)
         return self.finish_step(state, action, x_sim, x_full, hit)
 
     def advance(self, state: State, action):

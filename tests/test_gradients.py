@@ -41,14 +41,10 @@ class SurrogateOnly(GapEnv):
     the rollout is one smooth differentiable function, so finite differences must match jax.grad."""
 
     def step(self, state, action):
-        import mjx_gap.env as envmod
+        from mjx_gap.physics import surrogate_step
 
-        orig = envmod.full_step
-        envmod.full_step = lambda params, x, a, gate, *args: (envmod.surrogate_step(params, x, a), jnp.array(False))
-        try:
-            return super().step(state, action)
-        finally:
-            envmod.full_step = orig
+        x_sim = surrogate_step(self.config.params, state.quad, action, self.config.dt)
+        return self.finish_step(state, action, x_sim, x_sim, jnp.array(False))
 
 
 def test_gradient_matches_finite_differences_on_surrogate_path():
