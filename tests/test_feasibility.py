@@ -99,3 +99,15 @@ def test_trace_agrees_with_replay_and_the_expert_flies_a_level_gate():
     # the committed expert crosses a level gate cleanly from the nominal start (measured with MJX in the docs)
     flown = fe.fly("pretrained/expert", 0.0, CFG, steps=150)
     assert flown["clean"] and not flown["collision"] and flown["d_goal_end"] < 0.3
+
+
+def test_cli_fly_expert_writes_json_for_the_revised_plant(tmp_path):
+    out = tmp_path / "flights.json"
+    assert fe.main(["--fly-expert", "--plant", "revised", "--physics", "jax", "--roll-deg", "0", "--steps", "60",
+                    "--out", str(out)]) == 0  # fmt: skip
+    import json
+
+    d = json.loads(out.read_text())
+    assert d["plant"] == "revised" and d["steps"] == 60 and len(d["flights"]) == 1
+    assert d["flights"][0]["roll_deg"] == 0 and d["flights"][0]["steps"] == 60
+    assert not (tmp_path / "flights.json.tmp").exists()

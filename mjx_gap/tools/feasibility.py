@@ -323,6 +323,7 @@ def main(argv=None):
     ap.add_argument("--expert", default="pretrained/expert", help="run directory for --init expert")
     ap.add_argument("--physics", choices=("mjx", "jax"), default="mjx", help="physics of the replay check")
     ap.add_argument("--max-speed", type=float, default=0.0, help="speed limit of the plans [m/s] (0: none)")
+    ap.add_argument("--plant", choices=("nominal", "revised"), default="nominal", help="SPEC §4.1 parameter set")
     ap.add_argument("--out", default=None, help="write the results (with the best plans' actions) as JSON here")
     ap.add_argument("--fly-expert", action="store_true",
                     help="no optimisation: fly --expert closed-loop from each nominal start and report the outcomes")  # fmt: skip
@@ -333,12 +334,14 @@ def main(argv=None):
         ap.error(f"--init expert / --fly-expert need an expert checkpoint: no policy.msgpack in {a.expert!r}")
     if a.out and not os.path.isdir(os.path.dirname(os.path.abspath(a.out))):
         ap.error(f"--out: folder {os.path.dirname(os.path.abspath(a.out))!r} does not exist")
-    env_cfg = full_distribution(EnvConfig(physics=a.physics))
+    params = PlantParams.revised() if a.plant == "revised" else PlantParams.nominal()
+    env_cfg = full_distribution(EnvConfig(physics=a.physics, params=params))
     if a.fly_expert:
         return _fly_table(a, env_cfg)
     print(
         f"open-loop plans of {a.steps} steps, {a.iters} Adam iterations per init ({', '.join(a.init)}), "
-        f"replayed with {a.physics} physics" + (f", speed <= {a.max_speed} m/s" if a.max_speed > 0 else "")
+        f"replayed with {a.physics} physics, {a.plant} plant"
+        + (f", speed <= {a.max_speed} m/s" if a.max_speed > 0 else "")
     )
     print(f"{'roll':>5} {'init':>6} | {'feasible':>8} {'clean':>5} {'coll.':>5} {'roll err':>8} {'v max':>5} "
           f"{'z min':>5} {'d_goal':>6} | {'min sep':>7} {'s':>5}")  # fmt: skip
@@ -347,8 +350,8 @@ def main(argv=None):
     if a.out:
         tmp = a.out + ".tmp"
         with open(tmp, "w") as f:
-            meta = dict(physics=a.physics, max_speed=a.max_speed, iters=a.iters, steps=a.steps, knot=a.knot,
-                        lr=a.lr, inits=a.init, start_distance_m=START_DISTANCE, gate_z_m=GATE_Z)  # fmt: skip
+            meta = dict(physics=a.physics, plant=a.plant, max_speed=a.max_speed, iters=a.iters, steps=a.steps,
+                        knot=a.knot, lr=a.lr, inits=a.init, start_distance_m=START_DISTANCE, gate_z_m=GATE_Z)  # fmt: skip
             json.dump(dict(meta, results=results), f)
         os.replace(tmp, a.out)
         print(f"wrote {a.out}")
@@ -356,7 +359,7 @@ def main(argv=None):
 
 
 def _fly_table(a, env_cfg: EnvConfig) -> int:
-    print(f"{a.expert} closed loop from the nominal starts, {a.steps} steps, {a.physics} physics")
+    print(f"{a.expert} closed loop from the nominal starts, {a.steps} steps, {a.physics} physics, {a.plant} plant")
     print(
         f"{'roll':>5} | {'clean':>5} {'coll.':>5} {'missed':>6} {'roll err':>8} {'v max':>5} {'z min':>5} {'d_goal':>6}"
     )
@@ -369,7 +372,8 @@ def _fly_table(a, env_cfg: EnvConfig) -> int:
     if a.out:
         tmp = a.out + ".tmp"
         with open(tmp, "w") as f:
-            json.dump(dict(expert=a.expert, physics=a.physics, steps=a.steps, flights=rows), f, indent=1)
+            meta = dict(expert=a.expert, physics=a.physics, plant=a.plant, steps=a.steps)
+            json.dump(dict(meta, flights=rows), f, indent=1)
         os.replace(tmp, a.out)
         print(f"wrote {a.out}")
     return 0
