@@ -73,6 +73,10 @@ def test_cli_rejects_bad_input(tmp_path):
         fe.main(["--init", "expert", "--expert", str(tmp_path / "missing")])
     with pytest.raises(SystemExit):
         fe.main(["--out", str(tmp_path / "no" / "such" / "dir" / "x.json")])
+    with pytest.raises(SystemExit):
+        fe.main(["--starts", "4"])  # needs --plans
+    with pytest.raises(SystemExit):
+        fe.main(["--starts", "4", "--plans", str(tmp_path / "missing.json")])
 
 
 def test_speed_limit_adds_cost_and_gates_feasibility():
@@ -111,3 +115,40 @@ def test_cli_fly_expert_writes_json_for_the_revised_plant(tmp_path):
     assert d["plant"] == "revised" and d["steps"] == 60 and len(d["flights"]) == 1
     assert d["flights"][0]["roll_deg"] == 0 and d["flights"][0]["steps"] == 60
     assert not (tmp_path / "flights.json.tmp").exists()
+
+
+def test_mirrored_plan_flies_the_mirrored_gate():
+    """Gate roll φ -> −φ is the reflection y -> −y of the nominal task: MIRROR maps one plan onto the other."""
+    rng = np.random.default_rng(3)
+    acts = np.asarray(fe.knots_to_actions(fe.hover_knots(CFG.params, 40, 5), 40, 5))
+    acts = acts + np.concatenate([np.zeros((40, 1)), 0.2 * rng.uniform(-1, 1, (40, 3))], 1).astype(np.float32)
+    a = fe.trace(math.radians(30), CFG, actions=acts)
+    b = fe.trace(math.radians(-30), CFG, actions=acts * fe.MIRROR)
+    np.testing.assert_allclose(a["p_gate"][:, [0, 2]], b["p_gate"][:, [0, 2]], atol=1e-4)
+    np.testing.assert_allclose(a["p_gate"][:, 1], -b["p_gate"][:, 1], atol=1e-4)
+    np.testing.assert_allclose(a["roll_error_deg"], -b["roll_error_deg"], atol=1e-2)
+
+
+def test_sampled_problems_follow_the_reset_distribution():
+    probs = fe.sample_problems(CFG, jax.random.PRNGKey(0), 16)
+    assert len(probs) == 16
+    for gate, start, goal in probs:
+        d = -float(gate.to_gate_frame(start.pos)[0])
+        assert 1.5 - 1e-4 <= d <= 2.5 + 1e-4  # SPEC: d along the yawed axis, which the gate's roll leaves unchanged
+        assert abs(float(np.degrees(jax.numpy.arctan2(gate.rot()[1, 0], gate.rot()[0, 0])))) <= 20.0 + 1e-3
+        np.testing.assert_allclose(float(jnp.linalg.norm(goal - gate.center)), CFG.goal_offset, atol=1e-5)
+    rolls = [float(np.degrees(fe.qm.roll_pitch(g.quat)[0])) for g, _, _ in probs]
+    assert max(rolls) > 0 > min(rolls) and max(abs(r) for r in rolls) <= 90.0 + 1e-3
+
+
+def test_solve_starts_retries_the_next_nominal_plans():
+    # 0.6 s plans cannot reach a goal 3 m or more away, so every attempt is infeasible and all `tries` are used
+    nominal = [
+        dict(roll_deg=r, actions=np.tile(np.asarray(CFG.params.hover_action), (60, 1)).tolist()) for r in (0, 45)
+    ]
+    rows = fe.solve_starts(CFG, jax.random.PRNGKey(1), 1, nominal, steps=60, iters=2, log=lambda *_: None, tries=2)
+    (row,) = rows
+    assert row["attempts"] == 2 and not row["feasible"]
+    assert row["init_roll_deg"] in (0.0, 45.0) and set(row["after"]) >= {"clean", "collision", "d_goal_end"}
+    with pytest.raises(ValueError, match="no nominal plans"):
+        fe.solve_starts(CFG, jax.random.PRNGKey(1), 1, [], steps=60)

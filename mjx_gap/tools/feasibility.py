@@ -1,7 +1,9 @@
 """Is a rolled gate passable at all with this plant? Open-loop trajectory optimisation, then an MJX replay.
 
     python -m mjx_gap.tools.feasibility [--roll-deg 0 10 ... 90] [--iters 300] [--init chain hover [expert]]
-        [--physics mjx|jax] [--out FILE.json]
+        [--physics mjx|jax] [--plant nominal|revised] [--out FILE.json]
+    python -m mjx_gap.tools.feasibility --starts 24 --plans SWEEP.json [--seed 0] [--out FILE.json]
+    python -m mjx_gap.tools.feasibility --fly-expert [--expert pretrained/expert] [--out FILE.json]
 
 For each gate roll: a fixed start (2 m in front of the gate centre on its axis, level, at rest, hover thrust; gate
 centre at 1.4 m, no yaw: the middle of SPEC §5's reset distribution) and an open-loop plan of ``--steps`` control
@@ -18,6 +20,10 @@ crosses cleanly (through the opening, no contact at any physics step), is not te
 0.3 m of the goal. This is a crossing test, not SPEC's success (which also holds the goal for the last 1 s of a 5 s
 episode, a hover task the expert already masters). A feasible plan proves the gate passable from that start; an
 infeasible one is only evidence (a local optimum of a non-convex problem).
+
+``--starts N --plans SWEEP.json`` plans instead from N starts drawn from SPEC §5's reset distribution (2 s plans by
+default), each started from the sweep's plan for the nearest |roll| (mirrored for a negative roll), and reports
+the feasible fraction: an estimate of how much of the train suite can be crossed at all.
 """
 
 from __future__ import annotations
@@ -186,7 +192,11 @@ def _outcome(final, pos, speed, goal) -> dict:
 def replay(actions, roll: float, env_cfg: EnvConfig):
     """Open-loop replay of actions (S, 4) in ``GapEnv`` (its physics, contacts included) from the nominal start.
     Returns the episode's outcome so far (SPEC §5's flags; ``success`` needs the full 500-step episode)."""
-    gate, start, goal = nominal_problem(roll, env_cfg)
+    return replay_problem(actions, *nominal_problem(roll, env_cfg), env_cfg)
+
+
+def replay_problem(actions, gate: Gate, start: QuadState, goal, env_cfg: EnvConfig):
+    """``replay`` from any (gate, start, goal), e.g. one drawn by ``sample_problems``."""
     final, (pos, speed) = _replay_runner(env_cfg)(jnp.asarray(actions, jnp.float32), gate, start, goal)
     return _outcome(final, pos, speed, goal)
 
@@ -317,7 +327,7 @@ def main(argv=None):
     ap.add_argument("--roll-deg", type=float, nargs="+", default=[0, 10, 20, 30, 40, 50, 60, 70, 80, 90])
     ap.add_argument("--iters", type=int, default=300, help="Adam iterations per roll and init")
     ap.add_argument("--lr", type=float, default=0.03)
-    ap.add_argument("--steps", type=int, default=150, help="plan length in control steps (SPEC: 100 per second)")
+    ap.add_argument("--steps", type=int, default=None, help="plan length in control steps, 100 per second (150)")
     ap.add_argument("--knot", type=int, default=5, help="control steps between knots")
     ap.add_argument("--init", nargs="+", choices=("chain", "hover", "expert"), default=["chain", "hover"])
     ap.add_argument("--expert", default="pretrained/expert", help="run directory for --init expert")
@@ -325,9 +335,24 @@ def main(argv=None):
     ap.add_argument("--max-speed", type=float, default=0.0, help="speed limit of the plans [m/s] (0: none)")
     ap.add_argument("--plant", choices=("nominal", "revised"), default="nominal", help="SPEC §4.1 parameter set")
     ap.add_argument("--out", default=None, help="write the results (with the best plans' actions) as JSON here")
+    ap.add_argument(
+        "--starts",
+        type=int,
+        default=0,
+        help="plan from this many starts of SPEC's distribution instead (needs --plans; --steps defaults to 200)",
+    )
+    ap.add_argument("--plans", default=None, help="JSON of a nominal sweep (--out of a run without --starts)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the --starts draw")
+    ap.add_argument(
+        "--tries", type=int, default=3, help="--starts: nominal plans tried per start (nearest |roll| first)"
+    )
     ap.add_argument("--fly-expert", action="store_true",
                     help="no optimisation: fly --expert closed-loop from each nominal start and report the outcomes")  # fmt: skip
     a = ap.parse_args(argv)
+    if a.steps is None:
+        a.steps = 200 if a.starts else 150
+    if a.starts and not (a.plans and os.path.exists(a.plans)):
+        ap.error(f"--starts needs --plans, the JSON of a nominal sweep (got {a.plans!r})")
     if a.steps % a.knot or a.steps <= 50:
         ap.error(f"--steps ({a.steps}) must be a multiple of --knot ({a.knot}) and more than 50")
     if ("expert" in a.init or a.fly_expert) and not os.path.exists(os.path.join(a.expert, "policy.msgpack")):
@@ -338,6 +363,8 @@ def main(argv=None):
     env_cfg = full_distribution(EnvConfig(physics=a.physics, params=params))
     if a.fly_expert:
         return _fly_table(a, env_cfg)
+    if a.starts:
+        return _starts_table(a, env_cfg)
     print(
         f"open-loop plans of {a.steps} steps, {a.iters} Adam iterations per init ({', '.join(a.init)}), "
         f"replayed with {a.physics} physics, {a.plant} plant"
@@ -358,6 +385,50 @@ def main(argv=None):
     return 0
 
 
+def sample_problems(env_cfg: EnvConfig, key, n: int):
+    """n (gate, start QuadState, goal) drawn from SPEC §5's reset distribution (``env_cfg``'s reset fields)."""
+    st = jax.vmap(GapEnv(env_cfg).reset)(jax.random.split(key, n))
+    take = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    return [(take(st.gate, i), take(st.quad, i), st.goal[i]) for i in range(n)]
+
+
+MIRROR = np.array([1.0, -1.0, 1.0, -1.0])
+"""Reflecting the task through the gate's x-z plane (gate roll φ -> −φ) flips the roll- and yaw-rate commands."""
+
+
+def solve_starts(env_cfg: EnvConfig, key, n: int, nominal_results, steps=200, knot=5, iters=300, lr=0.03, log=print,
+                 tries: int = 3):  # fmt: skip
+    """Plans from n starts of SPEC's distribution, each started from the nominal plan (``solve``'s results) of the
+    nearest |roll| (mirrored for a negative roll, padded with its last action to ``steps``) and replayed from its own
+    start; if that plan is infeasible, from the next nearest, up to ``tries`` plans. Returns one dict per start: gate
+    roll and yaw, start distance, attempts, feasibility and the last replay's outcome."""
+    plans = {float(r["roll_deg"]): np.asarray(r["actions"], np.float32) for r in nominal_results}
+    if not plans:
+        raise ValueError("no nominal plans to start from")
+    out = []
+    for i, (gate, start, goal) in enumerate(sample_problems(env_cfg, key, n)):
+        t0 = time.time()
+        roll = float(np.degrees(qm.roll_pitch(gate.quat)[0]))
+        yaw = float(np.degrees(np.arctan2(gate.rot()[1, 0], gate.rot()[0, 0])))
+        attempts = 0
+        for near in sorted(plans, key=lambda r: abs(r - abs(roll)))[:tries]:
+            attempts += 1
+            a0 = plans[near] * (MIRROR if roll < 0 else 1.0)
+            a0 = np.concatenate([a0, np.repeat(a0[-1:], max(0, steps - len(a0)), 0)])[:steps]
+            z, _ = optimise(actions_to_knots(jnp.asarray(a0), knot), env_cfg.params, start, gate, goal, steps, knot,
+                            iters, lr, steps - 50)  # fmt: skip
+            o = replay_problem(knots_to_actions(z, steps, knot), gate, start, goal, env_cfg)
+            if passed_cleanly(o):
+                break
+        dist = float(-gate.to_gate_frame(start.pos)[0])
+        row = dict(start=i, gate_roll_deg=roll, gate_yaw_deg=yaw, start_distance_m=dist, init_roll_deg=near,
+                   attempts=attempts, feasible=passed_cleanly(o), seconds=time.time() - t0, after=o)  # fmt: skip
+        out.append(row)
+        log(f"{i:4d} {roll:+6.1f} {yaw:+6.1f} {dist:5.2f} | {'yes' if row['feasible'] else 'no':>8} {o['clean']!s:>5} "
+            f"{o['collision']!s:>5} {o['max_speed']:5.2f} {o['d_goal_end']:6.2f} {attempts:3d} {row['seconds']:5.0f}")  # fmt: skip
+    return out
+
+
 def _fly_table(a, env_cfg: EnvConfig) -> int:
     print(f"{a.expert} closed loop from the nominal starts, {a.steps} steps, {a.physics} physics, {a.plant} plant")
     print(
@@ -374,6 +445,33 @@ def _fly_table(a, env_cfg: EnvConfig) -> int:
         with open(tmp, "w") as f:
             meta = dict(expert=a.expert, physics=a.physics, plant=a.plant, steps=a.steps)
             json.dump(dict(meta, flights=rows), f, indent=1)
+        os.replace(tmp, a.out)
+        print(f"wrote {a.out}")
+    return 0
+
+
+def _starts_table(a, env_cfg: EnvConfig) -> int:
+    with open(a.plans) as f:
+        nominal = json.load(f)["results"]
+    print(f"plans from {a.starts} starts of SPEC's distribution (seed {a.seed}), {a.steps} steps, {a.iters} iterations, "
+          f"started from {a.plans}, replayed with {a.physics} physics, {a.plant} plant")  # fmt: skip
+    print(f"{'start':>5} {'roll':>6} {'yaw':>6} {'dist':>5} | {'feasible':>8} {'clean':>5} {'coll.':>5} {'v max':>5} "
+          f"{'d_goal':>6} {'try':>3} {'s':>5}")  # fmt: skip
+    rows = solve_starts(env_cfg, jax.random.PRNGKey(a.seed), a.starts, nominal, a.steps, a.knot, a.iters, a.lr,
+                        tries=a.tries)  # fmt: skip
+    ok = np.array([r["feasible"] for r in rows])
+    roll = np.abs([r["gate_roll_deg"] for r in rows])
+    print(f"feasible: {ok.sum()}/{len(ok)} = {ok.mean():.3f}")
+    for lo, hi in ((0, 30), (30, 60), (60, 90.001)):
+        sel = (roll >= lo) & (roll < hi)
+        if sel.any():
+            print(f"  |roll| {lo:.0f}-{min(hi, 90):.0f}°: {ok[sel].sum()}/{sel.sum()}")
+    if a.out:
+        tmp = a.out + ".tmp"
+        with open(tmp, "w") as f:
+            meta = dict(physics=a.physics, plant=a.plant, seed=a.seed, starts=a.starts, steps=a.steps, iters=a.iters,
+                        tries=a.tries, plans=a.plans, feasible=float(ok.mean()))  # fmt: skip
+            json.dump(dict(meta, results=rows), f, indent=1)
         os.replace(tmp, a.out)
         print(f"wrote {a.out}")
     return 0
