@@ -88,7 +88,9 @@ def rollout_poses(params: PlantParams, start: QuadState, actions, gate: Gate):
     return pos, quat, vel
 
 
-def cost(z, params, start, gate, goal, steps, knot, hold_from, margin=0.015, max_speed=0.0, w_frame=1e4, w_roll=100.0):
+def cost(
+    z, params, start, gate, goal, steps, knot, hold_from, margin=0.015, max_speed=0.0, w_frame=W_FRAME, w_roll=100.0
+):
     """Smooth surrogate of SPEC §5's success for one open-loop plan (see the module docstring). Returns (cost, aux)."""
     a = knots_to_actions(z, steps, knot)
     pos, quat, vel = rollout_poses(params, start, a, gate)
@@ -160,6 +162,11 @@ def _start_state(env: GapEnv, gate, start, goal):
     return s0.replace(obs=env.observe(s0, s0.key))
 
 
+def _frozen_step(env: GapEnv, s, a):
+    """``env.step``, except that a world already done stays as it was."""
+    return jax.tree.map(lambda x, y: jnp.where(s.done, x, y), s, env.step(s, a))
+
+
 @functools.lru_cache(maxsize=4)
 def _replay_runner(env_cfg: EnvConfig):
     env = GapEnv(env_cfg)
@@ -167,8 +174,7 @@ def _replay_runner(env_cfg: EnvConfig):
     @jax.jit
     def run(actions, gate, start, goal):
         def body(s, a):
-            nxt = env.step(s, a)
-            nxt = jax.tree.map(lambda x, y: jnp.where(s.done, x, y), s, nxt)
+            nxt = _frozen_step(env, s, a)
             return nxt, (nxt.quad.pos, nxt.metrics["speed"])
 
         return jax.lax.scan(body, _start_state(env, gate, start, goal), actions)
@@ -204,27 +210,12 @@ def replay_problem(actions, gate: Gate, start: QuadState, goal, env_cfg: EnvConf
 def fly(run_dir: str, roll: float, env_cfg: EnvConfig, steps: int = 150):
     """A checkpoint's own closed-loop flight from the nominal start for ``steps`` control steps; ``replay``'s
     outcome dict. (Open-loop replays of its actions sampled at the knots are a different flight.)"""
-    t = trace(roll, env_cfg, run_dir=run_dir, steps=steps, with_state=True)
+    return _flight_outcome(trace(roll, env_cfg, run_dir=run_dir, steps=steps, with_state=True), roll, env_cfg)
+
+
+def _flight_outcome(t: dict, roll: float, env_cfg: EnvConfig) -> dict:
+    """``replay``'s outcome dict from a ``trace(..., with_state=True)`` record."""
     return _outcome(t["final"], t["pos"], t["speed"], nominal_problem(roll, env_cfg)[2])
-
-
-def expert_actions(run_dir: str, roll: float, env_cfg: EnvConfig, steps: int):
-    """The committed expert's closed-loop actions (steps, 4) from the nominal start, under env_cfg's physics."""
-    from mjx_gap.algos.qpg.train import load_policy, make_policy
-
-    cfg, actor, stats, _, _ = load_policy(run_dir)
-    pol = make_policy(cfg, actor, stats)
-    env = GapEnv(env_cfg)
-    s0 = _start_state(env, *nominal_problem(roll, env_cfg))
-
-    def body(carry, _):
-        s, h = carry
-        a, h = pol.step(s.obs, h)
-        nxt = env.step(s, a)
-        return (jax.tree.map(lambda x, y: jnp.where(s.done, x, y), s, nxt), h), a
-
-    _, acts = jax.jit(lambda s: jax.lax.scan(body, (s, jnp.zeros((pol.carry_dim,))), None, length=steps))(s0)
-    return acts
 
 
 def trace(roll: float, env_cfg: EnvConfig, actions=None, run_dir: str | None = None, steps: int = 150,
@@ -254,7 +245,7 @@ def trace(roll: float, env_cfg: EnvConfig, actions=None, run_dir: str | None = N
     def body(carry, a_plan):
         s, h = carry
         a, h = act(s, h, a_plan)
-        nxt = jax.tree.map(lambda x, y: jnp.where(s.done, x, y), s, env.step(s, a))
+        nxt = _frozen_step(env, s, a)
         rec = dict(p_gate=gate.to_gate_frame(nxt.quad.pos), roll_error_deg=jnp.degrees(roll_error(gate, nxt.quad.quat)),
                    z=nxt.quad.pos[2], speed=nxt.metrics["speed"], action=a, done=nxt.done, pos=nxt.quad.pos)  # fmt: skip
         return (nxt, h), rec
@@ -292,6 +283,9 @@ def solve(rolls_deg, env_cfg: EnvConfig, steps=150, knot=5, iters=300, lr=0.03, 
         roll = math.radians(roll_deg)
         gate, start, goal = nominal_problem(roll, env_cfg)
         tries = []
+        # the expert's own flight from this start, flown once: its actions start the "expert" init, its outcome is
+        # recorded beside the plans
+        flight = trace(roll, env_cfg, run_dir=expert, steps=steps, with_state=True) if "expert" in inits else None
         for init in inits:
             if init == "chain" and prev is None:
                 continue
@@ -301,7 +295,7 @@ def solve(rolls_deg, env_cfg: EnvConfig, steps=150, knot=5, iters=300, lr=0.03, 
             elif init == "hover":
                 z0 = hover_knots(params, steps, knot)
             else:
-                z0 = actions_to_knots(expert_actions(expert, roll, env_cfg, steps), knot)
+                z0 = actions_to_knots(jnp.asarray(flight["action"]), knot)
             before = replay(knots_to_actions(z0, steps, knot), roll, env_cfg)
             z, hist = optimise(z0, params, start, gate, goal, steps, knot, iters, lr, steps - 50, max_speed=max_speed)
             c, aux = cost(z, params, start, gate, goal, steps, knot, steps - 50, max_speed=max_speed)
@@ -310,7 +304,7 @@ def solve(rolls_deg, env_cfg: EnvConfig, steps=150, knot=5, iters=300, lr=0.03, 
             tries.append(dict(init=init, z=z, cost=float(c), feasible=ok, before=before, after=out,
                               min_separation_m=float(aux["min_sep"]), seconds=time.time() - t0, history=hist))  # fmt: skip
         best = min(tries, key=lambda t: (not t["feasible"], t["cost"]))
-        flown = fly(expert, roll, env_cfg, steps) if expert and "expert" in inits else None
+        flown = _flight_outcome(flight, roll, env_cfg) if flight is not None else None
         prev = best["z"]
         o = best["after"]
         log(f"{roll_deg:5.0f} {best['init']:>6} | {'yes' if best['feasible'] else 'no':>8} {o['clean']!s:>5} "
