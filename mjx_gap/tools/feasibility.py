@@ -155,6 +155,41 @@ def optimise(z0, params, start, gate, goal, steps=150, knot=5, iters=600, lr=0.0
     return (z if np.isfinite(float(c)) else last), hist
 
 
+def optimise_batch(z0, params, starts, gates, goals, steps=200, knot=5, iters=300, lr=0.03, hold_from=150, log=None,
+                   max_speed=0.0):  # fmt: skip
+    """``optimise`` for a batch of problems at once (leading axis B of ``z0`` (B, K, 4) and of the stacked ``starts``,
+    ``gates`` and ``goals``), vmapped: the same Adam and continuation per plan. A plan whose cost or gradient turns
+    non-finite is frozen from then on (the knots of that step, whose cost is not finite, are kept and flagged).
+    ``log(i, cost (B,), aux)`` every 50 iterations. Returns (knots (B, K, 4), finite (B,) bool)."""
+    opt = optax.chain(optax.clip_by_global_norm(10.0), optax.adam(optax.cosine_decay_schedule(lr, iters, 0.05)))
+
+    def one(z, w, st, g, go):
+        return jax.value_and_grad(cost, has_aux=True)(z, params, st, g, go, steps, knot, hold_from, 0.015, max_speed, w)
+
+    vg = jax.jit(jax.vmap(one, in_axes=(0, None, 0, 0, 0)))
+
+    @jax.jit
+    def update(z, s, g, ok):
+        u, s2 = jax.vmap(opt.update)(g, s, z)
+        z2 = jax.vmap(optax.apply_updates)(z, u)
+        keep = lambda new, old: jnp.where(ok.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)  # noqa: E731
+        return keep(z2, z), jax.tree.map(keep, s2, s)
+
+    def finite(c, g):
+        return jnp.isfinite(c) & jnp.all(jnp.isfinite(g), axis=(1, 2))
+
+    z, s = z0, jax.vmap(opt.init)(z0)
+    alive = jnp.ones(z0.shape[0], bool)
+    for i in range(iters):
+        (c, aux), g = vg(z, W_FRAME * (1e-2 ** (1 - i / max(iters - 1, 1))), starts, gates, goals)
+        alive = alive & finite(c, g)  # a plan dead here keeps the knots of its last finite step
+        if log and (i % 50 == 0 or i == iters - 1):
+            log(i, c, aux)
+        z, s = update(z, s, g, alive)
+    (c, _), g = vg(z, W_FRAME, starts, gates, goals)
+    return z, alive & finite(c, g)
+
+
 def _start_state(env: GapEnv, gate, start, goal):
     s0 = env.reset(jax.random.PRNGKey(0))
     s0 = s0.replace(quad=start, gate=gate, goal=goal, passed=jnp.array(False), clean_cross=jnp.array(False),
@@ -379,11 +414,18 @@ def main(argv=None):
     return 0
 
 
+def sample_problem_batch(env_cfg: EnvConfig, key, n: int):
+    """(gates, starts, goals) of n resets drawn from SPEC §5's reset distribution (``env_cfg``'s reset fields),
+    stacked along a leading axis n."""
+    st = jax.vmap(GapEnv(env_cfg).reset)(jax.random.split(key, n))
+    return st.gate, st.quad, st.goal
+
+
 def sample_problems(env_cfg: EnvConfig, key, n: int):
     """n (gate, start QuadState, goal) drawn from SPEC §5's reset distribution (``env_cfg``'s reset fields)."""
-    st = jax.vmap(GapEnv(env_cfg).reset)(jax.random.split(key, n))
+    gates, starts, goals = sample_problem_batch(env_cfg, key, n)
     take = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
-    return [(take(st.gate, i), take(st.quad, i), st.goal[i]) for i in range(n)]
+    return [(take(gates, i), take(starts, i), goals[i]) for i in range(n)]
 
 
 MIRROR = np.array([1.0, -1.0, 1.0, -1.0])

@@ -1,0 +1,1 @@
+"""Behaviour cloning of the privileged expert from trajectory-optimised demonstrations (``demos``, ``train``)."""

@@ -1,0 +1,123 @@
+"""Demonstrations: open-loop plans from many starts, optimised at once, replayed in ``GapEnv`` and recorded.
+
+A plan is ``tools.feasibility``'s (knots every ``knot`` steps, Adam through the pure-JAX full model), here for a
+batch of starts drawn from SPEC §5's reset distribution, each started from the nominal sweep's plan for the nearest
+|gate roll| (mirrored for a negative roll). Every plan is then replayed in ``GapEnv`` with the configured physics
+(MJX by default: contacts) and recorded step by step: the privileged observation the actor would have seen, the
+action and whether the world was still running. Only plans whose replay passes cleanly (``passed_cleanly``) count
+as demonstrations.
+
+Shapes: B starts, S control steps, K = S / knot + 1 knots.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_gap import math as qm
+from mjx_gap.env import EnvConfig, GapEnv
+from mjx_gap.tools.feasibility import (
+    MIRROR,
+    _frozen_step,
+    _start_state,
+    actions_to_knots,
+    knots_to_actions,
+    optimise_batch,
+    sample_problem_batch,
+)
+
+
+def nominal_plans(results) -> tuple[np.ndarray, np.ndarray]:
+    """(rolls [deg] (R,), actions (R, S0, 4)) of a nominal sweep's results (``feasibility --out`` JSON's
+    ``results``), feasible plans only."""
+    keep = [r for r in results if r.get("feasible", True)]
+    if not keep:
+        raise ValueError("the sweep has no feasible plan to start from")
+    return np.array([r["roll_deg"] for r in keep], float), np.array([r["actions"] for r in keep], np.float32)
+
+
+def initial_actions(rolls_deg, plan_rolls, plan_actions, steps: int) -> np.ndarray:
+    """Initial actions (B, steps, 4): for each gate roll (B,) [deg] the plan of the nearest |roll| among
+    ``plan_rolls`` (R,), mirrored for a negative roll and padded with its last action (or cut) to ``steps``."""
+    rolls_deg = np.asarray(rolls_deg, float)
+    idx = np.argmin(np.abs(np.abs(rolls_deg)[:, None] - plan_rolls[None]), axis=1)
+    a = plan_actions[idx]
+    a = np.where((rolls_deg < 0)[:, None, None], a * MIRROR, a)
+    if a.shape[1] < steps:
+        a = np.concatenate([a, np.repeat(a[:, -1:], steps - a.shape[1], 1)], 1)
+    return a[:, :steps].astype(np.float32)
+
+
+def gate_rolls_deg(gates) -> np.ndarray:
+    """Gate roll [deg] (B,) of stacked gates."""
+    return np.degrees(np.asarray(jax.vmap(lambda q: qm.roll_pitch(q)[0])(gates.quat)))
+
+
+@functools.lru_cache(maxsize=4)
+def _recorder(env_cfg: EnvConfig):
+    env = GapEnv(env_cfg)
+
+    def one(actions, gate, start, goal):
+        def body(s, a):
+            nxt = _frozen_step(env, s, a)
+            return nxt, (s.obs["privileged"], ~s.done, nxt.quad.pos, nxt.metrics["speed"])
+
+        return jax.lax.scan(body, _start_state(env, gate, start, goal), actions)
+
+    return jax.jit(jax.vmap(one))
+
+
+def record(env_cfg: EnvConfig, actions, gates, starts, goals) -> dict:
+    """Replay actions (B, S, 4) open loop in ``GapEnv(env_cfg)`` from each problem, frozen after termination.
+    Returns numpy arrays: ``obs`` (B, S, 29) privileged observation before each action, ``action`` (B, S, 4),
+    ``valid`` (B, S) the world was running at that step, and per plan (B,) the outcome flags ``clean``,
+    ``collision``, ``floor``, ``out_of_bounds``, ``d_goal_end`` [m], ``max_speed`` [m/s] and ``feasible``
+    (``feasibility.passed_cleanly``)."""
+    actions = jnp.asarray(actions, jnp.float32)
+    if actions.ndim != 3 or actions.shape[-1] != 4:
+        raise ValueError(f"actions must have shape (B, S, 4), got {actions.shape}")
+    final, (obs, valid, pos, speed) = _recorder(env_cfg)(actions, gates, starts, goals)
+    m = jax.device_get(final.metrics)
+    out = dict(
+        obs=np.asarray(obs, np.float32), action=np.asarray(actions), valid=np.asarray(valid),
+        clean=np.asarray(m["clean"]), collision=np.asarray(m["collision"]), floor=np.asarray(m["crashed_floor"]),
+        out_of_bounds=np.asarray(m["out_of_bounds"]), max_speed=np.asarray(speed).max(1),
+        d_goal_end=np.linalg.norm(np.asarray(final.quad.pos) - np.asarray(goals), axis=-1),
+    )  # fmt: skip
+    out["feasible"] = (
+        out["clean"] & ~(out["collision"] | out["floor"] | out["out_of_bounds"]) & (out["d_goal_end"] < 0.3)
+    )
+    return out
+
+
+def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, knot: int = 5, iters: int = 300,
+            lr: float = 0.03, chunk: int = 256, log=print) -> dict:  # fmt: skip
+    """Plan from n starts of ``env_cfg``'s reset distribution (in chunks of ``chunk`` optimised at once), replay and
+    record them (``record``'s dict, concatenated over chunks, plus ``gate_roll_deg`` (n,) and ``optimised`` (n,):
+    the plan's cost stayed finite)."""
+    if n < 1 or steps % knot or steps <= 50:
+        raise ValueError(f"need n >= 1 and steps ({steps}) a multiple of knot ({knot}) above 50")
+    plan_rolls, plan_actions = nominal_plans(sweep_results)
+    gates, starts, goals = sample_problem_batch(env_cfg, key, n)
+    rolls = gate_rolls_deg(gates)
+    a0 = initial_actions(rolls, plan_rolls, plan_actions, steps)
+    parts = []
+    for lo in range(0, n, chunk):
+        sl = slice(lo, min(n, lo + chunk))
+        take = lambda t, sl=sl: jax.tree.map(lambda x: x[sl], t)  # noqa: E731
+        z0 = jax.vmap(lambda a: actions_to_knots(a, knot))(jnp.asarray(a0[sl]))
+        z, ok = optimise_batch(z0, env_cfg.params, take(starts), take(gates), goals[sl], steps, knot, iters, lr,
+                               steps - 50)  # fmt: skip
+        acts = jax.vmap(lambda zz: knots_to_actions(zz, steps, knot))(z)
+        rec = record(env_cfg, acts, take(gates), take(starts), goals[sl])
+        rec["optimised"] = np.asarray(ok)
+        parts.append(rec)
+        if log:
+            log(f"demos {sl.stop}/{n}: {int(rec['feasible'].sum())}/{sl.stop - lo} of this chunk feasible")
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out["gate_roll_deg"] = rolls
+    return out

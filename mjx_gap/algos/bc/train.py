@@ -1,0 +1,137 @@
+"""Behaviour cloning of the privileged actor on demonstrations (``demos.collect``), into a QPG run directory.
+
+The actor (the network of ``init_from``'s config, started from its weights) is fitted by Adam to the demonstrated
+actions: loss = mean over valid steps of ‖tanh μ(normalise(o)) − a‖². With ``refit_normaliser`` the observation
+normaliser is first re-estimated on the demonstrations (whose attitudes reach the gates' rolls; an expert's running
+statistics can have been gathered mostly at hover, where they clip a steep roll) and given a large count, so that a
+later QPG fine-tune's running update leaves it practically fixed. The critic, target critic and config are copied
+from ``init_from`` unchanged: after a refit the critic sees other normalised inputs, so fine-tune with a
+value-gradient warm-up (``train.expert --init-from BC_RUN --set value_grad_warmup=100``).
+
+The output folder is a QPG run directory (config.json, policy.msgpack): ``train.evaluate``, ``viz.rollout`` and
+``train.expert --init-from`` accept it; ``bc.json`` beside it holds this config and the fit's history.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mjx_gap.algos.qpg.train import ActorSpec, _atomic_write, config_to_dict, load_config, load_policy
+from mjx_gap.env import PRIVILEGED_DIM
+from mjx_gap.networks import RunningStats
+
+
+@dataclasses.dataclass(frozen=True)
+class BCConfig:
+    init_from: str = "pretrained/expert"
+    """QPG run directory whose networks (sizes and weights), critic and config the clone starts from."""
+    updates: int = 3000
+    """Adam updates (cosine decay of the learning rate to 5 % over them)."""
+    batch_size: int = 4096
+    """Demonstration steps per update (sampled uniformly among the valid steps)."""
+    lr: float = 1e-3
+    refit_normaliser: bool = True
+    normaliser_count: float = 1e8
+    """Count given to a refitted normaliser (how many observations it stands for in later running updates)."""
+    val_fraction: float = 0.1
+    """Share of the demonstrations (whole plans) held out for the validation loss."""
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.updates < 1 or self.batch_size < 1 or self.lr <= 0:
+            raise ValueError("updates, batch_size and lr must be positive")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+
+
+def demo_arrays(demos: dict, only_feasible: bool = True):
+    """(obs (N, 29), action (N, 4), plan index (N,)) of the valid steps of the (feasible) demonstrations."""
+    obs, act, valid = demos["obs"], demos["action"], demos["valid"]
+    if obs.ndim != 3 or obs.shape[-1] != PRIVILEGED_DIM or act.shape != obs.shape[:2] + (4,):
+        raise ValueError(
+            f"demos: obs must be (B, S, {PRIVILEGED_DIM}) and action (B, S, 4); got {obs.shape}, {act.shape}"
+        )
+    keep = valid & (demos["feasible"][:, None] if only_feasible else True)
+    if not keep.any():
+        raise ValueError("no valid demonstration step (no feasible plan?)")
+    plan = np.broadcast_to(np.arange(obs.shape[0])[:, None], keep.shape)
+    return obs[keep].astype(np.float32), act[keep].astype(np.float32), plan[keep]
+
+
+def fitted_stats(obs, count: float) -> RunningStats:
+    """A normaliser with the mean and variance of obs (N, 29) and the given count."""
+    obs = jnp.asarray(obs)
+    return RunningStats(obs.mean(0), obs.var(0), jnp.asarray(count, jnp.float32))
+
+
+def bc_loss(actor: ActorSpec, params, stats: RunningStats, obs, act):
+    """Mean squared error between the deterministic action tanh μ and the demonstrated one; obs (N, 29), act (N, 4)."""
+    mu, _, _ = actor.apply(params, {"privileged": obs}, stats, None)
+    return jnp.mean(jnp.sum((jnp.tanh(mu) - act) ** 2, -1))
+
+
+def fit(cfg: BCConfig, demos: dict, log=print):
+    """Clone the demonstrations. Returns (qpg config, actor params, normaliser, critic, target, history), history a
+    list of dicts (update, train loss, validation loss) every 10 % of the updates."""
+    qcfg = load_config(cfg.init_from)
+    if qcfg.actor != "mlp":
+        raise ValueError(f"{cfg.init_from}: behaviour cloning is for the privileged (mlp) actor, not {qcfg.actor!r}")
+    _, actor_params, stats, critic, target = load_policy(cfg.init_from)
+    obs, act, plan = demo_arrays(demos)
+    rng = np.random.default_rng(cfg.seed)
+    plans = np.unique(plan)
+    held = rng.permutation(plans)[: int(round(cfg.val_fraction * len(plans)))]
+    is_val = np.isin(plan, held)
+    tr_obs, tr_act = jnp.asarray(obs[~is_val]), jnp.asarray(act[~is_val])
+    va_obs, va_act = jnp.asarray(obs[is_val]), jnp.asarray(act[is_val])
+    if cfg.refit_normaliser:
+        stats = fitted_stats(obs, cfg.normaliser_count)
+    actor = ActorSpec(qcfg)
+    opt = optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.updates, 0.05))
+    loss = lambda p, o, a: bc_loss(actor, p, stats, o, a)  # noqa: E731
+
+    @jax.jit
+    def update(p, s, key):
+        i = jax.random.randint(key, (cfg.batch_size,), 0, tr_obs.shape[0])
+        val, g = jax.value_and_grad(loss)(p, tr_obs[i], tr_act[i])
+        u, s = opt.update(g, s)
+        return optax.apply_updates(p, u), s, val
+
+    evaluate = jax.jit(loss)
+    params, state, key = actor_params, opt.init(actor_params), jax.random.PRNGKey(cfg.seed)
+    history, every = [], max(1, cfg.updates // 10)
+    if log:
+        log(f"behaviour cloning: {int(tr_obs.shape[0])} training steps from {len(plans) - len(held)} plans, "
+            f"{int(va_obs.shape[0])} validation steps from {len(held)} plans; {cfg.updates} updates")  # fmt: skip
+    for i in range(cfg.updates):
+        key, k = jax.random.split(key)
+        params, state, tr = update(params, state, k)
+        if (i + 1) % every == 0 or i == 0:
+            va = float(evaluate(params, va_obs, va_act)) if va_obs.shape[0] else float("nan")
+            row = dict(update=i + 1, train_loss=float(tr), val_loss=va)
+            history.append(row)
+            if log:
+                log(f"  update {i + 1:6d}: train {row['train_loss']:.4f}  validation {va:.4f}")
+    if not all(np.isfinite(r["train_loss"]) for r in history):
+        raise FloatingPointError("behaviour cloning diverged (non-finite loss); try a lower lr")
+    return qcfg, params, stats, critic, target, history
+
+
+def save_run(out_dir: str, cfg: BCConfig, qcfg, actor_params, stats, critic, target, history, summary: dict):
+    """Write a QPG run directory (policy.msgpack, config.json) and bc.json, each atomically."""
+    os.makedirs(out_dir, exist_ok=True)
+    policy = dict(actor_params=actor_params, critic_params=critic, target_params=target, obs_stats=stats,
+                  iteration=jnp.zeros((), jnp.int32))  # fmt: skip
+    _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(jax.device_get(policy)))
+    meta = dict(config=config_to_dict(qcfg), behaviour_cloning=dataclasses.asdict(cfg))
+    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
+    bc = dict(config=dataclasses.asdict(cfg), history=history, demos=summary)
+    _atomic_write(os.path.join(out_dir, "bc.json"), json.dumps(bc, indent=2).encode())

@@ -1,0 +1,135 @@
+"""Demonstrations from batched plans and behaviour cloning of the expert (mjx_gap.algos.bc, train.bc)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_gap.algos.bc import demos as dm
+from mjx_gap.algos.bc import train as bt
+from mjx_gap.algos.qpg.train import load_policy, make_policy
+from mjx_gap.env import EnvConfig, GapEnv, full_distribution
+from mjx_gap.tools import feasibility as fe
+
+CFG = full_distribution(EnvConfig(physics="jax"))
+EXPERT = "pretrained/expert"
+
+
+def _stack(problems):
+    return jax.tree.map(lambda *x: jnp.stack(x), *problems)
+
+
+def test_optimise_batch_equals_optimise_per_plan():
+    steps, knot, iters = 60, 5, 6
+    problems = [fe.nominal_problem(math.radians(r), CFG) for r in (0.0, 35.0)]
+    gates, starts, goals = _stack(problems)
+    z0 = jnp.stack([fe.hover_knots(CFG.params, steps, knot)] * 2)
+    zb, ok = fe.optimise_batch(z0, CFG.params, starts, gates, goals, steps, knot, iters, 0.03, steps - 50)
+    assert ok.shape == (2,) and bool(ok.all())
+    for i, (gate, start, goal) in enumerate(problems):
+        z, _ = fe.optimise(z0[i], CFG.params, start, gate, goal, steps, knot, iters, 0.03, steps - 50)
+        np.testing.assert_allclose(zb[i], z, atol=2e-4)
+    assert float(jnp.abs(zb - z0).max()) > 1e-3  # the plans moved
+
+
+def test_initial_actions_take_the_nearest_roll_mirrored_and_padded():
+    plan_rolls = np.array([0.0, 40.0, 80.0])
+    plans = np.stack([np.full((10, 4), v, np.float32) for v in (0.1, 0.2, 0.3)])
+    a = dm.initial_actions([-35.0, 79.0, 5.0], plan_rolls, plans, steps=12)
+    assert a.shape == (3, 12, 4)
+    np.testing.assert_allclose(a[0], np.tile(0.2 * fe.MIRROR, (12, 1)), atol=1e-7)  # 40° plan, mirrored
+    np.testing.assert_allclose(a[1], 0.3, atol=1e-7)
+    np.testing.assert_allclose(a[2], 0.1, atol=1e-7)
+    assert dm.initial_actions([10.0], plan_rolls, plans, steps=4).shape == (1, 4, 4)  # cut
+    with pytest.raises(ValueError, match="no feasible plan"):
+        dm.nominal_plans([dict(roll_deg=0.0, feasible=False, actions=[[0.0] * 4])])
+
+
+def test_record_agrees_with_replay_and_masks_steps_after_termination():
+    gate, start, goal = fe.nominal_problem(0.0, CFG)
+    hover = np.asarray(fe.knots_to_actions(fe.hover_knots(CFG.params, 100, 5), 100, 5))
+    fall = np.tile(np.array([-1.0, 0.0, 0.0, 0.0], np.float32), (100, 1))  # no thrust: the drone drops to the floor
+    gates, starts, goals = _stack([(gate, start, goal)] * 2)
+    rec = dm.record(CFG, np.stack([hover, fall]), gates, starts, goals)
+    assert rec["obs"].shape == (2, 100, 29) and rec["valid"].shape == (2, 100)
+    s0 = fe._start_state(GapEnv(CFG), gate, start, goal)
+    np.testing.assert_allclose(rec["obs"][0, 0], s0.obs["privileged"], atol=1e-5)
+    for i, acts in enumerate((hover, fall)):
+        out = fe.replay_problem(acts, gate, start, goal, CFG)
+        assert bool(rec["floor"][i]) == out["floor"] and bool(rec["clean"][i]) == out["clean"]
+        assert bool(rec["feasible"][i]) == fe.passed_cleanly(out)
+        assert abs(float(rec["d_goal_end"][i]) - out["d_goal_end"]) < 1e-4
+    assert rec["valid"][0].all() and not rec["feasible"].any()
+    assert rec["floor"][1] and rec["valid"][1, 0] and not rec["valid"][1, -1]
+    n_valid = int(rec["valid"][1].sum())
+    assert rec["valid"][1, :n_valid].all() and not rec["valid"][1, n_valid:].any()  # running, then frozen
+    with pytest.raises(ValueError, match="shape"):
+        dm.record(CFG, hover, gates, starts, goals)
+
+
+def _synthetic_demos(n_plans=4, steps=20, seed=0):
+    """Demonstrations of a known smooth policy of the observation (so that a clone can fit them)."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(0.0, 1.0, (n_plans, steps, 29)).astype(np.float32)
+    act = np.tanh(0.3 * obs[..., :4] - 0.2 * obs[..., 4:8]).astype(np.float32)
+    valid = np.ones((n_plans, steps), bool)
+    valid[0, 15:] = False
+    feasible = np.array([True] * (n_plans - 1) + [False])
+    return dict(obs=obs, action=act, valid=valid, feasible=feasible, clean=feasible, collision=~feasible,
+                gate_roll_deg=np.linspace(-60, 60, n_plans))  # fmt: skip
+
+
+def test_demo_arrays_keep_valid_steps_of_feasible_plans_and_reject_bad_input():
+    d = _synthetic_demos()
+    obs, act, plan = bt.demo_arrays(d)
+    assert obs.shape == (15 + 2 * 20, 29) and act.shape == (55, 4) and set(plan) == {0, 1, 2}
+    with pytest.raises(ValueError, match="obs must be"):
+        bt.demo_arrays(dict(d, obs=d["obs"][..., :10]))
+    with pytest.raises(ValueError, match="no valid demonstration"):
+        bt.demo_arrays(dict(d, feasible=np.zeros(4, bool)))
+    with pytest.raises(ValueError, match="val_fraction"):
+        bt.BCConfig(val_fraction=1.0)
+    with pytest.raises(ValueError, match="positive"):
+        bt.BCConfig(updates=0)
+
+
+def test_fit_clones_the_demonstrations_and_writes_a_loadable_run(tmp_path):
+    d = _synthetic_demos(n_plans=6, steps=40)
+    cfg = bt.BCConfig(init_from=EXPERT, updates=400, batch_size=256, lr=3e-3, val_fraction=0.2)
+    qcfg, params, stats, critic, target, hist = bt.fit(cfg, d, log=None)
+    assert hist[0]["update"] == 1 and hist[-1]["update"] == 400
+    assert hist[-1]["train_loss"] < 0.2 * hist[0]["train_loss"]
+    obs, act, _ = bt.demo_arrays(d)
+    np.testing.assert_allclose(stats.mean, obs.mean(0), atol=1e-5)  # refitted normaliser
+    assert float(stats.count) == cfg.normaliser_count
+    out = tmp_path / "bc"
+    bt.save_run(str(out), cfg, qcfg, params, stats, critic, target, hist, summary=dict(note="test"))
+    cfg2, actor2, stats2, critic2, _ = load_policy(str(out))
+    assert cfg2 == qcfg
+    pol = make_policy(cfg2, actor2, stats2)
+    a = jax.vmap(lambda o: pol.step({"privileged": o}, jnp.zeros((0,)))[0])(jnp.asarray(obs))
+    mse = float(jnp.mean(jnp.sum((a - act) ** 2, -1)))
+    assert abs(mse - float(bt.bc_loss(bt.ActorSpec(qcfg), params, stats, jnp.asarray(obs), jnp.asarray(act)))) < 1e-5
+    assert mse < 0.5 * hist[0]["train_loss"]
+    _, _, _, critic0, _ = load_policy(EXPERT)
+    assert jax.tree.all(jax.tree.map(lambda x, y: bool(jnp.all(x == y)), critic2, critic0))  # critic copied
+
+
+def test_cli_errors_and_fit_from_a_demo_file(tmp_path, capsys):
+    from train import bc
+
+    with pytest.raises(SystemExit):
+        bc.main(["--out", str(tmp_path / "x")])  # neither --starts nor --demos
+    with pytest.raises(SystemExit):
+        bc.main(["--out", str(tmp_path / "x"), "--starts", "4"])  # --starts without --plans
+    with pytest.raises(SystemExit):
+        bc.main(["--out", str(tmp_path / "x"), "--demos", str(tmp_path / "missing.npz")])
+    with pytest.raises(SystemExit):
+        bc.main(["--out", str(tmp_path / "nowhere" / "x"), "--demos", str(tmp_path / "missing.npz")])
+    path = tmp_path / "d.npz"
+    np.savez(path, **_synthetic_demos())
+    assert bc.main(["--out", str(tmp_path / "run"), "--demos", str(path), "--updates", "20"]) == 0
+    assert "3/4 plans pass cleanly" in capsys.readouterr().out
+    assert (tmp_path / "run" / "policy.msgpack").exists() and (tmp_path / "run" / "bc.json").exists()

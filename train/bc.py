@@ -1,0 +1,99 @@
+"""Behaviour-clone the privileged expert from trajectory-optimised demonstrations (a warm start for QPG).
+
+    python -m train.bc --plans docs/results/feasibility/mjx_400.json --starts 1024 [--seed 0] [--iters 300]
+        [--init-from pretrained/expert] [--updates 3000] [--demos-out DEMOS.npz] --out runs/bc
+    python -m train.bc --demos DEMOS.npz [DEMOS2.npz ...] --out runs/bc        # fit recorded demonstrations
+
+Plans from ``--starts`` starts of SPEC's reset distribution (``mjx_gap.algos.bc.demos``: each from the nominal sweep's
+plan for the nearest |roll|, optimised at once through the pure-JAX full model, then replayed with ``--physics``,
+MJX by default), keeps those that pass cleanly, and fits the actor of ``--init-from`` to them
+(``mjx_gap.algos.bc.train``). The output is a QPG run directory: evaluate it with ``python -m train.evaluate
+--checkpoint runs/bc``, fine-tune it with ``python -m train.expert --preset gpu_continue --init-from runs/bc
+--set value_grad_warmup=100 --set value_grad_ramp=100``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, help="run directory to write (config.json, policy.msgpack, bc.json)")
+    ap.add_argument("--init-from", default="pretrained/expert", help="QPG run the clone starts from")
+    ap.add_argument("--plans", default=None, help="JSON of a nominal feasibility sweep (feasibility --out)")
+    ap.add_argument("--starts", type=int, default=0, help="plan from this many starts (needs --plans)")
+    ap.add_argument("--demos", nargs="+", default=None, help="fit these recorded demonstrations (.npz) instead")
+    ap.add_argument("--demos-out", default=None, help="also write the new demonstrations here (.npz)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the starts and of the fit")
+    ap.add_argument("--iters", type=int, default=300, help="Adam iterations per plan")
+    ap.add_argument("--steps", type=int, default=200, help="plan length in control steps")
+    ap.add_argument("--chunk", type=int, default=1024, help="plans optimised at once")
+    ap.add_argument("--physics", choices=("mjx", "jax"), default="mjx", help="physics of the replays")
+    ap.add_argument("--updates", type=int, default=3000, help="Adam updates of the fit")
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--keep-normaliser", action="store_true", help="keep --init-from's observation normaliser")
+    a = ap.parse_args(argv)
+    if (a.demos is None) == (a.starts <= 0):
+        ap.error("give either --starts N (with --plans) or --demos FILE.npz ...")
+    if a.starts and not (a.plans and os.path.exists(a.plans)):
+        ap.error(f"--starts needs --plans, the JSON of a nominal feasibility sweep (got {a.plans!r})")
+    for p in a.demos or ():
+        if not os.path.exists(p):
+            ap.error(f"--demos: no file {p!r}")
+    if not os.path.exists(os.path.join(a.init_from, "policy.msgpack")):
+        ap.error(f"--init-from {a.init_from!r}: no policy.msgpack there (not a run directory)")
+    for path in (a.out, a.demos_out):
+        if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+            ap.error(f"folder {os.path.dirname(os.path.abspath(path))!r} does not exist")
+
+    import jax
+    import numpy as np
+
+    from mjx_gap.algos.bc.demos import collect
+    from mjx_gap.algos.bc.train import BCConfig, fit, save_run
+    from mjx_gap.algos.qpg.train import load_config
+    from mjx_gap.env import full_distribution
+
+    if a.demos:
+        loaded = [dict(np.load(p)) for p in a.demos]
+        demos = {k: np.concatenate([d[k] for d in loaded]) for k in loaded[0]}
+        source = dict(files=a.demos)
+    else:
+        with open(a.plans) as f:
+            sweep = json.load(f)["results"]
+        env_cfg = full_distribution(load_config(a.init_from).env)
+        env_cfg = type(env_cfg)(**{**env_cfg.__dict__, "physics": a.physics})
+        t0 = time.time()
+        print(f"planning from {a.starts} starts ({a.steps} steps, {a.iters} iterations, chunks of {a.chunk}); "
+              f"replays with {a.physics} physics", flush=True)  # fmt: skip
+        demos = collect(env_cfg, jax.random.PRNGKey(a.seed), a.starts, sweep, a.steps, 5, a.iters, chunk=a.chunk)
+        source = dict(plans=a.plans, starts=a.starts, seed=a.seed, iters=a.iters, steps=a.steps, physics=a.physics,
+                      seconds=round(time.time() - t0, 1))  # fmt: skip
+        if a.demos_out:
+            tmp = a.demos_out + ".tmp.npz"
+            np.savez_compressed(tmp, **demos)
+            os.replace(tmp, a.demos_out)
+            print(f"wrote {a.demos_out}")
+    feas = demos["feasible"]
+    rolls = np.abs(demos["gate_roll_deg"])
+    by_bin = {f"{lo}-{lo + 15}": float(feas[(rolls >= lo) & (rolls < lo + 15)].mean()) if ((rolls >= lo) & (rolls < lo + 15)).any() else None
+              for lo in range(0, 90, 15)}  # fmt: skip
+    summary = dict(source, plans_total=int(feas.size), feasible=int(feas.sum()), feasible_by_roll=by_bin,
+                   clean=int(demos["clean"].sum()), collision=int(demos["collision"].sum()))  # fmt: skip
+    print(f"{int(feas.sum())}/{feas.size} plans pass cleanly; by |gate roll|: "
+          + ", ".join(f"{k}°: {v:.2f}" for k, v in by_bin.items() if v is not None))  # fmt: skip
+    cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
+                   seed=a.seed)  # fmt: skip
+    out = fit(cfg, demos)
+    save_run(a.out, cfg, *out, summary=summary)
+    print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
