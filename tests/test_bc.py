@@ -133,3 +133,20 @@ def test_cli_errors_and_fit_from_a_demo_file(tmp_path, capsys):
     assert bc.main(["--out", str(tmp_path / "run"), "--demos", str(path), "--updates", "20"]) == 0
     assert "3/4 plans pass cleanly" in capsys.readouterr().out
     assert (tmp_path / "run" / "policy.msgpack").exists() and (tmp_path / "run" / "bc.json").exists()
+
+
+def test_dagger_round_plans_from_states_the_policy_visits(tmp_path):
+    k_fly = jax.random.split(jax.random.PRNGKey(3))[0]  # collect_dagger's draw of the problems
+    gates, starts, goals = fe.sample_problem_batch(CFG, k_fly, 3)
+    quads, prev, running, acts = dm.fly_policy(CFG, EXPERT, gates, starts, goals, 12)
+    assert acts.shape == (3, 12, 4) and running.shape == (3, 12) and bool(running[:, 0].all())
+    np.testing.assert_allclose(quads.pos[:, 0], starts.pos, atol=1e-6)  # flights start at the resets
+    np.testing.assert_allclose(prev[:, 1:], acts[:, :-1], atol=1e-6)  # u_{k-1} is the previous action
+    d = dm.collect_dagger(CFG, jax.random.PRNGKey(3), 3, EXPERT, steps=60, iters=2, max_offset=10, log=None)
+    assert d["obs"].shape == (3, 60, 29) and d["offset"].shape == (3,)
+    assert ((d["offset"] >= 0) & (d["offset"] <= 10)).all()
+    # each plan starts where the flight was at its offset, with that step's u_{k-1} in the observation
+    for i, k in enumerate(d["offset"]):
+        np.testing.assert_allclose(d["obs"][i, 0, -4:], prev[i, k], atol=1e-5)
+    with pytest.raises(ValueError, match="max_offset"):
+        dm.collect_dagger(CFG, jax.random.PRNGKey(3), 3, EXPERT, max_offset=-1)

@@ -3,6 +3,11 @@
     python -m train.bc --plans docs/results/feasibility/mjx_400.json --starts 1024 [--seed 0] [--iters 300]
         [--init-from pretrained/expert] [--updates 3000] [--demos-out DEMOS.npz] --out runs/bc
     python -m train.bc --demos DEMOS.npz [DEMOS2.npz ...] --out runs/bc        # fit recorded demonstrations
+    python -m train.bc --dagger runs/bc --starts 1024 --demos DEMOS.npz --demos-out DAGGER.npz --out runs/bc2
+
+``--dagger RUN`` is one DAgger round with the planner as the teacher (``demos.collect_dagger``): RUN's policy is
+flown from the starts and stopped at a random step of its first second; plans start from the states it reached
+(initialised with its own actions), and the clone is fitted to those demonstrations and any ``--demos`` together.
 
 Plans from ``--starts`` starts of SPEC's reset distribution (``mjx_gap.algos.bc.demos``: each from the nominal sweep's
 plan for the nearest |roll|, optimised at once through the pure-JAX full model, then replayed with ``--physics``,
@@ -15,6 +20,7 @@ MJX by default), keeps those that pass cleanly, and fits the actor of ``--init-f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -27,7 +33,9 @@ def main(argv=None):
     ap.add_argument("--init-from", default="pretrained/expert", help="QPG run the clone starts from")
     ap.add_argument("--plans", default=None, help="JSON of a nominal feasibility sweep (feasibility --out)")
     ap.add_argument("--starts", type=int, default=0, help="plan from this many starts (needs --plans)")
-    ap.add_argument("--demos", nargs="+", default=None, help="fit these recorded demonstrations (.npz) instead")
+    ap.add_argument("--demos", nargs="+", default=None, help="fit these recorded demonstrations (.npz), too")
+    ap.add_argument("--dagger", default=None, metavar="RUN_DIR",
+                    help="--starts plan from states RUN_DIR's policy visits (a DAgger round) instead of resets")  # fmt: skip
     ap.add_argument("--demos-out", default=None, help="also write the new demonstrations here (.npz)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the starts and of the fit")
     ap.add_argument("--iters", type=int, default=300, help="Adam iterations per plan")
@@ -38,9 +46,11 @@ def main(argv=None):
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--keep-normaliser", action="store_true", help="keep --init-from's observation normaliser")
     a = ap.parse_args(argv)
-    if (a.demos is None) == (a.starts <= 0):
-        ap.error("give either --starts N (with --plans) or --demos FILE.npz ...")
-    if a.starts and not (a.plans and os.path.exists(a.plans)):
+    if a.demos is None and a.starts <= 0:
+        ap.error("give --starts N (with --plans or --dagger) and/or --demos FILE.npz ...")
+    if a.dagger and not os.path.exists(os.path.join(a.dagger, "policy.msgpack")):
+        ap.error(f"--dagger {a.dagger!r}: no policy.msgpack there (not a run directory)")
+    if a.starts and not a.dagger and not (a.plans and os.path.exists(a.plans)):
         ap.error(f"--starts needs --plans, the JSON of a nominal feasibility sweep (got {a.plans!r})")
     for p in a.demos or ():
         if not os.path.exists(p):
@@ -54,31 +64,40 @@ def main(argv=None):
     import jax
     import numpy as np
 
-    from mjx_gap.algos.bc.demos import collect
+    from mjx_gap.algos.bc.demos import collect, collect_dagger
     from mjx_gap.algos.bc.train import BCConfig, fit, save_run
     from mjx_gap.algos.qpg.train import load_config
     from mjx_gap.env import full_distribution
 
+    parts, source = [], {}
     if a.demos:
-        loaded = [dict(np.load(p)) for p in a.demos]
-        demos = {k: np.concatenate([d[k] for d in loaded]) for k in loaded[0]}
-        source = dict(files=a.demos)
-    else:
-        with open(a.plans) as f:
-            sweep = json.load(f)["results"]
+        parts += [dict(np.load(p)) for p in a.demos]
+        source["files"] = a.demos
+    if a.starts:
         env_cfg = full_distribution(load_config(a.init_from).env)
-        env_cfg = type(env_cfg)(**{**env_cfg.__dict__, "physics": a.physics})
+        env_cfg = dataclasses.replace(env_cfg, physics=a.physics)
         t0 = time.time()
-        print(f"planning from {a.starts} starts ({a.steps} steps, {a.iters} iterations, chunks of {a.chunk}); "
+        origin = f"states flown by {a.dagger}" if a.dagger else "resets"
+        print(f"planning from {a.starts} {origin} ({a.steps} steps, {a.iters} iterations, chunks of {a.chunk}); "
               f"replays with {a.physics} physics", flush=True)  # fmt: skip
-        demos = collect(env_cfg, jax.random.PRNGKey(a.seed), a.starts, sweep, a.steps, 5, a.iters, chunk=a.chunk)
-        source = dict(plans=a.plans, starts=a.starts, seed=a.seed, iters=a.iters, steps=a.steps, physics=a.physics,
-                      seconds=round(time.time() - t0, 1))  # fmt: skip
+        key = jax.random.PRNGKey(a.seed)
+        if a.dagger:
+            new = collect_dagger(env_cfg, key, a.starts, a.dagger, a.steps, 5, a.iters, chunk=a.chunk)
+        else:
+            with open(a.plans) as f:
+                new = collect(env_cfg, key, a.starts, json.load(f)["results"], a.steps, 5, a.iters, chunk=a.chunk)
+        source.update(plans=a.plans, dagger=a.dagger, starts=a.starts, seed=a.seed, iters=a.iters, steps=a.steps,
+                      physics=a.physics, seconds=round(time.time() - t0, 1),
+                      new_feasible=int(new["feasible"].sum()))  # fmt: skip
+        print(f"{int(new['feasible'].sum())}/{a.starts} new plans pass cleanly ({time.time() - t0:.0f} s)")
         if a.demos_out:
             tmp = a.demos_out + ".tmp.npz"
-            np.savez_compressed(tmp, **demos)
+            np.savez_compressed(tmp, **new)
             os.replace(tmp, a.demos_out)
             print(f"wrote {a.demos_out}")
+        parts.append(new)
+    common = set.intersection(*(set(p) for p in parts))
+    demos = {k: np.concatenate([p[k] for p in parts]) for k in common}
     feas = demos["feasible"]
     rolls = np.abs(demos["gate_roll_deg"])
     by_bin = {f"{lo}-{lo + 15}": float(feas[(rolls >= lo) & (rolls < lo + 15)].mean()) if ((rolls >= lo) & (rolls < lo + 15)).any() else None

@@ -61,18 +61,20 @@ def gate_rolls_deg(gates) -> np.ndarray:
 def _recorder(env_cfg: EnvConfig):
     env = GapEnv(env_cfg)
 
-    def one(actions, gate, start, goal):
+    def one(actions, gate, start, goal, prev_action):
         def body(s, a):
             nxt = _frozen_step(env, s, a)
             return nxt, (s.obs["privileged"], ~s.done, nxt.quad.pos, nxt.metrics["speed"])
 
-        return jax.lax.scan(body, _start_state(env, gate, start, goal), actions)
+        s0 = _start_state(env, gate, start, goal).replace(prev_action=prev_action)
+        return jax.lax.scan(body, s0.replace(obs=env.observe(s0, s0.key)), actions)
 
     return jax.jit(jax.vmap(one))
 
 
-def record(env_cfg: EnvConfig, actions, gates, starts, goals) -> dict:
-    """Replay actions (B, S, 4) open loop in ``GapEnv(env_cfg)`` from each problem, frozen after termination.
+def record(env_cfg: EnvConfig, actions, gates, starts, goals, prev_actions=None) -> dict:
+    """Replay actions (B, S, 4) open loop in ``GapEnv(env_cfg)`` from each problem, frozen after termination
+    (``prev_actions`` (B, 4): u_{k-1} at the start, hover by default).
     Returns numpy arrays: ``obs`` (B, S, 29) privileged observation before each action, ``action`` (B, S, 4),
     ``valid`` (B, S) the world was running at that step, and per plan (B,) the outcome flags ``clean``,
     ``collision``, ``floor``, ``out_of_bounds``, ``d_goal_end`` [m], ``max_speed`` [m/s] and ``feasible``
@@ -80,7 +82,9 @@ def record(env_cfg: EnvConfig, actions, gates, starts, goals) -> dict:
     actions = jnp.asarray(actions, jnp.float32)
     if actions.ndim != 3 or actions.shape[-1] != 4:
         raise ValueError(f"actions must have shape (B, S, 4), got {actions.shape}")
-    final, (obs, valid, pos, speed) = _recorder(env_cfg)(actions, gates, starts, goals)
+    if prev_actions is None:
+        prev_actions = jnp.broadcast_to(jnp.asarray(env_cfg.params.hover_action, jnp.float32), (actions.shape[0], 4))
+    final, (obs, valid, pos, speed) = _recorder(env_cfg)(actions, gates, starts, goals, jnp.asarray(prev_actions))
     m = jax.device_get(final.metrics)
     out = dict(
         obs=np.asarray(obs, np.float32), action=np.asarray(actions), valid=np.asarray(valid),
@@ -120,4 +124,72 @@ def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, kn
             log(f"demos {sl.stop}/{n}: {int(rec['feasible'].sum())}/{sl.stop - lo} of this chunk feasible")
     out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     out["gate_roll_deg"] = rolls
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def _flyer(env_cfg: EnvConfig, apply, steps: int):
+    env = GapEnv(env_cfg)
+
+    def one(params, gate, start, goal):
+        def body(s, _):
+            a, _ = apply(params, s.obs, jnp.zeros((0,)))
+            nxt = _frozen_step(env, s, a)
+            return nxt, (s.quad, s.prev_action, ~s.done, a)
+
+        return jax.lax.scan(body, _start_state(env, gate, start, goal), None, length=steps)[1]
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+
+
+def fly_policy(env_cfg: EnvConfig, run_dir: str, gates, starts, goals, steps: int):
+    """Closed-loop flights of a privileged (mlp) policy from stacked problems for ``steps`` control steps, frozen
+    after termination. Returns (quad states (B, steps) before each action, u_{k-1} (B, steps, 4), running (B, steps),
+    actions (B, steps, 4))."""
+    from mjx_gap.algos.qpg.train import load_policy, make_policy
+
+    cfg, actor, stats, _, _ = load_policy(run_dir)
+    if cfg.actor != "mlp":
+        raise ValueError(f"{run_dir}: fly_policy needs a privileged (mlp) policy, not {cfg.actor!r}")
+    pol = make_policy(cfg, actor, stats)
+    return _flyer(env_cfg, pol.apply, steps)(pol.params, gates, starts, goals)
+
+
+def collect_dagger(env_cfg: EnvConfig, key, n: int, run_dir: str, steps: int = 200, knot: int = 5, iters: int = 300,
+                   lr: float = 0.03, max_offset: int = 100, chunk: int = 1024, log=print) -> dict:  # fmt: skip
+    """One DAgger round with the planner as the teacher: fly the policy of ``run_dir`` from n starts of
+    ``env_cfg``'s reset distribution, stop each flight at a random step in [0, ``max_offset``] (one still running),
+    and plan from the state it reached, starting from the policy's own next ``steps`` actions. Returns ``collect``'s
+    dict for those states (plus ``offset`` (n,): the step each plan starts from)."""
+    if n < 1 or steps % knot or steps <= 50 or max_offset < 0:
+        raise ValueError(f"need n >= 1, max_offset >= 0 and steps ({steps}) a multiple of knot ({knot}) above 50")
+    k_fly, k_off = jax.random.split(key)
+    gates, starts, goals = sample_problem_batch(env_cfg, k_fly, n)
+    quads, prev, running, acts = fly_policy(env_cfg, run_dir, gates, starts, goals, max_offset + steps)
+    running = np.asarray(running)
+    # the latest running step at or before a random offset (the start itself is always running)
+    want = np.asarray(jax.random.randint(k_off, (n,), 0, max_offset + 1))
+    last_running = np.where(running[:, : max_offset + 1], np.arange(max_offset + 1)[None], 0).max(1)
+    off = np.minimum(want, last_running)
+    rows = np.arange(n)
+    pick = lambda x: jnp.asarray(np.asarray(x)[rows, off])  # noqa: E731
+    starts_k = jax.tree.map(pick, quads)
+    prev_k = pick(prev)
+    a0 = np.stack([np.asarray(acts)[i, o : o + steps] for i, o in enumerate(off)])
+    parts = []
+    for lo in range(0, n, chunk):
+        sl = slice(lo, min(n, lo + chunk))
+        take = lambda t, sl=sl: jax.tree.map(lambda x: x[sl], t)  # noqa: E731
+        z0 = jax.vmap(lambda a: actions_to_knots(a, knot))(jnp.asarray(a0[sl]))
+        z, ok = optimise_batch(z0, env_cfg.params, take(starts_k), take(gates), goals[sl], steps, knot, iters, lr,
+                               steps - 50)  # fmt: skip
+        plan = jax.vmap(lambda zz: knots_to_actions(zz, steps, knot))(z)
+        rec = record(env_cfg, plan, take(gates), take(starts_k), goals[sl], prev_k[sl])
+        rec["optimised"] = np.asarray(ok)
+        parts.append(rec)
+        if log:
+            log(f"dagger demos {sl.stop}/{n}: {int(rec['feasible'].sum())}/{sl.stop - lo} of this chunk feasible")
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out["gate_roll_deg"] = gate_rolls_deg(gates)
+    out["offset"] = off
     return out
