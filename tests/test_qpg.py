@@ -279,3 +279,20 @@ def test_tensorboard_scalars_skip_undefined_values():
     _tb_scalars(w, "eval", row, 5, flush=True)
     assert w.got == {"eval/success": (0.25, 5), "eval/n": (3.0, 5)} and w.flushed
     _tb_scalars(None, "eval", row, 5)  # no writer: nothing to do
+
+
+def test_actor_warmup_trains_only_the_critic_first(tmp_path):
+    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
+
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, iterations=4, hidden=(32, 32),
+                              critic_epochs=1, actor_warmup=2)  # fmt: skip
+    init, step = make_trainer(cfg)
+    ts0 = init(jax.random.PRNGKey(0))
+    ts1, _ = step(ts0)
+    ts2, _ = step(ts1)
+    ts3, _ = step(ts2)
+    diff = lambda a, b: max(float(jnp.abs(x - y).max()) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
+    assert diff(ts2.actor_params, ts0.actor_params) == 0.0 and diff(ts2.actor_opt, ts0.actor_opt) == 0.0
+    assert diff(ts1.critic_params, ts0.critic_params) > 0.0  # the critic learns meanwhile
+    assert diff(ts3.actor_params, ts2.actor_params) > 0.0  # then the actor

@@ -80,6 +80,10 @@ class QPGConfig:
     exploits: the drone flies off along them and the critic follows (docs/DEVIATIONS.md)."""
     value_grad_ramp: int = 100
     """Iterations over which the value gradient's weight then rises linearly from 0 to 1."""
+    actor_warmup: int = 0
+    """Iterations at the start in which only the critic learns: the actor and its optimiser state stay as they were
+    (for an actor warm-started by behaviour cloning, whose critic does not yet know the cloned policy). Set
+    value_grad_warmup past it."""
     critic_epochs: int = 8
     critic_minibatches: int = 4
     target_alpha: float = 0.2
@@ -393,6 +397,9 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         )
         upd, aopt = actor_opt.update(grads, ts.actor_opt, ts.actor_params)
         ap = optax.apply_updates(ts.actor_params, upd)
+        if cfg.actor_warmup > 0:  # the critic learns the current policy first
+            hold = lambda new, old: jnp.where(ts.iteration < cfg.actor_warmup, old, new)  # noqa: E731
+            ap, aopt = jax.tree.map(hold, ap, ts.actor_params), jax.tree.map(hold, aopt, ts.actor_opt)
         if cfg.critic and cfg.train_critic:
             cp, copt, tp, closs, vmean = critic_update(ts, traj, k_c)
         else:
