@@ -302,8 +302,13 @@ def hover_knots(params: PlantParams, steps: int, knot: int):
 def passed_cleanly(out: dict, max_speed: float = 0.0) -> bool:
     """The plan's outcome counts as a feasible crossing: clean traversal, no termination, ends within SPEC's 0.3 m
     (and, with ``max_speed`` > 0, never faster than that)."""
-    ok = out["clean"] and not (out["collision"] or out["floor"] or out["out_of_bounds"]) and out["d_goal_end"] < 0.3
+    ok = bool(crossed_cleanly(out["clean"], out["collision"], out["floor"], out["out_of_bounds"], out["d_goal_end"]))
     return ok and (max_speed <= 0 or out["max_speed"] <= max_speed + 0.05)
+
+
+def crossed_cleanly(clean, collision, floor, out_of_bounds, d_goal_end):
+    """``passed_cleanly`` without the speed limit, elementwise over numpy arrays (or on scalars)."""
+    return np.asarray(clean) & ~(np.asarray(collision) | floor | out_of_bounds) & (np.asarray(d_goal_end) < 0.3)
 
 
 def solve(rolls_deg, env_cfg: EnvConfig, steps=150, knot=5, iters=300, lr=0.03, inits=("chain", "hover"),

@@ -25,6 +25,7 @@ from mjx_gap.tools.feasibility import (
     _frozen_step,
     _start_state,
     actions_to_knots,
+    crossed_cleanly,
     knots_to_actions,
     optimise_batch,
     sample_problem_batch,
@@ -92,10 +93,32 @@ def record(env_cfg: EnvConfig, actions, gates, starts, goals, prev_actions=None)
         out_of_bounds=np.asarray(m["out_of_bounds"]), max_speed=np.asarray(speed).max(1),
         d_goal_end=np.linalg.norm(np.asarray(final.quad.pos) - np.asarray(goals), axis=-1),
     )  # fmt: skip
-    out["feasible"] = (
-        out["clean"] & ~(out["collision"] | out["floor"] | out["out_of_bounds"]) & (out["d_goal_end"] < 0.3)
-    )
+    out["feasible"] = crossed_cleanly(*(out[k] for k in ("clean", "collision", "floor", "out_of_bounds", "d_goal_end")))
     return out
+
+
+def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=None, steps: int = 200,
+                    knot: int = 5, iters: int = 300, lr: float = 0.03, chunk: int = 1024, log=print,
+                    label: str = "demos") -> dict:  # fmt: skip
+    """Optimise plans from initial actions a0 (B, steps, 4) for stacked problems, ``chunk`` at a time, then
+    ``record`` them (from u_{k-1} = ``prev_actions`` (B, 4), hover by default). Returns ``record``'s dict,
+    concatenated over chunks, plus ``optimised`` (B,): the plan's cost stayed finite."""
+    n = a0.shape[0]
+    parts = []
+    for lo in range(0, n, chunk):
+        sl = slice(lo, min(n, lo + chunk))
+        take = lambda t, sl=sl: jax.tree.map(lambda x: x[sl], t)  # noqa: E731
+        z0 = jax.vmap(lambda a: actions_to_knots(a, knot))(jnp.asarray(a0[sl]))
+        z, ok = optimise_batch(z0, env_cfg.params, take(starts), take(gates), goals[sl], steps, knot, iters, lr,
+                               steps - 50)  # fmt: skip
+        plan = jax.vmap(lambda zz: knots_to_actions(zz, steps, knot))(z)
+        prev = None if prev_actions is None else prev_actions[sl]
+        rec = record(env_cfg, plan, take(gates), take(starts), goals[sl], prev)
+        rec["optimised"] = np.asarray(ok)
+        parts.append(rec)
+        if log:
+            log(f"{label} {sl.stop}/{n}: {int(rec['feasible'].sum())}/{sl.stop - lo} of this chunk feasible")
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, knot: int = 5, iters: int = 300,
@@ -109,20 +132,7 @@ def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, kn
     gates, starts, goals = sample_problem_batch(env_cfg, key, n)
     rolls = gate_rolls_deg(gates)
     a0 = initial_actions(rolls, plan_rolls, plan_actions, steps)
-    parts = []
-    for lo in range(0, n, chunk):
-        sl = slice(lo, min(n, lo + chunk))
-        take = lambda t, sl=sl: jax.tree.map(lambda x: x[sl], t)  # noqa: E731
-        z0 = jax.vmap(lambda a: actions_to_knots(a, knot))(jnp.asarray(a0[sl]))
-        z, ok = optimise_batch(z0, env_cfg.params, take(starts), take(gates), goals[sl], steps, knot, iters, lr,
-                               steps - 50)  # fmt: skip
-        acts = jax.vmap(lambda zz: knots_to_actions(zz, steps, knot))(z)
-        rec = record(env_cfg, acts, take(gates), take(starts), goals[sl])
-        rec["optimised"] = np.asarray(ok)
-        parts.append(rec)
-        if log:
-            log(f"demos {sl.stop}/{n}: {int(rec['feasible'].sum())}/{sl.stop - lo} of this chunk feasible")
-    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out = plan_and_record(env_cfg, a0, gates, starts, goals, None, steps, knot, iters, lr, chunk, log)
     out["gate_roll_deg"] = rolls
     return out
 
@@ -176,20 +186,8 @@ def collect_dagger(env_cfg: EnvConfig, key, n: int, run_dir: str, steps: int = 2
     starts_k = jax.tree.map(pick, quads)
     prev_k = pick(prev)
     a0 = np.stack([np.asarray(acts)[i, o : o + steps] for i, o in enumerate(off)])
-    parts = []
-    for lo in range(0, n, chunk):
-        sl = slice(lo, min(n, lo + chunk))
-        take = lambda t, sl=sl: jax.tree.map(lambda x: x[sl], t)  # noqa: E731
-        z0 = jax.vmap(lambda a: actions_to_knots(a, knot))(jnp.asarray(a0[sl]))
-        z, ok = optimise_batch(z0, env_cfg.params, take(starts_k), take(gates), goals[sl], steps, knot, iters, lr,
-                               steps - 50)  # fmt: skip
-        plan = jax.vmap(lambda zz: knots_to_actions(zz, steps, knot))(z)
-        rec = record(env_cfg, plan, take(gates), take(starts_k), goals[sl], prev_k[sl])
-        rec["optimised"] = np.asarray(ok)
-        parts.append(rec)
-        if log:
-            log(f"dagger demos {sl.stop}/{n}: {int(rec['feasible'].sum())}/{sl.stop - lo} of this chunk feasible")
-    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out = plan_and_record(env_cfg, a0, gates, starts_k, goals, prev_k, steps, knot, iters, lr, chunk, log,
+                          "dagger demos")  # fmt: skip
     out["gate_roll_deg"] = gate_rolls_deg(gates)
     out["offset"] = off
     return out

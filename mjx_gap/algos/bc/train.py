@@ -99,9 +99,9 @@ def fit(cfg: BCConfig, demos: dict, log=print):
     loss = lambda p, o, a: bc_loss(actor, p, stats, o, a)  # noqa: E731
 
     @jax.jit
-    def update(p, s, key):
-        i = jax.random.randint(key, (cfg.batch_size,), 0, tr_obs.shape[0])
-        val, g = jax.value_and_grad(loss)(p, tr_obs[i], tr_act[i])
+    def update(p, s, key, x, y):  # the data are arguments, not constants folded into the compiled function
+        i = jax.random.randint(key, (cfg.batch_size,), 0, x.shape[0])
+        val, g = jax.value_and_grad(loss)(p, x[i], y[i])
         u, s = opt.update(g, s)
         return optax.apply_updates(p, u), s, val
 
@@ -113,7 +113,7 @@ def fit(cfg: BCConfig, demos: dict, log=print):
             f"{int(va_obs.shape[0])} validation steps from {len(held)} plans; {cfg.updates} updates")  # fmt: skip
     for i in range(cfg.updates):
         key, k = jax.random.split(key)
-        params, state, tr = update(params, state, k)
+        params, state, tr = update(params, state, k, tr_obs, tr_act)
         if (i + 1) % every == 0 or i == 0:
             va = float(evaluate(params, va_obs, va_act)) if va_obs.shape[0] else float("nan")
             row = dict(update=i + 1, train_loss=float(tr), val_loss=va)
