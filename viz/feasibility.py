@@ -1,6 +1,6 @@
 """The feasible plans of `mjx_gap.tools.feasibility` beside a checkpoint's own flight from the same start.
 
-    python -m viz.feasibility RESULTS.json --roll-deg 45 80 [--expert pretrained/expert] [--physics jax] --out FIG.png
+    python -m viz.feasibility RESULTS.json --roll-deg 45 80 [--expert pretrained/expert] [--label expert] [--physics jax] --out FIG.png
 
 Four panels against the distance along the gate normal: roll error about the gate normal (gate minus drone, so
 > 0 is under-rolled), height relative to the gate centre, speed, and the thrust command (tanh output). Solid: the
@@ -18,7 +18,14 @@ import sys
 import numpy as np
 
 
-def plot(results_path: str, rolls_deg, out: str, expert: str | None = "pretrained/expert", physics: str = "jax"):
+def plot(
+    results_path: str,
+    rolls_deg,
+    out: str,
+    expert: str | None = "pretrained/expert",
+    physics: str = "jax",
+    label: str = "expert",
+):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -42,8 +49,8 @@ def plot(results_path: str, rolls_deg, out: str, expert: str | None = "pretraine
         r = by_roll[float(roll_deg)]
         flights = [("plan" + ("" if r["feasible"] else " (infeasible)"), "-", dict(actions=np.asarray(r["actions"])))]
         if expert:
-            flights.append(("expert", "--", dict(run_dir=expert, steps=len(r["actions"]))))
-        for label, style, kw in flights:
+            flights.append((label, "--", dict(run_dir=expert, steps=len(r["actions"]))))
+        for name, style, kw in flights:
             t = fe.trace(math.radians(roll_deg), env_cfg, **kw)
             end = int(np.argmax(t["done"])) if t["done"].any() else len(t["done"]) - 1
             x = t["p_gate"][: end + 1, 0]
@@ -51,8 +58,8 @@ def plot(results_path: str, rolls_deg, out: str, expert: str | None = "pretraine
                           thrust=t["action"][:, 0])  # fmt: skip
             for ax, (key, title) in zip(axes.flat, panels):
                 y = series[key][: end + 1]
-                ax.plot(x, y, style, color=color, label=f"{roll_deg:g}°: {label}")
-                if t["done"].any() and not (label.startswith("plan") and r["feasible"]):
+                ax.plot(x, y, style, color=color, label=f"{roll_deg:g}°: {name}")
+                if t["done"].any() and not (name.startswith("plan") and r["feasible"]):
                     ax.plot(x[-1:], y[-1:], "o", color=color)
                 ax.set_title(title, fontsize=10)
     for ax in axes.flat:
@@ -61,7 +68,7 @@ def plot(results_path: str, rolls_deg, out: str, expert: str | None = "pretraine
     for ax in axes[1]:
         ax.set_xlabel("distance along the gate normal [m] (gate plane at 0)")
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f"open-loop plans vs the expert, nominal start ({physics} physics)", fontsize=11)
+    fig.suptitle(f"open-loop plans vs {label}, nominal start ({physics} physics)", fontsize=11)
     fig.tight_layout()
     tmp = out + ".tmp.png"
     fig.savefig(tmp, dpi=110)
@@ -75,6 +82,7 @@ def main(argv=None):
     ap.add_argument("results", help="JSON written by python -m mjx_gap.tools.feasibility --out")
     ap.add_argument("--roll-deg", type=float, nargs="+", default=[45, 80])
     ap.add_argument("--expert", default="pretrained/expert", help="checkpoint to fly beside the plans ('' for none)")
+    ap.add_argument("--label", default="expert", help="legend name of the --expert checkpoint's flights")
     ap.add_argument("--physics", choices=("mjx", "jax"), default="jax")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
@@ -82,7 +90,7 @@ def main(argv=None):
         ap.error(f"no such results file: {a.results!r}")
     if a.expert and not os.path.exists(os.path.join(a.expert, "policy.msgpack")):
         ap.error(f"no policy.msgpack in {a.expert!r}")
-    print(plot(a.results, a.roll_deg, a.out, a.expert or None, a.physics))
+    print(plot(a.results, a.roll_deg, a.out, a.expert or None, a.physics, a.label))
     return 0
 
 
