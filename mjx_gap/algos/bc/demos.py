@@ -13,6 +13,7 @@ Shapes: B starts, S control steps, K = S / knot + 1 knots.
 from __future__ import annotations
 
 import functools
+import time
 
 import jax
 import jax.numpy as jnp
@@ -109,8 +110,15 @@ def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=N
         sl = slice(lo, min(n, lo + chunk))
         take = lambda t, sl=sl: jax.tree.map(lambda x: x[sl], t)  # noqa: E731
         z0 = jax.vmap(lambda a: actions_to_knots(a, knot))(jnp.asarray(a0[sl]))
+        t0 = time.time()
+
+        def progress(i, c, aux, sl=sl, t0=t0):
+            if log and i > 0:
+                log(f"  {label} {sl.start}-{sl.stop}: iteration {i}/{iters}, median cost {float(jnp.median(c)):.3g}, "
+                    f"min separation < 0 in {int(jnp.sum(aux['min_sep'] < 0))}, {time.time() - t0:.0f} s")  # fmt: skip
+
         z, ok = optimise_batch(z0, env_cfg.params, take(starts), take(gates), goals[sl], steps, knot, iters, lr,
-                               steps - 50)  # fmt: skip
+                               steps - 50, log=progress)  # fmt: skip
         plan = jax.vmap(lambda zz: knots_to_actions(zz, steps, knot))(z)
         prev = None if prev_actions is None else prev_actions[sl]
         rec = record(env_cfg, plan, take(gates), take(starts), goals[sl], prev)
