@@ -150,3 +150,14 @@ def test_dagger_round_plans_from_states_the_policy_visits(tmp_path):
         np.testing.assert_allclose(d["obs"][i, 0, -4:], prev[i, k], atol=1e-5)
     with pytest.raises(ValueError, match="max_offset"):
         dm.collect_dagger(CFG, jax.random.PRNGKey(3), 3, EXPERT, max_offset=-1)
+
+
+def test_fit_with_other_layer_sizes_starts_fresh_networks(tmp_path):
+    d = _synthetic_demos(n_plans=4, steps=20)
+    cfg = bt.BCConfig(init_from=EXPERT, updates=200, batch_size=64, lr=3e-3, hidden=(16, 16), val_fraction=0.0)
+    qcfg, params, stats, critic, target, hist = bt.fit(cfg, d, log=None)
+    assert qcfg.hidden == (16, 16) and hist[-1]["train_loss"] < hist[0]["train_loss"]
+    bt.save_run(str(tmp_path / "r"), cfg, qcfg, params, stats, critic, target, hist, summary={})
+    cfg2, actor2, _, critic2, _ = load_policy(str(tmp_path / "r"))  # loads with the new sizes
+    assert cfg2.hidden == (16, 16)
+    assert {x.shape for x in jax.tree.leaves(actor2)} >= {(29, 16), (16, 16), (16, 4)}

@@ -45,6 +45,8 @@ def main(argv=None):
     ap.add_argument("--updates", type=int, default=3000, help="Adam updates of the fit")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--keep-normaliser", action="store_true", help="keep --init-from's observation normaliser")
+    ap.add_argument("--hidden", type=int, nargs="+", default=(),
+                    help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
     a = ap.parse_args(argv)
     if a.demos is None and a.starts <= 0:
         ap.error("give --starts N (with --plans or --dagger) and/or --demos FILE.npz ...")
@@ -107,7 +109,7 @@ def main(argv=None):
     print(f"{int(feas.sum())}/{feas.size} plans pass cleanly; by |gate roll|: "
           + ", ".join(f"{k}°: {v:.2f}" for k, v in by_bin.items() if v is not None))  # fmt: skip
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
-                   seed=a.seed)  # fmt: skip
+                   hidden=tuple(a.hidden), seed=a.seed)  # fmt: skip
     out = fit(cfg, demos)
     save_run(a.out, cfg, *out, summary=summary)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")

@@ -24,7 +24,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjx_gap.algos.qpg.train import ActorSpec, _atomic_write, config_to_dict, load_config, load_policy
+from mjx_gap.algos.qpg.train import (
+    ActorSpec,
+    _atomic_write,
+    _networks,
+    config_to_dict,
+    load_config,
+    load_policy,
+)
 from mjx_gap.env import PRIVILEGED_DIM
 from mjx_gap.networks import RunningStats
 
@@ -43,6 +50,9 @@ class BCConfig:
     """Count given to a refitted normaliser (how many observations it stands for in later running updates)."""
     val_fraction: float = 0.1
     """Share of the demonstrations (whole plans) held out for the validation loss."""
+    hidden: tuple[int, ...] = ()
+    """Layer sizes of the clone (and of its critic); () keeps ``init_from``'s. Other sizes start both networks
+    afresh (seeded by ``seed``) instead of from ``init_from``'s weights."""
     seed: int = 0
 
     def __post_init__(self):
@@ -85,6 +95,12 @@ def fit(cfg: BCConfig, demos: dict, log=print):
     if qcfg.actor != "mlp":
         raise ValueError(f"{cfg.init_from}: behaviour cloning is for the privileged (mlp) actor, not {qcfg.actor!r}")
     _, actor_params, stats, critic, target = load_policy(cfg.init_from)
+    if cfg.hidden and tuple(cfg.hidden) != tuple(qcfg.hidden):
+        qcfg = dataclasses.replace(qcfg, hidden=tuple(cfg.hidden))
+        k_a, k_c = jax.random.split(jax.random.PRNGKey(cfg.seed))
+        net, critic_net = _networks(qcfg)
+        actor_params = net.init(k_a)
+        critic = target = critic_net.init(k_c, jnp.zeros((PRIVILEGED_DIM,)))
     obs, act, plan = demo_arrays(demos)
     rng = np.random.default_rng(cfg.seed)
     plans = np.unique(plan)
