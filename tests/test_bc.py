@@ -161,3 +161,25 @@ def test_fit_with_other_layer_sizes_starts_fresh_networks(tmp_path):
     cfg2, actor2, _, critic2, _ = load_policy(str(tmp_path / "r"))  # loads with the new sizes
     assert cfg2.hidden == (16, 16)
     assert {x.shape for x in jax.tree.leaves(actor2)} >= {(29, 16), (16, 16), (16, 4)}
+
+
+def test_record_with_a_policy_tail_and_rerecord_from_the_key():
+    sweep = [dict(roll_deg=0.0, feasible=True, actions=fe.knots_to_actions(fe.hover_knots(CFG.params, 60, 5), 60, 5))]
+    sweep[0]["actions"] = np.asarray(sweep[0]["actions"]).tolist()
+    d = dm.collect(CFG, jax.random.PRNGKey(5), 2, sweep, steps=60, iters=1, log=None)
+    gates, starts, goals = fe.sample_problem_batch(CFG, jax.random.PRNGKey(5), 2)
+    rec = dm.record(CFG, d["action"], gates, starts, goals, tail_policy=EXPERT, tail_steps=15)
+    assert rec["obs"].shape == (2, 75, 29) and rec["action"].shape == (2, 75, 4)
+    np.testing.assert_allclose(rec["obs"][:, :60], d["obs"], atol=1e-5)  # the plan part is unchanged
+    np.testing.assert_allclose(rec["action"][:, :60], d["action"], atol=1e-7)
+    # the tail's actions are the policy's on the recorded observations
+    pol = dm._load_mlp_policy(EXPERT)
+    a = pol.step({"privileged": jnp.asarray(rec["obs"][0, 60])}, jnp.zeros((0,)))[0]
+    np.testing.assert_allclose(rec["action"][0, 60], a, atol=1e-5)
+    np.testing.assert_allclose(rec["d_goal_end"], d["d_goal_end"], atol=1e-5)  # judged at the plan's end, too
+    again = dm.rerecord(CFG, d, jax.random.PRNGKey(5), EXPERT, 15)
+    np.testing.assert_allclose(again["obs"], rec["obs"], atol=1e-5)
+    with pytest.raises(ValueError, match="do not match"):
+        dm.rerecord(CFG, d, jax.random.PRNGKey(6), EXPERT, 15)
+    with pytest.raises(ValueError, match="together"):
+        dm.record(CFG, d["action"], gates, starts, goals, tail_steps=5)

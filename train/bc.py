@@ -45,9 +45,24 @@ def main(argv=None):
     ap.add_argument("--updates", type=int, default=3000, help="Adam updates of the fit")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--keep-normaliser", action="store_true", help="keep --init-from's observation normaliser")
+    ap.add_argument(
+        "--tail-policy",
+        default=None,
+        metavar="RUN_DIR",
+        help="after each plan fly this policy to the end of the episode (it teaches holding the goal)",
+    )
+    ap.add_argument(
+        "--rerecord",
+        action="store_true",
+        help="record the --demos (collected from resets with this --seed) again, with the tail",
+    )
     ap.add_argument("--hidden", type=int, nargs="+", default=(),
                     help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
     a = ap.parse_args(argv)
+    if a.tail_policy and not os.path.exists(os.path.join(a.tail_policy, "policy.msgpack")):
+        ap.error(f"--tail-policy {a.tail_policy!r}: no policy.msgpack there (not a run directory)")
+    if a.rerecord and not (a.demos and a.tail_policy and len(a.demos) == 1 and not a.starts):
+        ap.error("--rerecord needs one --demos file, --tail-policy and no --starts")
     if a.demos is None and a.starts <= 0:
         ap.error("give --starts N (with --plans or --dagger) and/or --demos FILE.npz ...")
     if a.dagger and not os.path.exists(os.path.join(a.dagger, "policy.msgpack")):
@@ -66,37 +81,46 @@ def main(argv=None):
     import jax
     import numpy as np
 
-    from mjx_gap.algos.bc.demos import collect, collect_dagger
+    from mjx_gap.algos.bc.demos import collect, collect_dagger, rerecord
     from mjx_gap.algos.bc.train import BCConfig, fit, save_run
     from mjx_gap.algos.qpg.train import load_config
     from mjx_gap.env import full_distribution
 
     parts, source = [], {}
+    env_cfg = dataclasses.replace(full_distribution(load_config(a.init_from).env), physics=a.physics)
+    tail = env_cfg.episode_steps - a.steps if a.tail_policy else 0
+    if a.tail_policy and tail <= 0:
+        ap.error(f"--tail-policy: the plans ({a.steps} steps) already fill the episode ({env_cfg.episode_steps})")
     if a.demos:
         parts += [dict(np.load(p)) for p in a.demos]
         source["files"] = a.demos
+    if a.rerecord:
+        t0 = time.time()
+        print(f"recording {a.demos[0]} again with {tail} steps of {a.tail_policy} after each plan", flush=True)
+        parts = [rerecord(env_cfg, parts[0], jax.random.PRNGKey(a.seed), a.tail_policy, tail, a.chunk)]
+        source.update(rerecorded=True, seed=a.seed, tail_policy=a.tail_policy, tail_steps=tail,
+                      physics=a.physics, seconds=round(time.time() - t0, 1))  # fmt: skip
+        if a.demos_out:
+            _save_npz(a.demos_out, parts[0])
     if a.starts:
-        env_cfg = full_distribution(load_config(a.init_from).env)
-        env_cfg = dataclasses.replace(env_cfg, physics=a.physics)
         t0 = time.time()
         origin = f"states flown by {a.dagger}" if a.dagger else "resets"
         print(f"planning from {a.starts} {origin} ({a.steps} steps, {a.iters} iterations, chunks of {a.chunk}); "
               f"replays with {a.physics} physics", flush=True)  # fmt: skip
         key = jax.random.PRNGKey(a.seed)
         if a.dagger:
-            new = collect_dagger(env_cfg, key, a.starts, a.dagger, a.steps, 5, a.iters, chunk=a.chunk)
+            new = collect_dagger(env_cfg, key, a.starts, a.dagger, a.steps, 5, a.iters, chunk=a.chunk,
+                                 tail_policy=a.tail_policy, tail_steps=tail)  # fmt: skip
         else:
             with open(a.plans) as f:
-                new = collect(env_cfg, key, a.starts, json.load(f)["results"], a.steps, 5, a.iters, chunk=a.chunk)
+                new = collect(env_cfg, key, a.starts, json.load(f)["results"], a.steps, 5, a.iters, chunk=a.chunk,
+                              tail_policy=a.tail_policy, tail_steps=tail)  # fmt: skip
         source.update(plans=a.plans, dagger=a.dagger, starts=a.starts, seed=a.seed, iters=a.iters, steps=a.steps,
                       physics=a.physics, seconds=round(time.time() - t0, 1),
                       new_feasible=int(new["feasible"].sum()))  # fmt: skip
         print(f"{int(new['feasible'].sum())}/{a.starts} new plans pass cleanly ({time.time() - t0:.0f} s)")
         if a.demos_out:
-            tmp = a.demos_out + ".tmp.npz"
-            np.savez_compressed(tmp, **new)
-            os.replace(tmp, a.demos_out)
-            print(f"wrote {a.demos_out}")
+            _save_npz(a.demos_out, new)
         parts.append(new)
     common = set.intersection(*(set(p) for p in parts))
     demos = {k: np.concatenate([p[k] for p in parts]) for k in common}
@@ -114,6 +138,15 @@ def main(argv=None):
     save_run(a.out, cfg, *out, summary=summary)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
     return 0
+
+
+def _save_npz(path: str, arrays: dict):
+    import numpy as np
+
+    tmp = path + ".tmp.npz"
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -59,50 +59,106 @@ def gate_rolls_deg(gates) -> np.ndarray:
     return np.degrees(np.asarray(jax.vmap(lambda q: qm.roll_pitch(q)[0])(gates.quat)))
 
 
-@functools.lru_cache(maxsize=4)
-def _recorder(env_cfg: EnvConfig):
+@functools.lru_cache(maxsize=8)
+def _recorder(env_cfg: EnvConfig, apply=None, tail: int = 0):
     env = GapEnv(env_cfg)
 
-    def one(actions, gate, start, goal, prev_action):
+    def one(actions, gate, start, goal, prev_action, params):
         def body(s, a):
             nxt = _frozen_step(env, s, a)
-            return nxt, (s.obs["privileged"], ~s.done, nxt.quad.pos, nxt.metrics["speed"])
+            return nxt, (s.obs["privileged"], ~s.done, a, nxt.metrics["speed"])
+
+        def body_policy(s, _):
+            return body(s, apply(params, s.obs, jnp.zeros((0,)))[0])
 
         s0 = _start_state(env, gate, start, goal).replace(prev_action=prev_action)
-        return jax.lax.scan(body, s0.replace(obs=env.observe(s0, s0.key)), actions)
+        final, rec = jax.lax.scan(body, s0.replace(obs=env.observe(s0, s0.key)), actions)
+        plan_end = final.quad.pos
+        if tail:
+            final, more = jax.lax.scan(body_policy, final, None, length=tail)
+            rec = jax.tree.map(lambda x, y: jnp.concatenate([x, y]), rec, more)
+        return final, plan_end, rec
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None)))
 
 
-def record(env_cfg: EnvConfig, actions, gates, starts, goals, prev_actions=None) -> dict:
+def record(env_cfg: EnvConfig, actions, gates, starts, goals, prev_actions=None, tail_policy: str | None = None,
+           tail_steps: int = 0) -> dict:  # fmt: skip
     """Replay actions (B, S, 4) open loop in ``GapEnv(env_cfg)`` from each problem, frozen after termination
-    (``prev_actions`` (B, 4): u_{k-1} at the start, hover by default).
-    Returns numpy arrays: ``obs`` (B, S, 29) privileged observation before each action, ``action`` (B, S, 4),
-    ``valid`` (B, S) the world was running at that step, and per plan (B,) the outcome flags ``clean``,
-    ``collision``, ``floor``, ``out_of_bounds``, ``d_goal_end`` [m], ``max_speed`` [m/s] and ``feasible``
-    (``feasibility.passed_cleanly``)."""
+    (``prev_actions`` (B, 4): u_{k-1} at the start, hover by default), then, with ``tail_policy`` (a privileged run
+    directory), fly that policy closed loop for ``tail_steps`` more steps (T = S + tail_steps in all; with
+    S + tail_steps = the episode length the demonstration is a whole episode, and the tail teaches holding the goal).
+    Returns numpy arrays: ``obs`` (B, T, 29) privileged observation before each action, ``action`` (B, T, 4),
+    ``valid`` (B, T) the world was running at that step, and per plan (B,) the outcome flags ``clean``,
+    ``collision``, ``floor``, ``out_of_bounds`` (at the end), ``d_goal_end`` [m] (at the plan's end), ``d_goal_final``
+    [m] (at the end), ``success`` (SPEC §5, meaningful for whole episodes), ``max_speed`` [m/s] and ``feasible``:
+    ``feasibility.passed_cleanly`` at the plan's end, and with a tail also within 0.3 m of the goal at the end."""
     actions = jnp.asarray(actions, jnp.float32)
     if actions.ndim != 3 or actions.shape[-1] != 4:
         raise ValueError(f"actions must have shape (B, S, 4), got {actions.shape}")
+    if tail_steps < 0 or (tail_steps > 0) != (tail_policy is not None):
+        raise ValueError("give tail_policy and tail_steps > 0 together (or neither)")
     if prev_actions is None:
         prev_actions = jnp.broadcast_to(jnp.asarray(env_cfg.params.hover_action, jnp.float32), (actions.shape[0], 4))
-    final, (obs, valid, pos, speed) = _recorder(env_cfg)(actions, gates, starts, goals, jnp.asarray(prev_actions))
+    apply, params = None, None
+    if tail_policy is not None:
+        pol = _load_mlp_policy(tail_policy)
+        apply, params = pol.apply, pol.params
+    run = _recorder(env_cfg, apply, tail_steps)
+    final, plan_end, (obs, valid, acts, speed) = run(actions, gates, starts, goals, jnp.asarray(prev_actions), params)
     m = jax.device_get(final.metrics)
     out = dict(
-        obs=np.asarray(obs, np.float32), action=np.asarray(actions), valid=np.asarray(valid),
+        obs=np.asarray(obs, np.float32), action=np.asarray(acts), valid=np.asarray(valid),
         clean=np.asarray(m["clean"]), collision=np.asarray(m["collision"]), floor=np.asarray(m["crashed_floor"]),
-        out_of_bounds=np.asarray(m["out_of_bounds"]), max_speed=np.asarray(speed).max(1),
-        d_goal_end=np.linalg.norm(np.asarray(final.quad.pos) - np.asarray(goals), axis=-1),
+        out_of_bounds=np.asarray(m["out_of_bounds"]), success=np.asarray(m["success"]),
+        max_speed=np.asarray(speed).max(1),
+        d_goal_end=np.linalg.norm(np.asarray(plan_end) - np.asarray(goals), axis=-1),
+        d_goal_final=np.linalg.norm(np.asarray(final.quad.pos) - np.asarray(goals), axis=-1),
     )  # fmt: skip
     out["feasible"] = crossed_cleanly(*(out[k] for k in ("clean", "collision", "floor", "out_of_bounds", "d_goal_end")))
+    if tail_steps:
+        out["feasible"] &= out["d_goal_final"] < 0.3
+    return out
+
+
+def _load_mlp_policy(run_dir: str):
+    from mjx_gap.algos.qpg.train import load_policy, make_policy
+
+    cfg, actor, stats, _, _ = load_policy(run_dir)
+    if cfg.actor != "mlp":
+        raise ValueError(f"{run_dir}: needs a privileged (mlp) policy, not {cfg.actor!r}")
+    return make_policy(cfg, actor, stats)
+
+
+def rerecord(env_cfg: EnvConfig, demos: dict, key, tail_policy: str, tail_steps: int, chunk: int = 1024) -> dict:
+    """Record ``collect``'s demonstrations again (its plans are ``demos["action"]``; the starts are drawn again from
+    ``key``, the key ``collect`` was given), now with a ``tail_policy`` tail (``record``). Checks that the first
+    observations agree with the stored ones, so a wrong key or environment is refused."""
+    if "offset" in demos:
+        raise ValueError("DAgger demonstrations start mid-flight and cannot be drawn again from a key")
+    n = demos["action"].shape[0]
+    gates, starts, goals = sample_problem_batch(env_cfg, key, n)
+    parts = []
+    for lo in range(0, n, chunk):
+        sl = slice(lo, min(n, lo + chunk))
+        take = lambda t, sl=sl: jax.tree.map(lambda x: x[sl], t)  # noqa: E731
+        parts.append(record(env_cfg, demos["action"][sl], take(gates), take(starts), goals[sl], None, tail_policy,
+                            tail_steps))  # fmt: skip
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    err = float(np.abs(out["obs"][:, 0] - np.asarray(demos["obs"][:, 0], np.float32)).max())
+    if err > 0.05:
+        raise ValueError(f"the starts drawn from this key do not match the demonstrations (first observations differ "
+                         f"by up to {err:.3g}): pass the seed and environment they were collected with")  # fmt: skip
+    out["gate_roll_deg"] = gate_rolls_deg(gates)
+    out["optimised"] = demos.get("optimised", np.ones(n, bool))
     return out
 
 
 def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=None, steps: int = 200,
                     knot: int = 5, iters: int = 300, lr: float = 0.03, chunk: int = 1024, log=print,
-                    label: str = "demos") -> dict:  # fmt: skip
+                    label: str = "demos", tail_policy: str | None = None, tail_steps: int = 0) -> dict:  # fmt: skip
     """Optimise plans from initial actions a0 (B, steps, 4) for stacked problems, ``chunk`` at a time, then
-    ``record`` them (from u_{k-1} = ``prev_actions`` (B, 4), hover by default). Returns ``record``'s dict,
+    ``record`` them (from u_{k-1} = ``prev_actions`` (B, 4), hover by default; with ``record``'s optional tail). Returns ``record``'s dict,
     concatenated over chunks, plus ``optimised`` (B,): the plan's cost stayed finite."""
     n = a0.shape[0]
     parts = []
@@ -121,7 +177,7 @@ def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=N
                                steps - 50, log=progress)  # fmt: skip
         plan = jax.vmap(lambda zz: knots_to_actions(zz, steps, knot))(z)
         prev = None if prev_actions is None else prev_actions[sl]
-        rec = record(env_cfg, plan, take(gates), take(starts), goals[sl], prev)
+        rec = record(env_cfg, plan, take(gates), take(starts), goals[sl], prev, tail_policy, tail_steps)
         rec["optimised"] = np.asarray(ok)
         parts.append(rec)
         if log:
@@ -130,7 +186,8 @@ def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=N
 
 
 def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, knot: int = 5, iters: int = 300,
-            lr: float = 0.03, chunk: int = 256, log=print) -> dict:  # fmt: skip
+            lr: float = 0.03, chunk: int = 256, log=print, tail_policy: str | None = None,
+            tail_steps: int = 0) -> dict:  # fmt: skip
     """Plan from n starts of ``env_cfg``'s reset distribution (in chunks of ``chunk`` optimised at once), replay and
     record them (``record``'s dict, concatenated over chunks, plus ``gate_roll_deg`` (n,) and ``optimised`` (n,):
     the plan's cost stayed finite)."""
@@ -140,7 +197,8 @@ def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, kn
     gates, starts, goals = sample_problem_batch(env_cfg, key, n)
     rolls = gate_rolls_deg(gates)
     a0 = initial_actions(rolls, plan_rolls, plan_actions, steps)
-    out = plan_and_record(env_cfg, a0, gates, starts, goals, None, steps, knot, iters, lr, chunk, log)
+    out = plan_and_record(env_cfg, a0, gates, starts, goals, None, steps, knot, iters, lr, chunk, log, "demos",
+                          tail_policy, tail_steps)  # fmt: skip
     out["gate_roll_deg"] = rolls
     return out
 
@@ -164,17 +222,13 @@ def fly_policy(env_cfg: EnvConfig, run_dir: str, gates, starts, goals, steps: in
     """Closed-loop flights of a privileged (mlp) policy from stacked problems for ``steps`` control steps, frozen
     after termination. Returns (quad states (B, steps) before each action, u_{k-1} (B, steps, 4), running (B, steps),
     actions (B, steps, 4))."""
-    from mjx_gap.algos.qpg.train import load_policy, make_policy
-
-    cfg, actor, stats, _, _ = load_policy(run_dir)
-    if cfg.actor != "mlp":
-        raise ValueError(f"{run_dir}: fly_policy needs a privileged (mlp) policy, not {cfg.actor!r}")
-    pol = make_policy(cfg, actor, stats)
+    pol = _load_mlp_policy(run_dir)
     return _flyer(env_cfg, pol.apply, steps)(pol.params, gates, starts, goals)
 
 
 def collect_dagger(env_cfg: EnvConfig, key, n: int, run_dir: str, steps: int = 200, knot: int = 5, iters: int = 300,
-                   lr: float = 0.03, max_offset: int = 100, chunk: int = 1024, log=print) -> dict:  # fmt: skip
+                   lr: float = 0.03, max_offset: int = 100, chunk: int = 1024, log=print,
+                   tail_policy: str | None = None, tail_steps: int = 0) -> dict:  # fmt: skip
     """One DAgger round with the planner as the teacher: fly the policy of ``run_dir`` from n starts of
     ``env_cfg``'s reset distribution, stop each flight at a random step in [0, ``max_offset``] (one still running),
     and plan from the state it reached, starting from the policy's own next ``steps`` actions. Returns ``collect``'s
@@ -195,7 +249,7 @@ def collect_dagger(env_cfg: EnvConfig, key, n: int, run_dir: str, steps: int = 2
     prev_k = pick(prev)
     a0 = np.stack([np.asarray(acts)[i, o : o + steps] for i, o in enumerate(off)])
     out = plan_and_record(env_cfg, a0, gates, starts_k, goals, prev_k, steps, knot, iters, lr, chunk, log,
-                          "dagger demos")  # fmt: skip
+                          "dagger demos", tail_policy, tail_steps)  # fmt: skip
     out["gate_roll_deg"] = gate_rolls_deg(gates)
     out["offset"] = off
     return out
