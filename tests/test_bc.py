@@ -183,3 +183,12 @@ def test_record_with_a_policy_tail_and_rerecord_from_the_key():
         dm.rerecord(CFG, d, jax.random.PRNGKey(6), EXPERT, 15)
     with pytest.raises(ValueError, match="together"):
         dm.record(CFG, d["action"], gates, starts, goals, tail_steps=5)
+
+
+def test_yaw_rate_penalty_is_the_hand_worked_sum():
+    gate, start, goal = fe.nominal_problem(math.radians(20), CFG)
+    z = fe.hover_knots(CFG.params, 60, 5).at[:, 3].set(0.4)
+    base, _ = fe.cost(z, CFG.params, start, gate, goal, 60, 5, 10)
+    pen, _ = fe.cost(z, CFG.params, start, gate, goal, 60, 5, 10, w_yaw_rate=2.0)
+    expected = 2.0 * 60 * float(np.tanh(0.4)) ** 2  # 60 steps of u3 = tanh(0.4)
+    assert float(pen) - float(base) == pytest.approx(expected, rel=1e-4)

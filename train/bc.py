@@ -110,13 +110,13 @@ def main(argv=None):
         key = jax.random.PRNGKey(a.seed)
         if a.dagger:
             new = collect_dagger(env_cfg, key, a.starts, a.dagger, a.steps, 5, a.iters, chunk=a.chunk,
-                                 tail_policy=a.tail_policy, tail_steps=tail)  # fmt: skip
+                                 tail_policy=a.tail_policy, tail_steps=tail, w_yaw_rate=a.w_yaw_rate)  # fmt: skip
         else:
             with open(a.plans) as f:
                 new = collect(env_cfg, key, a.starts, json.load(f)["results"], a.steps, 5, a.iters, chunk=a.chunk,
-                              tail_policy=a.tail_policy, tail_steps=tail)  # fmt: skip
-        source.update(plans=a.plans, dagger=a.dagger, starts=a.starts, seed=a.seed, iters=a.iters, steps=a.steps,
-                      physics=a.physics, seconds=round(time.time() - t0, 1),
+                              tail_policy=a.tail_policy, tail_steps=tail, w_yaw_rate=a.w_yaw_rate)  # fmt: skip
+        source.update(plans=a.plans, dagger=a.dagger, w_yaw_rate=a.w_yaw_rate, starts=a.starts, seed=a.seed,
+                      iters=a.iters, steps=a.steps, physics=a.physics, seconds=round(time.time() - t0, 1),
                       new_feasible=int(new["feasible"].sum()))  # fmt: skip
         print(f"{int(new['feasible'].sum())}/{a.starts} new plans pass cleanly ({time.time() - t0:.0f} s)")
         if a.demos_out:

@@ -89,9 +89,23 @@ def rollout_poses(params: PlantParams, start: QuadState, actions, gate: Gate):
 
 
 def cost(
-    z, params, start, gate, goal, steps, knot, hold_from, margin=0.015, max_speed=0.0, w_frame=W_FRAME, w_roll=100.0
+    z,
+    params,
+    start,
+    gate,
+    goal,
+    steps,
+    knot,
+    hold_from,
+    margin=0.015,
+    max_speed=0.0,
+    w_frame=W_FRAME,
+    w_roll=100.0,
+    w_yaw_rate=0.0,
 ):
-    """Smooth surrogate of SPEC §5's success for one open-loop plan (see the module docstring). Returns (cost, aux)."""
+    """Smooth surrogate of SPEC §5's success for one open-loop plan (see the module docstring). Returns (cost, aux).
+    ``w_yaw_rate`` > 0 adds w · Σ u₃² (the yaw-rate command): nothing else in the cost depends on the heading, so
+    without it plans are free to spin the drone about its z axis."""
     a = knots_to_actions(z, steps, knot)
     pos, quat, vel = rollout_poses(params, start, a, gate)
     p = pos.reshape(-1, 3)
@@ -111,7 +125,8 @@ def cost(
     c_floor = 1e3 * jnp.sum(jax.nn.relu(0.3 - p[:, 2]) ** 2)
     c_smooth = 0.1 * jnp.sum((a[1:] - a[:-1]) ** 2)
     c_speed = 1e3 * jnp.sum(jax.nn.relu(jnp.linalg.norm(vel, axis=-1) - max_speed) ** 2) if max_speed > 0 else 0.0
-    total = c_frame + c_axis + c_roll + c_goal + c_floor + c_smooth + c_speed
+    c_yaw = w_yaw_rate * jnp.sum(a[:, 3] ** 2)
+    total = c_frame + c_axis + c_roll + c_goal + c_floor + c_smooth + c_speed + c_yaw
     aux = dict(frame=c_frame, axis=c_axis, roll=c_roll, goal=c_goal, floor=c_floor, min_sep=jnp.min(sep),
                d_goal_end=d_goal[-1])  # fmt: skip
     return total, aux
@@ -156,7 +171,7 @@ def optimise(z0, params, start, gate, goal, steps=150, knot=5, iters=600, lr=0.0
 
 
 def optimise_batch(z0, params, starts, gates, goals, steps=200, knot=5, iters=300, lr=0.03, hold_from=150, log=None,
-                   max_speed=0.0):  # fmt: skip
+                   max_speed=0.0, w_yaw_rate=0.0):  # fmt: skip
     """``optimise`` for a batch of problems at once (leading axis B of ``z0`` (B, K, 4) and of the stacked ``starts``,
     ``gates`` and ``goals``), vmapped: the same Adam and continuation per plan. A plan whose cost or gradient turns
     non-finite is frozen from then on (the knots of that step, whose cost is not finite, are kept and flagged).
@@ -164,7 +179,9 @@ def optimise_batch(z0, params, starts, gates, goals, steps=200, knot=5, iters=30
     opt = optax.chain(optax.clip_by_global_norm(10.0), optax.adam(optax.cosine_decay_schedule(lr, iters, 0.05)))
 
     def one(z, w, st, g, go):
-        return jax.value_and_grad(cost, has_aux=True)(z, params, st, g, go, steps, knot, hold_from, 0.015, max_speed, w)
+        return jax.value_and_grad(cost, has_aux=True)(
+            z, params, st, g, go, steps, knot, hold_from, 0.015, max_speed, w, 100.0, w_yaw_rate
+        )
 
     vg = jax.jit(jax.vmap(one, in_axes=(0, None, 0, 0, 0)))
 

@@ -32,6 +32,11 @@ from mjx_gap.tools.feasibility import (
     sample_problem_batch,
 )
 
+W_YAW_RATE = 1.0
+"""Weight of the plans' yaw-rate penalty (``feasibility.cost``'s ``w_yaw_rate``) for demonstrations: without it the
+plans spin the drone about z at will (in the seventh session's 1,024 plans the yaw-rate command averaged 0.57 of
+its range, 79 % of them ended beyond half a turn), headings the clone cannot predict from the state."""
+
 
 def nominal_plans(results) -> tuple[np.ndarray, np.ndarray]:
     """(rolls [deg] (R,), actions (R, S0, 4)) of a nominal sweep's results (``feasibility --out`` JSON's
@@ -156,7 +161,8 @@ def rerecord(env_cfg: EnvConfig, demos: dict, key, tail_policy: str, tail_steps:
 
 def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=None, steps: int = 200,
                     knot: int = 5, iters: int = 300, lr: float = 0.03, chunk: int = 1024, log=print,
-                    label: str = "demos", tail_policy: str | None = None, tail_steps: int = 0) -> dict:  # fmt: skip
+                    label: str = "demos", tail_policy: str | None = None, tail_steps: int = 0,
+                    w_yaw_rate: float = W_YAW_RATE) -> dict:  # fmt: skip
     """Optimise plans from initial actions a0 (B, steps, 4) for stacked problems, ``chunk`` at a time, then
     ``record`` them (from u_{k-1} = ``prev_actions`` (B, 4), hover by default; with ``record``'s optional tail). Returns ``record``'s dict,
     concatenated over chunks, plus ``optimised`` (B,): the plan's cost stayed finite."""
@@ -174,7 +180,7 @@ def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=N
                     f"min separation < 0 in {int(jnp.sum(aux['min_sep'] < 0))}, {time.time() - t0:.0f} s")  # fmt: skip
 
         z, ok = optimise_batch(z0, env_cfg.params, take(starts), take(gates), goals[sl], steps, knot, iters, lr,
-                               steps - 50, log=progress)  # fmt: skip
+                               steps - 50, log=progress, w_yaw_rate=w_yaw_rate)  # fmt: skip
         plan = jax.vmap(lambda zz: knots_to_actions(zz, steps, knot))(z)
         prev = None if prev_actions is None else prev_actions[sl]
         rec = record(env_cfg, plan, take(gates), take(starts), goals[sl], prev, tail_policy, tail_steps)
@@ -187,7 +193,7 @@ def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=N
 
 def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, knot: int = 5, iters: int = 300,
             lr: float = 0.03, chunk: int = 256, log=print, tail_policy: str | None = None,
-            tail_steps: int = 0) -> dict:  # fmt: skip
+            tail_steps: int = 0, w_yaw_rate: float = W_YAW_RATE) -> dict:  # fmt: skip
     """Plan from n starts of ``env_cfg``'s reset distribution (in chunks of ``chunk`` optimised at once), replay and
     record them (``record``'s dict, concatenated over chunks, plus ``gate_roll_deg`` (n,) and ``optimised`` (n,):
     the plan's cost stayed finite)."""
@@ -198,7 +204,7 @@ def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, kn
     rolls = gate_rolls_deg(gates)
     a0 = initial_actions(rolls, plan_rolls, plan_actions, steps)
     out = plan_and_record(env_cfg, a0, gates, starts, goals, None, steps, knot, iters, lr, chunk, log, "demos",
-                          tail_policy, tail_steps)  # fmt: skip
+                          tail_policy, tail_steps, w_yaw_rate)  # fmt: skip
     out["gate_roll_deg"] = rolls
     return out
 
@@ -228,7 +234,8 @@ def fly_policy(env_cfg: EnvConfig, run_dir: str, gates, starts, goals, steps: in
 
 def collect_dagger(env_cfg: EnvConfig, key, n: int, run_dir: str, steps: int = 200, knot: int = 5, iters: int = 300,
                    lr: float = 0.03, max_offset: int = 100, chunk: int = 1024, log=print,
-                   tail_policy: str | None = None, tail_steps: int = 0) -> dict:  # fmt: skip
+                   tail_policy: str | None = None, tail_steps: int = 0,
+                   w_yaw_rate: float = W_YAW_RATE) -> dict:  # fmt: skip
     """One DAgger round with the planner as the teacher: fly the policy of ``run_dir`` from n starts of
     ``env_cfg``'s reset distribution, stop each flight at a random step in [0, ``max_offset``] (one still running),
     and plan from the state it reached, starting from the policy's own next ``steps`` actions. Returns ``collect``'s
@@ -249,7 +256,7 @@ def collect_dagger(env_cfg: EnvConfig, key, n: int, run_dir: str, steps: int = 2
     prev_k = pick(prev)
     a0 = np.stack([np.asarray(acts)[i, o : o + steps] for i, o in enumerate(off)])
     out = plan_and_record(env_cfg, a0, gates, starts_k, goals, prev_k, steps, knot, iters, lr, chunk, log,
-                          "dagger demos", tail_policy, tail_steps)  # fmt: skip
+                          "dagger demos", tail_policy, tail_steps, w_yaw_rate)  # fmt: skip
     out["gate_roll_deg"] = gate_rolls_deg(gates)
     out["offset"] = off
     return out
