@@ -133,6 +133,15 @@ def test_cli_errors_and_fit_from_a_demo_file(tmp_path, capsys):
     assert bc.main(["--out", str(tmp_path / "run"), "--demos", str(path), "--updates", "20"]) == 0
     assert "3/4 plans pass cleanly" in capsys.readouterr().out
     assert (tmp_path / "run" / "policy.msgpack").exists() and (tmp_path / "run" / "bc.json").exists()
+    # planning from resets end to end (tiny: 2 starts, 1 iteration), demonstrations written and reloadable
+    sweep = tmp_path / "sweep.json"
+    sweep.write_text('{"results": [{"roll_deg": 0.0, "feasible": true, "actions": [[-0.5, 0.0, 0.1, 0.0]]}]}')
+    argv = ["--plans", str(sweep), "--starts", "2", "--iters", "1", "--steps", "60", "--physics", "jax",
+            "--updates", "5", "--demos", str(path), "--demos-out", str(tmp_path / "new.npz"), "--out", str(tmp_path / "r2")]  # fmt: skip
+    assert bc.main(argv) == 0
+    assert np.load(tmp_path / "new.npz")["obs"].shape == (2, 60, 29)
+    both = dm.merge([_synthetic_demos(), dict(np.load(tmp_path / "new.npz"))])  # 20 and 60 steps: padded
+    assert both["obs"].shape == (6, 60, 29) and not both["valid"][:4, 20:].any()
 
 
 def test_dagger_round_plans_from_states_the_policy_visits(tmp_path):

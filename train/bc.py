@@ -45,6 +45,8 @@ def main(argv=None):
     ap.add_argument("--updates", type=int, default=3000, help="Adam updates of the fit")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--keep-normaliser", action="store_true", help="keep --init-from's observation normaliser")
+    ap.add_argument("--w-yaw-rate", type=float, default=1.0,
+                    help="plans' yaw-rate penalty (0: as the feasibility tool, free to spin about z)")  # fmt: skip
     ap.add_argument(
         "--tail-policy",
         default=None,
@@ -81,7 +83,7 @@ def main(argv=None):
     import jax
     import numpy as np
 
-    from mjx_gap.algos.bc.demos import collect, collect_dagger, rerecord
+    from mjx_gap.algos.bc.demos import collect, collect_dagger, merge, rerecord
     from mjx_gap.algos.bc.train import BCConfig, fit, save_run
     from mjx_gap.algos.qpg.train import load_config
     from mjx_gap.env import full_distribution
@@ -122,8 +124,7 @@ def main(argv=None):
         if a.demos_out:
             _save_npz(a.demos_out, new)
         parts.append(new)
-    common = set.intersection(*(set(p) for p in parts))
-    demos = {k: np.concatenate([p[k] for p in parts]) for k in common}
+    demos = merge(parts)
     feas = demos["feasible"]
     rolls = np.abs(demos["gate_roll_deg"])
     by_bin = {f"{lo}-{lo + 15}": float(feas[(rolls >= lo) & (rolls < lo + 15)].mean()) if ((rolls >= lo) & (rolls < lo + 15)).any() else None

@@ -260,3 +260,23 @@ def collect_dagger(env_cfg: EnvConfig, key, n: int, run_dir: str, steps: int = 2
     out["gate_roll_deg"] = gate_rolls_deg(gates)
     out["offset"] = off
     return out
+
+
+STEP_KEYS = ("obs", "action", "valid")
+
+
+def merge(parts) -> dict:
+    """Concatenate demonstration dicts along the plan axis; the per-step arrays (``STEP_KEYS``) of shorter ones are
+    padded to the longest with steps that are not valid. Keys missing from any part are dropped."""
+    parts = list(parts)
+    if not parts:
+        raise ValueError("no demonstrations to merge")
+    t = max(p["obs"].shape[1] for p in parts)
+
+    def pad(x, k):
+        if k not in STEP_KEYS or x.shape[1] == t:
+            return x
+        return np.concatenate([x, np.zeros((x.shape[0], t - x.shape[1]) + x.shape[2:], x.dtype)], 1)
+
+    common = set.intersection(*(set(p) for p in parts))
+    return {k: np.concatenate([pad(np.asarray(p[k]), k) for p in parts]) for k in sorted(common)}
