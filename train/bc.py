@@ -13,8 +13,10 @@ Plans from ``--starts`` starts of SPEC's reset distribution (``mjx_gap.algos.bc.
 plan for the nearest |roll|, optimised at once through the pure-JAX full model, then replayed with ``--physics``,
 MJX by default), keeps those that pass cleanly, and fits the actor of ``--init-from`` to them
 (``mjx_gap.algos.bc.train``). The output is a QPG run directory: evaluate it with ``python -m train.evaluate
---checkpoint runs/bc``, fine-tune it with ``python -m train.expert --preset gpu_continue --init-from runs/bc
---set value_grad_warmup=100 --set value_grad_ramp=100``.
+--checkpoint runs/bc``; ``python -m train.expert --init-from runs/bc`` fine-tunes it (with ``--set actor_warmup=N``
+the critic learns first; the fine-tunes measured so far undid the clone: docs/results/stage1/README.md).
+``--tail-policy RUN`` flies RUN after each plan to the end of the episode (whole-episode demonstrations, goal held);
+``--rerecord`` adds such tails to one stored file of reset demonstrations (same ``--seed``).
 """
 
 from __future__ import annotations

@@ -149,7 +149,7 @@ def rerecord(env_cfg: EnvConfig, demos: dict, key, tail_policy: str, tail_steps:
         take = lambda t, sl=sl: jax.tree.map(lambda x: x[sl], t)  # noqa: E731
         parts.append(record(env_cfg, demos["action"][sl], take(gates), take(starts), goals[sl], None, tail_policy,
                             tail_steps))  # fmt: skip
-    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out = merge(parts)
     err = float(np.abs(out["obs"][:, 0] - np.asarray(demos["obs"][:, 0], np.float32)).max())
     if err > 0.05:
         raise ValueError(f"the starts drawn from this key do not match the demonstrations (first observations differ "
@@ -164,8 +164,8 @@ def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=N
                     label: str = "demos", tail_policy: str | None = None, tail_steps: int = 0,
                     w_yaw_rate: float = W_YAW_RATE) -> dict:  # fmt: skip
     """Optimise plans from initial actions a0 (B, steps, 4) for stacked problems, ``chunk`` at a time, then
-    ``record`` them (from u_{k-1} = ``prev_actions`` (B, 4), hover by default; with ``record``'s optional tail). Returns ``record``'s dict,
-    concatenated over chunks, plus ``optimised`` (B,): the plan's cost stayed finite."""
+    ``record`` them (from u_{k-1} = ``prev_actions`` (B, 4), hover by default; with ``record``'s optional tail).
+    Returns ``record``'s dict, concatenated over chunks, plus ``optimised`` (B,): the plan's cost stayed finite."""
     n = a0.shape[0]
     parts = []
     for lo in range(0, n, chunk):
@@ -188,7 +188,7 @@ def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=N
         parts.append(rec)
         if log:
             log(f"{label} {sl.stop}/{n}: {int(rec['feasible'].sum())}/{sl.stop - lo} of this chunk feasible")
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return merge(parts)
 
 
 def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, knot: int = 5, iters: int = 300,
