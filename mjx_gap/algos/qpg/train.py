@@ -84,6 +84,15 @@ class QPGConfig:
     """Iterations at the start in which only the critic learns: the actor and its optimiser state stay as they were
     (for an actor warm-started by behaviour cloning, whose critic does not yet know the cloned policy). Set
     value_grad_warmup past it."""
+    bc_demos: tuple[str, ...] = ()
+    """Demonstration files (``train.bc --demos-out``) for a behaviour-cloning term in the actor's loss: the actor
+    descends ∇(QPG loss) + w ∇(mean ‖tanh μ(normalise(o)) − a‖² over ``bc_batch`` valid steps of the feasible
+    demonstrations), w = ``bc_weight``, decaying linearly to 0 over ``bc_decay`` iterations (0: constant). This is the
+    demo-augmented policy gradient of DAPG (Rajeswaran et al., 2018), used to keep a fine-tuned clone near its
+    demonstrations."""
+    bc_weight: float = 0.0
+    bc_batch: int = 4096
+    bc_decay: int = 0
     critic_epochs: int = 8
     critic_minibatches: int = 4
     target_alpha: float = 0.2
@@ -144,6 +153,12 @@ class QPGConfig:
             raise ValueError("actor='visual' needs EnvConfig(visual=True)")
         if (self.horizon * self.num_envs) % self.critic_minibatches:
             raise ValueError("horizon * num_envs must divide into critic_minibatches")
+        if self.bc_weight < 0 or self.bc_batch < 1 or self.bc_decay < 0:
+            raise ValueError("bc_weight and bc_decay must be >= 0 and bc_batch positive")
+        if self.bc_weight > 0 and not self.bc_demos:
+            raise ValueError("bc_weight > 0 needs bc_demos (demonstration .npz files)")
+        if self.bc_weight > 0 and self.actor != "mlp":
+            raise ValueError("the behaviour-cloning term is for the privileged (mlp) actor")
 
 
 # CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
@@ -389,12 +404,36 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         tp = jax.tree.map(lambda t, c: cfg.target_alpha * t + (1 - cfg.target_alpha) * c, ts.target_params, cp)
         return cp, opt, tp, losses[-1], targets.mean()
 
-    def iteration(ts: TrainState):
+    def bc_term(ts: TrainState, demos, key):
+        """(loss, gradient) of the behaviour-cloning term on ``bc_batch`` steps drawn from demos (obs (N, 29),
+        action (N, 4))."""
+        from mjx_gap.algos.bc.train import bc_loss  # the bc package builds on this module
+
+        i = jax.random.randint(key, (cfg.bc_batch,), 0, demos["obs"].shape[0])
+        return jax.value_and_grad(lambda p: bc_loss(actor, p, ts.obs_stats, demos["obs"][i], demos["action"][i]))(
+            ts.actor_params
+        )
+
+    def bc_weight(iteration):
+        if cfg.bc_decay <= 0:
+            return jnp.float32(cfg.bc_weight)
+        return cfg.bc_weight * jnp.clip(1.0 - iteration / cfg.bc_decay, 0.0, 1.0)
+
+    def iteration(ts: TrainState, demos=None):
+        """One iteration; ``demos`` (dict of obs (N, 29), action (N, 4): ``load_bc_demos``) when bc_weight > 0."""
         key, k_eps, k_c = jax.random.split(ts.key, 3)
         eps = jax.random.normal(k_eps, (h, e, 4))
         (loss, ((env_final, carry_final), traj)), grads = jax.value_and_grad(rollout_loss, has_aux=True)(
             ts.actor_params, ts, eps
         )
+        extra = {}
+        if cfg.bc_weight > 0:
+            if demos is None:
+                raise ValueError("bc_weight > 0: pass the demonstrations (load_bc_demos(cfg.bc_demos))")
+            bc_val, bc_grads = bc_term(ts, demos, jax.random.fold_in(k_c, 1))
+            w_bc = bc_weight(ts.iteration)
+            grads = jax.tree.map(lambda g, b: g + w_bc * b, grads, bc_grads)
+            extra = dict(bc_loss=bc_val, bc_weight=w_bc)
         upd, aopt = actor_opt.update(grads, ts.actor_opt, ts.actor_params)
         ap = optax.apply_updates(ts.actor_params, upd)
         if cfg.actor_warmup > 0:  # the critic learns the current policy first
@@ -410,7 +449,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             actor_loss=loss, critic_loss=closs, value_mean=vmean, grad_norm=optax.tree_utils.tree_norm(grads),
             reward=traj["raw_reward"].mean(), episodes=traj["done"].sum(),
             train_success=traj["success"].sum() / n_done, train_collision=traj["collision"].sum() / n_done,
-            train_traversed=traj["traversed"].sum() / n_done, log_std=ap["params"]["log_std"].mean(),
+            train_traversed=traj["traversed"].sum() / n_done, log_std=ap["params"]["log_std"].mean(), **extra,
         )  # fmt: skip
         if not cfg.train_critic:
             stats = ts.obs_stats  # a frozen critic keeps its normaliser too
@@ -418,7 +457,21 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                          ts.iteration + 1, ts.gate_roll_max)  # fmt: skip
         return new, metrics
 
-    return dict(init=init, rollout_loss=rollout_loss, critic_update=critic_update, iteration=iteration)
+    return dict(init=init, rollout_loss=rollout_loss, critic_update=critic_update, iteration=iteration,
+                bc_term=bc_term)  # fmt: skip
+
+
+def load_bc_demos(paths) -> dict:
+    """The valid steps of the feasible demonstrations in ``paths`` (.npz of ``train.bc --demos-out``) as device arrays
+    obs (N, 29) and action (N, 4), for ``bc_weight``."""
+    from mjx_gap.algos.bc.demos import merge
+    from mjx_gap.algos.bc.train import demo_arrays
+
+    missing = [p for p in paths if not os.path.exists(p)]
+    if missing:
+        raise FileNotFoundError(f"bc_demos: no file {missing[0]!r}")
+    obs, act, _ = demo_arrays(merge([dict(np.load(p)) for p in paths]))
+    return dict(obs=jnp.asarray(obs), action=jnp.asarray(act))
 
 
 def init_from_run(ts: TrainState, run_dir: str) -> TrainState:
@@ -731,6 +784,13 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
     ``stop_at`` ends this call after that iteration (with a checkpoint); running again resumes exactly."""
     os.makedirs(out_dir, exist_ok=True)
     init, iteration = make_trainer(cfg)
+    demos = None
+    if cfg.bc_weight > 0:
+        demos = load_bc_demos(cfg.bc_demos)
+        log(
+            f"behaviour-cloning term: {demos['obs'].shape[0]} demonstration steps from {len(cfg.bc_demos)} file(s), "
+            f"weight {cfg.bc_weight}" + (f" decaying to 0 over {cfg.bc_decay} iterations" if cfg.bc_decay else "")
+        )
     t_start = time.time()
     ckpt = os.path.join(out_dir, "checkpoint.msgpack")
     ts = init(jax.random.PRNGKey(cfg.seed))
@@ -767,7 +827,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
     t_last = time.time()
     try:
         for it in range(start_it, cfg.iterations):
-            ts, m = iteration(ts)
+            ts, m = iteration(ts, demos)
             m = {k: float(v) for k, v in jax.device_get(m).items()}
             now = time.time()
             if it > start_it:  # the first iteration of each process (a resumed one too) includes compilation
