@@ -40,12 +40,13 @@ def test_bc_term_adds_the_weighted_cloning_gradient_and_pulls_towards_the_demos(
     one = bc_loss(ActorSpec(cfg), ts0.actor_params, ts0.obs_stats, jnp.full((1, 29), 0.3), jnp.full((1, 4), 0.5))
     assert float(m["bc_loss"]) == pytest.approx(float(one), rel=1e-5)
     assert float(m["bc_weight"]) == pytest.approx(3.0)
-    # the actor's gradient is the QPG gradient plus the weighted cloning gradient
+    # the actor's gradient is the clipped QPG gradient plus the weighted cloning gradient
     _, k_eps, k_c = jax.random.split(ts0.key, 3)
     eps = jax.random.normal(k_eps, (cfg.horizon, cfg.num_envs, 4))
     g_rl = jax.jit(jax.grad(lambda p: parts["rollout_loss"](p, ts0, eps)[0]))(ts0.actor_params)
     _, g_bc = jax.jit(parts["bc_term"])(ts0, demos, jax.random.fold_in(k_c, 1))
-    want = optax.tree_utils.tree_norm(jax.tree.map(lambda a, b: a + 3.0 * b, g_rl, g_bc))
+    scale = min(1.0, cfg.grad_clip / float(optax.tree_utils.tree_norm(g_rl)))  # the QPG part clipped first
+    want = optax.tree_utils.tree_norm(jax.tree.map(lambda a, b: scale * a + 3.0 * b, g_rl, g_bc))
     assert float(m["grad_norm"]) == pytest.approx(float(want), rel=1e-4)
     assert float(optax.tree_utils.tree_norm(g_bc)) > 0
     # the weight decays linearly over bc_decay iterations, and the term pulls the actor to the demonstrations

@@ -86,8 +86,8 @@ class QPGConfig:
     value_grad_warmup past it."""
     bc_demos: tuple[str, ...] = ()
     """Demonstration files (``train.bc --demos-out``) for a behaviour-cloning term in the actor's loss: the actor
-    descends ∇(QPG loss) + w ∇(mean ‖tanh μ(normalise(o)) − a‖² over ``bc_batch`` valid steps of the feasible
-    demonstrations), w = ``bc_weight``, decaying linearly to 0 over ``bc_decay`` iterations (0: constant). This is the
+    descends clip(∇ QPG loss, grad_clip) + w ∇(mean ‖tanh μ(normalise(o)) − a‖² over ``bc_batch`` valid steps of the
+    feasible demonstrations), then clipped again, w = ``bc_weight``, decaying linearly to 0 over ``bc_decay`` iterations (0: constant). This is the
     demo-augmented policy gradient of DAPG (Rajeswaran et al., 2018), used to keep a fine-tuned clone near its
     demonstrations."""
     bc_weight: float = 0.0
@@ -432,7 +432,10 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                 raise ValueError("bc_weight > 0: pass the demonstrations (load_bc_demos(cfg.bc_demos))")
             bc_val, bc_grads = bc_term(ts, demos, jax.random.fold_in(k_c, 1))
             w_bc = bc_weight(ts.iteration)
-            grads = jax.tree.map(lambda g, b: g + w_bc * b, grads, bc_grads)
+            # relative to the QPG gradient clipped to grad_clip (whose norm reaches tens once the value gradient
+            # is on); the sum is clipped again by the optimiser
+            rl_scale = jnp.minimum(1.0, cfg.grad_clip / jnp.maximum(optax.tree_utils.tree_norm(grads), 1e-12))
+            grads = jax.tree.map(lambda g, b: rl_scale * g + w_bc * b, grads, bc_grads)
             extra = dict(bc_loss=bc_val, bc_weight=w_bc)
         upd, aopt = actor_opt.update(grads, ts.actor_opt, ts.actor_params)
         ap = optax.apply_updates(ts.actor_params, upd)
