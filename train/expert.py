@@ -3,6 +3,7 @@
     python -m train.expert --preset cpu --out runs/expert_cpu
     python -m train.expert --preset default --out runs/expert --max-minutes 9      # resumable
     python -m train.expert --preset bptt | no_value_grad ...                        # baselines
+    python -m train.expert --preset gpu --seeds 0 1 2 --out runs/gpu3               # 3 seeds in one program
     python -m train.expert --preset gpu_continue --init-from RUN_DIR ...            # fine-tune (phase 2)
     python -m train.expert --preset gpu_continue --init-from BC_RUN --bc-demos D.npz  # fine-tune, held near demos
 
@@ -118,6 +119,8 @@ def make_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="set any QPGConfig field (or env.FIELD of EnvConfig); repeatable",
     )
+    ap.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                    help="train one run per seed in one program (vmapped), each in OUT/seed_<SEED>")  # fmt: skip
     ap.add_argument("--no-critic", action="store_true", help="BPTT baseline (no bootstrap)")
     ap.add_argument("--no-value-grad", action="store_true", help="QPG without the value gradient")
     ap.add_argument("--no-resume", action="store_true")
@@ -130,6 +133,8 @@ def main(argv=None):
     a = make_parser().parse_args(argv)
     cfg = build_config(a)
     out = a.out or f"runs/expert_{a.preset}"
+    if a.seeds and a.algo == "ppo":
+        raise SystemExit("--seeds is for QPG and its baselines; run PPO once per --seed")
     if a.algo == "ppo":
         from mjx_gap.algos.ppo.train import PPOConfig, train_ppo
 
@@ -142,6 +147,14 @@ def main(argv=None):
         return 0
     print(f"stage 1 ({'QPG' if cfg.critic else 'BPTT'}{'' if cfg.value_grad else ', no value grad'}) "
           f"physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {out}")  # fmt: skip
+    if a.seeds:
+        from mjx_gap.algos.qpg.train import train_seeds
+
+        if a.final_eval:
+            raise SystemExit("--final-eval takes one run: evaluate each OUT/seed_<SEED> with train.evaluate")
+        train_seeds(cfg, out, a.seeds, resume=not a.no_resume)
+        print(f"runs: {', '.join(f'{out}/seed_{s}' for s in a.seeds)}")
+        return 0
     ts = train(cfg, out, resume=not a.no_resume)
     if a.final_eval:
         import jax

@@ -785,8 +785,71 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
     """Train with progress output, CSV metrics, periodic evaluation and resumable checkpoints.
 
     ``stop_at`` ends this call after that iteration (with a checkpoint); running again resumes exactly."""
+    return _train_runs(cfg, [out_dir], [cfg.seed], resume, log, stop_at)[0]
+
+
+def train_seeds(cfg: QPGConfig, out_dir: str, seeds, resume: bool = True, log=print,
+                stop_at: int | None = None) -> list[TrainState]:  # fmt: skip
+    """Train one run per seed in a single program (the iteration vmapped over a leading seed axis of the state).
+
+    Run k is the complete run directory ``out_dir/seed_<seeds[k]>`` (its config has ``seed=seeds[k]``; checkpoint,
+    CSVs, evaluations and curriculum of its own), the same run ``train`` would make with that seed up to floating-
+    point rounding, and each resumes from its own checkpoint. On one device: memory grows with the number of
+    seeds."""
+    seeds = [int(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct and at least one, got {seeds}")
+    if len(seeds) > 1 and len(jax.devices()) > 1:
+        raise ValueError("several seeds run on one device; with several devices train one seed per call (sharded)")
+    return _train_runs(cfg, [os.path.join(out_dir, f"seed_{s}") for s in seeds], seeds, resume, log, stop_at)
+
+
+@functools.lru_cache(maxsize=4)
+def make_seeds_trainer(cfg: QPGConfig):
+    """(init(key) -> TrainState, iteration(stacked TrainState, demos) -> (stacked TrainState, stacked metrics)), the
+    iteration vmapped over the leading seed axis; both jitted."""
+    parts = trainer_parts(cfg)
+    return jax.jit(parts["init"]), jax.jit(jax.vmap(parts["iteration"], in_axes=(0, None)))
+
+
+def _per_seed(metrics: dict, key: str) -> str:
+    return "/".join(f"{float(v):.2f}" for v in metrics[key])
+
+
+def _take(tree, k: int):
+    return jax.tree.map(lambda x: x[k], tree)
+
+
+def _start_run(cfg: QPGConfig, out_dir: str, init, resume: bool, log) -> tuple[TrainState, float]:
+    """A run's initial state (fresh, resumed from its checkpoint, or initialised from another run) and the training
+    seconds it already has."""
     os.makedirs(out_dir, exist_ok=True)
-    init, iteration = make_trainer(cfg)
+    ckpt = os.path.join(out_dir, "checkpoint.msgpack")
+    ts = init(jax.random.PRNGKey(cfg.seed))
+    if resume and os.path.exists(ckpt):
+        saved = load_config(out_dir)
+        if dataclasses.replace(saved, max_minutes=cfg.max_minutes) != cfg:  # a time limit may change per call
+            raise ValueError(f"{out_dir} holds a run with a different config; use another --out or --no-resume")
+        with open(ckpt, "rb") as f:
+            ts = flax.serialization.from_bytes(ts, f.read())
+        with open(os.path.join(out_dir, "config.json")) as f:
+            elapsed = json.load(f).get("train_seconds", 0.0)
+        log(f"resumed from {ckpt} at iteration {int(ts.iteration)}")
+        return ts, elapsed
+    if cfg.init_from:
+        ts = init_from_run(ts, cfg.init_from)
+        log(f"actor, critic, target critic and normaliser initialised from {cfg.init_from}")
+    elif cfg.critic_from:
+        ts = warm_start_critic(ts, cfg.critic_from)
+        log(f"critic, target critic and normaliser warm-started from {cfg.critic_from}")
+    return ts, 0.0
+
+
+def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: bool, log, stop_at) -> list:
+    """The training loop of ``train`` (one run) and ``train_seeds`` (several, vmapped)."""
+    n = len(out_dirs)
+    cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
+    init, iteration = make_trainer(cfgs[0]) if n == 1 else make_seeds_trainer(dataclasses.replace(cfg, seed=0))
     demos = None
     if cfg.bc_weight > 0:
         demos = load_bc_demos(cfg.bc_demos)
@@ -795,104 +858,116 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
             f"weight {cfg.bc_weight}" + (f" decaying to 0 over {cfg.bc_decay} iterations" if cfg.bc_decay else "")
         )
     t_start = time.time()
-    ckpt = os.path.join(out_dir, "checkpoint.msgpack")
-    ts = init(jax.random.PRNGKey(cfg.seed))
-    elapsed_before = 0.0
-    if resume and os.path.exists(ckpt):
-        saved = load_config(out_dir)
-        if dataclasses.replace(saved, max_minutes=cfg.max_minutes) != cfg:  # a time limit may change per call
-            raise ValueError(f"{out_dir} holds a run with a different config; use another --out or --no-resume")
-        with open(ckpt, "rb") as f:
-            ts = flax.serialization.from_bytes(ts, f.read())
-        with open(os.path.join(out_dir, "config.json")) as f:
-            elapsed_before = json.load(f).get("train_seconds", 0.0)
-        log(f"resumed from {ckpt} at iteration {int(ts.iteration)}")
-    elif cfg.init_from:
-        ts = init_from_run(ts, cfg.init_from)
-        log(f"actor, critic, target critic and normaliser initialised from {cfg.init_from}")
-    elif cfg.critic_from:
-        ts = warm_start_critic(ts, cfg.critic_from)
-        log(f"critic, target critic and normaliser warm-started from {cfg.critic_from}")
-    if len(jax.devices()) > 1:
-        ts = shard_state(ts)
-        log(f"environment batch sharded over {len(jax.devices())} devices")
-    metrics_path = os.path.join(out_dir, "metrics.csv")
-    eval_path = os.path.join(out_dir, "eval.csv")
-    start_it = int(ts.iteration)
+    started = [_start_run(c, d, init, resume, log) for c, d in zip(cfgs, out_dirs)]
+    train_seconds = [e for _, e in started]
+    start_its = sorted({int(ts.iteration) for ts, _ in started})
+    if len(start_its) > 1:
+        raise ValueError(f"the runs {out_dirs} stand at different iterations {start_its}; resume them one by one")
+    start_it = start_its[0]
+    if n == 1:
+        ts = started[0][0]
+        if len(jax.devices()) > 1:
+            ts = shard_state(ts)
+            log(f"environment batch sharded over {len(jax.devices())} devices")
+    else:
+        ts = jax.tree.map(lambda *xs: jnp.stack(xs), *[t for t, _ in started])
+        log(f"{n} seeds ({', '.join(map(str, seeds))}) in one program -> {os.path.dirname(out_dirs[0])}/seed_*")
+    run_ts = (lambda k: ts) if n == 1 else (lambda k: _take(ts, k))  # noqa: E731  (late-bound: the current ts)
     if start_it >= cfg.iterations:
         log(f"already at iteration {start_it} >= {cfg.iterations}")
-        return ts
-    roll = float(ts.gate_roll_max)
-    tb = _tensorboard(out_dir, log) if cfg.tensorboard else None
-    mf = open(metrics_path, "a", newline="")
-    writer = None
-    train_seconds = elapsed_before
+        return [run_ts(k) for k in range(n)]
+    rolls = [float(run_ts(k).gate_roll_max) for k in range(n)]
+    tbs = [_tensorboard(d, log) if cfg.tensorboard else None for d in out_dirs]
+    files = [open(os.path.join(d, "metrics.csv"), "a", newline="") for d in out_dirs]
+    writers = [None] * n
     t_last = time.time()
     try:
         for it in range(start_it, cfg.iterations):
             ts, m = iteration(ts, demos)
-            m = {k: float(v) for k, v in jax.device_get(m).items()}
+            m = jax.device_get(m)
             now = time.time()
-            if it > start_it:  # the first iteration of each process (a resumed one too) includes compilation
-                train_seconds += now - t_last
+            for k in range(n):
+                if it > start_it:  # the first iteration of each process (a resumed one too) includes compilation
+                    train_seconds[k] += now - t_last
+                mk = {key: float(v if n == 1 else v[k]) for key, v in m.items()}
+                row = dict(iteration=it + 1, minutes=train_seconds[k] / 60, gate_roll_max_deg=math.degrees(rolls[k]),
+                           **mk)  # fmt: skip
+                if writers[k] is None:  # a resumed run keeps the columns of its metrics.csv
+                    writers[k] = csv_writer(files[k], os.path.join(out_dirs[k], "metrics.csv"), row)
+                writers[k].writerow(row)
+                _tb_scalars(tbs[k], "train", row, it + 1)
             t_last = now
-            row = dict(iteration=it + 1, minutes=train_seconds / 60, gate_roll_max_deg=math.degrees(roll), **m)
-            if writer is None:  # a resumed run keeps the columns of its metrics.csv
-                writer = csv_writer(mf, metrics_path, row)
-            writer.writerow(row)
-            _tb_scalars(tb, "train", row, it + 1)
-            done_its = it + 1 - start_it
-            rate = (now - t_start) / done_its
+            rate = (now - t_start) / (it + 1 - start_it)
             if (it + 1) % max(1, min(10, cfg.eval_every or 10)) == 0 or it == start_it:
-                eta = rate * (cfg.iterations - it - 1)
-                log(f"[{it + 1}/{cfg.iterations}] reward {m['reward']:+.2f} actor {m['actor_loss']:+.3f} "
-                    f"critic {m['critic_loss']:.3f} |g| {m['grad_norm']:.2f} succ(train) {m['train_success']:.2f} "
-                    f"coll {m['train_collision']:.2f} logσ {m['log_std']:.2f}  {rate:.2f}s/it ETA {_fmt_time(eta)}")  # fmt: skip
+                eta = _fmt_time(rate * (cfg.iterations - it - 1))
+                if n == 1:
+                    log(f"[{it + 1}/{cfg.iterations}] reward {mk['reward']:+.2f} actor {mk['actor_loss']:+.3f} "
+                        f"critic {mk['critic_loss']:.3f} |g| {mk['grad_norm']:.2f} succ(train) {mk['train_success']:.2f} "
+                        f"coll {mk['train_collision']:.2f} logσ {mk['log_std']:.2f}  {rate:.2f}s/it ETA {eta}")  # fmt: skip
+                else:
+                    per = functools.partial(_per_seed, m)
+                    log(f"[{it + 1}/{cfg.iterations}] seeds {'/'.join(map(str, seeds))}: reward {per('reward')} "
+                        f"succ(train) {per('train_success')} coll {per('train_collision')}  {rate:.2f}s/it ETA {eta}")  # fmt: skip
             last = it + 1 == cfg.iterations
             over = (cfg.max_minutes > 0 and (now - t_start) / 60 > cfg.max_minutes) or (
                 stop_at is not None and it + 1 >= stop_at
             )
             if cfg.eval_every and ((it + 1) % cfg.eval_every == 0 or last or over):
-                policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
-                if cfg.roll_curriculum and roll < cfg.env.gate_roll_max - 1e-6:
-                    stage_env = limit_gate_roll(full_distribution(cfg.env) if cfg.eval_full else cfg.env, roll)
-                    sev = evaluate(
-                        stage_env, policy, jax.random.PRNGKey(20_000 + it), cfg.eval_envs, batch=cfg.eval_envs
-                    )
-                    new_roll = widen_roll(cfg, roll, sev["success"])
-                    log(
-                        f"  curriculum @ {it + 1}: success {sev['success']:.3f} on roll ±{math.degrees(roll):.0f}°"
-                        + (f" -> widening to ±{math.degrees(new_roll):.0f}°" if new_roll > roll else "")
-                    )
-                    with open(os.path.join(out_dir, "curriculum.csv"), "a", newline="") as cf:
-                        cw = csv.writer(cf)
-                        if cf.tell() == 0:
-                            cw.writerow(["iteration", "minutes", "roll_deg", "success", "clean", "collision", "stalled",
-                                         "next_roll_deg"])  # fmt: skip
-                        cw.writerow([it + 1, train_seconds / 60, math.degrees(roll), sev["success"], sev["clean"],
-                                     sev["collision"], sev["stalled"], math.degrees(new_roll)])  # fmt: skip
-                    roll = new_roll
-                    ts = ts.replace(gate_roll_max=jnp.asarray(roll, jnp.float32))
-                # always on the full reset distribution, whatever curriculum trains
-                ev = evaluate(full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, jax.random.PRNGKey(10_000 + it), cfg.eval_envs,
-                              batch=cfg.eval_envs)  # fmt: skip
-                erow = dict(iteration=it + 1, minutes=train_seconds / 60,
-                            **{k: v for k, v in ev.items() if not isinstance(v, dict)})  # fmt: skip
-                append_csv_row(eval_path, erow)
-                _tb_scalars(tb, "eval", erow, it + 1, flush=True)
-                log(f"  eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
-                    f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
-                    f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m ({cfg.eval_envs} episodes)")  # fmt: skip
+                for k in range(n):
+                    new_roll = _evaluate_run(cfgs[k], out_dirs[k], run_ts(k), it, rolls[k], train_seconds[k],
+                                             tbs[k], log, f"seed {seeds[k]} " if n > 1 else "")  # fmt: skip
+                    if new_roll != rolls[k]:
+                        rolls[k] = new_roll
+                        roll = jnp.asarray(new_roll, jnp.float32)
+                        ts = ts.replace(gate_roll_max=roll if n == 1 else ts.gate_roll_max.at[k].set(roll))
                 t_last = time.time()
             if (it + 1) % cfg.checkpoint_every == 0 or last or over:
-                mf.flush()
-                save_checkpoint(out_dir, cfg, ts, dict(train_seconds=train_seconds))
+                for k in range(n):
+                    files[k].flush()
+                    save_checkpoint(out_dirs[k], cfgs[k], run_ts(k), dict(train_seconds=train_seconds[k]))
             if over:
                 log(f"stopping at iteration {it + 1} (resume with the same command)")
                 break
     finally:
-        mf.close()
-        if tb is not None:
-            tb.close()
+        for f in files:
+            f.close()
+        for tb in tbs:
+            if tb is not None:
+                tb.close()
     sys.stdout.flush()
-    return ts
+    return [run_ts(k) for k in range(n)]
+
+
+def _evaluate_run(cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: float, train_seconds: float, tb, log,
+                  prefix: str = "") -> float:  # fmt: skip
+    """The periodic evaluation of one run after iteration ``it`` (0-based): the curriculum's stage (when on) and SPEC's
+    full distribution; writes curriculum.csv / eval.csv. Returns the next training roll range [rad]."""
+    policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
+    new_roll = roll
+    if cfg.roll_curriculum and roll < cfg.env.gate_roll_max - 1e-6:
+        stage_env = limit_gate_roll(full_distribution(cfg.env) if cfg.eval_full else cfg.env, roll)
+        sev = evaluate(stage_env, policy, jax.random.PRNGKey(20_000 + it), cfg.eval_envs, batch=cfg.eval_envs)
+        new_roll = widen_roll(cfg, roll, sev["success"])
+        log(
+            f"  {prefix}curriculum @ {it + 1}: success {sev['success']:.3f} on roll ±{math.degrees(roll):.0f}°"
+            + (f" -> widening to ±{math.degrees(new_roll):.0f}°" if new_roll > roll else "")
+        )
+        with open(os.path.join(out_dir, "curriculum.csv"), "a", newline="") as cf:
+            cw = csv.writer(cf)
+            if cf.tell() == 0:
+                cw.writerow(["iteration", "minutes", "roll_deg", "success", "clean", "collision", "stalled",
+                             "next_roll_deg"])  # fmt: skip
+            cw.writerow([it + 1, train_seconds / 60, math.degrees(roll), sev["success"], sev["clean"],
+                         sev["collision"], sev["stalled"], math.degrees(new_roll)])  # fmt: skip
+    # always on the full reset distribution, whatever curriculum trains
+    ev = evaluate(full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, jax.random.PRNGKey(10_000 + it),
+                  cfg.eval_envs, batch=cfg.eval_envs)  # fmt: skip
+    erow = dict(
+        iteration=it + 1, minutes=train_seconds / 60, **{k: v for k, v in ev.items() if not isinstance(v, dict)}
+    )
+    append_csv_row(os.path.join(out_dir, "eval.csv"), erow)
+    _tb_scalars(tb, "eval", erow, it + 1, flush=True)
+    log(f"  {prefix}eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
+        f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
+        f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m ({cfg.eval_envs} episodes)")  # fmt: skip
+    return new_roll
