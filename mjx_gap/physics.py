@@ -318,12 +318,33 @@ def batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str = "mjx"
     gathered into a fixed-size batch; when more worlds than that are near their gates, for all of them
     (the same flags, at the ungated cost). Exact either way: the broad phase only skips worlds that
     cannot touch. ``active`` (E,) bool, optional: worlds whose flag is not needed (finished episodes of an
-    evaluation) count as far and get False."""
+    evaluation) count as far and get False.
+
+    Under ``jax.vmap`` (several seeds, each with its own batch of worlds) the mapped axis is folded into the world
+    batch, with ``capacity`` times the axis size: a plain vmap would turn the broad phase's ``lax.cond`` into a
+    select that computes the contacts of every world."""
+    if active is None:
+        active = jnp.ones(pos.shape[0], bool)
+    flags = jax.custom_batching.custom_vmap(
+        lambda p, q, g, a: _batch_collisions(p, q, g, capacity, backend, params, dt, a)
+    )
+
+    @flags.def_vmap
+    def _fold(axis_size, in_batched, p, q, g, a):  # (S, E, ...) -> (S·E, ...) -> flags (S, E)
+        p, q, g, a = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + x.shape),
+                                  (p, q, g, a), tuple(in_batched))  # fmt: skip
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+        hit = batch_collisions(flat(p), flat(q), jax.tree.map(flat, g), capacity * axis_size, backend, params, dt,
+                               flat(a))  # fmt: skip
+        return hit.reshape(axis_size, -1), True
+
+    return flags(pos, quat, gates, active)
+
+
+def _batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str, params: PlantParams, dt: float, active):
     e = pos.shape[0]
     reach = float(np.linalg.norm(DRONE_HALF)) + gate_bound_radius(gates.name) + 0.01
-    near = jnp.any(jnp.linalg.norm(pos - gates.center[:, None], axis=-1) < reach, axis=-1)  # (E,)
-    if active is not None:
-        near = near & active
+    near = jnp.any(jnp.linalg.norm(pos - gates.center[:, None], axis=-1) < reach, axis=-1) & active  # (E,)
     collide = jax.vmap(lambda p, q, g: collision_at_poses(p, q, g, backend, params, dt))
     k = int(min(max(capacity, 1), e))
 

@@ -60,10 +60,8 @@ def test_bound_radius_rectangle():
         assert gate_bound_radius(shape) > 0.3
 
 
-@pytest.mark.parametrize("n_near", [3, 12])  # under and over the capacity of 6 (the fallback branch)
-def test_batch_collisions_equal_ungated(n_near):
-    e, cap = 16, 6
-    key = jax.random.PRNGKey(1)
+def _poses(n_near, e=16, key=jax.random.PRNGKey(1)):
+    """Poses of one step of e worlds, the first n_near near their gates; with the ungated flags."""
     gates = jax.vmap(lambda r: Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), r, 0.0))(jnp.linspace(-1.5, 1.5, e))
     near = jax.vmap(lambda k, g: _near_gate_states(k, 1, g))(jax.random.split(key, e), gates)
     near = jax.tree.map(lambda x: x[:, 0], near)
@@ -74,10 +72,30 @@ def test_batch_collisions_equal_ungated(n_near):
     action = jnp.array([0.0, 0.3, 0.3, 0.0])
     _, p, q = jax.vmap(lambda s, g: full_step_poses(PlantParams(), s, action, g, "jax"))(states, gates)
     ref = jax.vmap(lambda a, b, g: collision_at_poses(a, b, g, "jax"))(p, q, gates)
-    got = jax.jit(lambda p, q, g: batch_collisions(p, q, g, cap, "jax"))(p, q, gates)
+    return p, q, gates, ref, far
+
+
+@pytest.mark.parametrize("n_near", [3, 12])  # under and over the capacity of 6 (the fallback branch)
+def test_batch_collisions_equal_ungated(n_near):
+    p, q, gates, ref, far = _poses(n_near)
+    got = jax.jit(lambda p, q, g: batch_collisions(p, q, g, 6, "jax"))(p, q, gates)
     np.testing.assert_array_equal(np.asarray(ref), np.asarray(got))
     assert int(ref.sum()) > 0
     assert not np.any(np.asarray(ref)[np.asarray(far)])
+
+
+def test_batch_collisions_under_vmap_fold_the_mapped_axis_and_keep_the_broad_phase():
+    # two seeds' batches of worlds: 3 and 12 near their gates, capacity 6 each
+    (p3, q3, g3, r3, _), (p12, q12, g12, r12, _) = _poses(3), _poses(12, key=jax.random.PRNGKey(2))
+    stack = lambda a, b: jax.tree.map(lambda x, y: jnp.stack([x, y]), a, b)  # noqa: E731
+    f = jax.vmap(lambda p, q, g: batch_collisions(p, q, g, 6, "jax"))
+    got = jax.jit(f)(stack(p3, p12), stack(q3, q12), stack(g3, g12))
+    np.testing.assert_array_equal(np.asarray(got), np.stack([np.asarray(r3), np.asarray(r12)]))
+    # the same gates for both seeds (an unbatched argument) are broadcast
+    same = jax.vmap(lambda p, q: batch_collisions(p, q, g3, 6, "jax"))(stack(p3, p3), stack(q3, q3))
+    np.testing.assert_array_equal(np.asarray(same), np.stack([np.asarray(r3)] * 2))
+    # a plain vmap of the lax.cond would compute both branches (a select); folded, the cond stays
+    assert "cond[" in str(jax.make_jaxpr(f)(stack(p3, p12), stack(q3, q12), stack(g3, g12)))
 
 
 @pytest.mark.parametrize("physics", ["jax", "mjx"])
