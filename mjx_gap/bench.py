@@ -5,7 +5,8 @@
 Control steps per second of the MJX full model (N = 10, with and without collision detection), the
 pure-JAX full model and the surrogate; mask rendering (two 84 x 150 views); the actor-gradient cost through
 the surrogate against through the full pure-JAX model with substeps (h = 64); one QPG iteration; compile
-times and peak device memory where the backend reports it.
+times and peak device memory where the backend reports it. ``--only seeds [--seeds 1 3]``: one QPG iteration of several
+seeds in one program (``train_seeds``) against one seed.
 """
 
 from __future__ import annotations
@@ -195,6 +196,37 @@ def bench_iteration(n: int, physics: str, collision_capacity: float = 0.0):
     return (time.perf_counter() - t0) / 2, comp
 
 
+def bench_seeds_iteration(n: int, physics: str, seeds: int, collision_capacity: float):
+    """One QPG iteration (SPEC's config, h = 64) of ``seeds`` runs in one program (``train_seeds``: the iteration
+    vmapped over a seed axis, the collision broad phase folded over it): (seconds per iteration of all of them,
+    compile seconds). seeds=1 is the ordinary iteration."""
+    import dataclasses
+
+    from mjx_gap.algos.qpg.train import QPGConfig, make_seeds_trainer, make_trainer
+    from mjx_gap.env import EnvConfig
+
+    env = EnvConfig(physics=physics, collision_capacity=collision_capacity)
+    cfg = dataclasses.replace(QPGConfig(), env=env, num_envs=n)
+    if seeds == 1:
+        init, it = make_trainer(cfg)
+        ts = init(jax.random.PRNGKey(0))
+    else:
+        init, it = make_seeds_trainer(cfg)
+        states = [init(jax.random.PRNGKey(k)) for k in range(seeds)]
+        ts = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+    t0 = time.perf_counter()
+    compiled = it.lower(ts, None).compile()
+    comp = time.perf_counter() - t0
+    LAST_MB[0] = _memory_mb(compiled)
+    ts, m = compiled(ts, None)
+    jax.block_until_ready(m)
+    t0 = time.perf_counter()
+    for _ in range(2):
+        ts, m = compiled(ts, None)
+    jax.block_until_ready(m)
+    return (time.perf_counter() - t0) / 2, comp
+
+
 def bench_visual_iteration(n: int, h: int, physics: str, time_it: bool = True):
     """One stage-2 QPG iteration (visual actor on two-camera masks rendered inside the rollout, privileged critic):
     (seconds per iteration, or NaN with ``time_it=False``: compile only, for the memory of a size this machine
@@ -255,7 +287,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="small sizes (CPU)")
     ap.add_argument("--near-fraction", type=float, default=0.1, help="worlds near the gate in the gated row")
     ap.add_argument("--capacity", type=float, default=0.25, help="collision_capacity of the gated rows")
-    ap.add_argument("--only", choices=("all", "steps", "iterations", "visual"), default="all")
+    ap.add_argument("--only", choices=("all", "steps", "iterations", "visual", "seeds"), default="all")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 3], help="seed counts of the seeds rows")
     ap.add_argument("--visual-horizon", type=int, default=64, help="h of the stage-2 iteration row")
     ap.add_argument("--compile-only", action="store_true", help="stage-2 row: memory analysis without running it")
     ap.add_argument("--json", default=None)
@@ -305,6 +338,11 @@ def main(argv=None):
         times, comps = bench_iteration_split(a.iter_envs, physics)
         for name, t in times.items():
             add(f"  {name} ({physics})", a.iter_envs, t, "s", comps[name])
+    for physics in ("mjx", "jax") if a.only in ("all", "seeds") else ():
+        for k in a.seeds:
+            dt, c = bench_seeds_iteration(a.iter_envs, physics, k, a.capacity)
+            add(f"QPG iteration, {k} seed(s) in one program ({physics}, cap {a.capacity:.0%})", a.iter_envs, dt,
+                "s / iteration", c)  # fmt: skip
     if a.json:
         with open(a.json, "w") as f:
             json.dump(dict(info=info, rows=rows), f, indent=2)

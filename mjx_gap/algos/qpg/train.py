@@ -87,9 +87,9 @@ class QPGConfig:
     bc_demos: tuple[str, ...] = ()
     """Demonstration files (``train.bc --demos-out``) for a behaviour-cloning term in the actor's loss: the actor
     descends clip(∇ QPG loss, grad_clip) + w ∇(mean ‖tanh μ(normalise(o)) − a‖² over ``bc_batch`` valid steps of the
-    feasible demonstrations), then clipped again, w = ``bc_weight``, decaying linearly to 0 over ``bc_decay`` iterations (0: constant). This is the
-    demo-augmented policy gradient of DAPG (Rajeswaran et al., 2018), used to keep a fine-tuned clone near its
-    demonstrations."""
+    feasible demonstrations), clipped again by the optimiser; w = ``bc_weight``, decaying linearly to 0 over
+    ``bc_decay`` iterations (0: constant). The demo-augmented policy gradient of DAPG (Rajeswaran et al., 2018),
+    here to keep a fine-tuned clone near its demonstrations."""
     bc_weight: float = 0.0
     bc_batch: int = 4096
     bc_decay: int = 0
