@@ -432,10 +432,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                 raise ValueError("bc_weight > 0: pass the demonstrations (load_bc_demos(cfg.bc_demos))")
             bc_val, bc_grads = bc_term(ts, demos, jax.random.fold_in(k_c, 1))
             w_bc = bc_weight(ts.iteration)
-            # relative to the QPG gradient clipped to grad_clip (whose norm reaches tens once the value gradient
-            # is on); the sum is clipped again by the optimiser
-            rl_scale = jnp.minimum(1.0, cfg.grad_clip / jnp.maximum(optax.tree_utils.tree_norm(grads), 1e-12))
-            grads = jax.tree.map(lambda g, b: rl_scale * g + w_bc * b, grads, bc_grads)
+            grads = add_bc_gradient(grads, bc_grads, w_bc, cfg.grad_clip)
             extra = dict(bc_loss=bc_val, bc_weight=w_bc)
         upd, aopt = actor_opt.update(grads, ts.actor_opt, ts.actor_params)
         ap = optax.apply_updates(ts.actor_params, upd)
@@ -462,6 +459,13 @@ def trainer_parts(cfg: QPGConfig) -> dict:
 
     return dict(init=init, rollout_loss=rollout_loss, critic_update=critic_update, iteration=iteration,
                 bc_term=bc_term)  # fmt: skip
+
+
+def add_bc_gradient(grads, bc_grads, weight, clip: float):
+    """clip(grads, clip) + weight * bc_grads: the cloning term is weighed against the QPG gradient clipped to
+    ``clip`` (whose norm reaches tens once the value gradient is on); the optimiser clips the sum again."""
+    scale = jnp.minimum(1.0, clip / jnp.maximum(optax.tree_utils.tree_norm(grads), 1e-12))
+    return jax.tree.map(lambda g, b: scale * g + weight * b, grads, bc_grads)
 
 
 def load_bc_demos(paths) -> dict:
