@@ -277,7 +277,7 @@ class GapEnv:
         m = {k: jnp.zeros(()) for k in names}
         m.update({k: jnp.array(False) for k in flags})
         m["pass_step"] = jnp.full((), -1, jnp.int32)
-        m["roll_error_at_gate"] = jnp.full((), jnp.nan)
+        m["roll_error_at_gate"] = jnp.full((), jnp.nan, jnp.float32)  # strong type: a fixed point of step
         return m
 
     # -------------------------------------------------------------- observe

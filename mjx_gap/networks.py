@@ -73,7 +73,7 @@ class RunningStats:
 
     @classmethod
     def create(cls, dim: int) -> RunningStats:
-        return cls(jnp.zeros(dim), jnp.ones(dim), jnp.asarray(1e-4))
+        return cls(jnp.zeros(dim), jnp.ones(dim), jnp.asarray(1e-4, jnp.float32))  # strong types: see test_qpg
 
     def update(self, x) -> RunningStats:
         """x: (N, D) batch of observations."""

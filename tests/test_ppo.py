@@ -91,3 +91,18 @@ def test_ppo_run_resumes_exactly_evaluates_spec_starts_and_loads(tmp_path):
         (tmp_path / "c").mkdir()
         (tmp_path / "c" / "config.json").write_text(json.dumps({"config": {}}))
         load_ppo_policy(str(tmp_path / "c"))
+
+
+def test_ppo_state_types_are_a_fixed_point_of_the_iteration():
+    """As for QPG (tests/test_qpg.py): no weak types, so the iteration compiles once per run and after a resume."""
+    from mjx_gap.algos.ppo.train import PPOConfig, make_ppo
+    from mjx_gap.env import EnvConfig
+
+    env = dataclasses.replace(EnvConfig(physics="jax"), episode_steps=40, goal_hold_steps=10)
+    init, iteration = make_ppo(PPOConfig(env=env, num_envs=2, horizon=2, hidden=(8, 8), epochs=1, minibatches=1))
+    ts = jax.eval_shape(init, jax.random.PRNGKey(0))
+    out, _ = jax.eval_shape(iteration, ts)
+    leaves = jax.tree_util.tree_flatten_with_path(ts)[0]
+    assert [jax.tree_util.keystr(p) for p, x in leaves if x.weak_type] == []
+    assert [(x.dtype, x.shape) for _, x in leaves] == [(y.dtype, y.shape) for y in jax.tree.leaves(out)]
+    assert not any(y.weak_type for y in jax.tree.leaves(out))

@@ -296,3 +296,25 @@ def test_actor_warmup_trains_only_the_critic_first(tmp_path):
     assert diff(ts2.actor_params, ts0.actor_params) == 0.0 and diff(ts2.actor_opt, ts0.actor_opt) == 0.0
     assert diff(ts1.critic_params, ts0.critic_params) > 0.0  # the critic learns meanwhile
     assert diff(ts3.actor_params, ts2.actor_params) > 0.0  # then the actor
+
+
+@pytest.mark.parametrize("actor", ["mlp", "visual"])
+def test_train_state_types_are_a_fixed_point_of_the_iteration(actor):
+    """No weak types in a fresh state and the same types after an iteration: otherwise the iteration compiles
+    twice per run (fresh, then strong-typed or restored from a checkpoint)."""
+    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
+
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
+    if actor == "visual":
+        env = dataclasses.replace(env, visual=True, cameras="forward")
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=2, horizon=2, hidden=(8, 8), critic_epochs=1,
+                              actor=actor)  # fmt: skip
+    init, iteration = make_trainer(cfg)
+    ts = jax.eval_shape(init, jax.random.PRNGKey(0))
+    out, _ = jax.eval_shape(iteration, ts)
+    leaves = jax.tree_util.tree_flatten_with_path(ts)[0]
+    assert [jax.tree_util.keystr(p) for p, x in leaves if x.weak_type] == []
+    assert jax.tree.structure(out) == jax.tree.structure(ts)
+    changed = [jax.tree_util.keystr(p) for (p, x), y in zip(leaves, jax.tree.leaves(out))
+               if (x.shape, x.dtype, x.weak_type) != (y.shape, y.dtype, y.weak_type)]  # fmt: skip
+    assert changed == []
