@@ -202,7 +202,7 @@ def bench_seeds_iteration(n: int, physics: str, seeds: int, collision_capacity: 
     compile seconds). seeds=1 is the ordinary iteration."""
     import dataclasses
 
-    from mjx_gap.algos.qpg.train import QPGConfig, make_seeds_trainer, make_trainer
+    from mjx_gap.algos.qpg.train import QPGConfig, make_seeds_trainer, make_trainer, stack_runs
     from mjx_gap.env import EnvConfig
 
     env = EnvConfig(physics=physics, collision_capacity=collision_capacity)
@@ -212,8 +212,7 @@ def bench_seeds_iteration(n: int, physics: str, seeds: int, collision_capacity: 
         ts = init(jax.random.PRNGKey(0))
     else:
         init, it = make_seeds_trainer(cfg)
-        states = [init(jax.random.PRNGKey(k)) for k in range(seeds)]
-        ts = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+        ts = stack_runs([init(jax.random.PRNGKey(k)) for k in range(seeds)])
     t0 = time.perf_counter()
     compiled = it.lower(ts, None).compile()
     comp = time.perf_counter() - t0

@@ -33,4 +33,4 @@ def test_bc_term_config_and_file_errors(tmp_path):
     cfg = build_config(make_parser().parse_args(["--preset", "cpu", "--bc-demos", path, "--set", "bc_weight=0.5"]))
     assert cfg.bc_demos == (path,) and cfg.bc_weight == 0.5
     cfg = build_config(make_parser().parse_args(["--preset", "cpu", "--bc-demos", path]))
-    assert cfg.bc_weight == 1.0
+    assert cfg.bc_weight == 30.0  # the default: the weight that held a clone (docs/results/stage1)

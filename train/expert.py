@@ -38,7 +38,7 @@ def build_config(a) -> QPGConfig:
         if missing:
             raise SystemExit(f"--bc-demos: no file {missing[0]!r}")
         over["bc_demos"] = tuple(a.bc_demos)
-        over.setdefault("bc_weight", 1.0)
+        over.setdefault("bc_weight", 30.0)  # held a clone in the one measured fine-tune (docs/results/stage1)
     if a.no_critic:
         over["critic"] = False
     if a.no_value_grad:
@@ -109,7 +109,7 @@ def make_parser() -> argparse.ArgumentParser:
                     help="fine-tune: start actor, critic, target critic and normaliser from this run (fresh optimisers)")  # fmt: skip
     ap.add_argument("--bc-demos", nargs="+", metavar="NPZ",
                     help="demonstrations (train.bc --demos-out) for a behaviour-cloning term in the actor loss "
-                    "(weight --set bc_weight=W, default 1; --set bc_decay=N iterations to fade it)")  # fmt: skip
+                    "(weight --set bc_weight=W, default 30; --set bc_decay=N iterations to fade it)")  # fmt: skip
     ap.add_argument("--w-crash", type=float, help="penalty of floor / out-of-bounds / non-finite terminations")
     ap.add_argument("--w-collision", type=float, help="one-time collision penalty")
     ap.add_argument("--margin", choices=("speed", "paper"), help="clearance-margin form (SPEC §6)")

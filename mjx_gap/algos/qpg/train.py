@@ -820,7 +820,13 @@ def _per_seed(metrics: dict, key: str) -> str:
     return "/".join(f"{float(v):.2f}" for v in metrics[key])
 
 
+def stack_runs(states: list) -> TrainState:
+    """Several runs' TrainStates as the seeds program's one state, stacked along a leading seed axis."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+
+
 def _take(tree, k: int):
+    """Run k of a stacked state (the inverse of ``stack_runs``)."""
     return jax.tree.map(lambda x: x[k], tree)
 
 
@@ -874,7 +880,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
             ts = shard_state(ts)
             log(f"environment batch sharded over {len(jax.devices())} devices")
     else:
-        ts = jax.tree.map(lambda *xs: jnp.stack(xs), *[t for t, _ in started])
+        ts = stack_runs([t for t, _ in started])
         log(f"{n} seeds ({', '.join(map(str, seeds))}) in one program -> {os.path.dirname(out_dirs[0])}/seed_*")
     run_ts = (lambda k: ts) if n == 1 else (lambda k: _take(ts, k))  # noqa: E731  (late-bound: the current ts)
     if start_it >= cfg.iterations:
