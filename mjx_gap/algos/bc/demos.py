@@ -64,6 +64,23 @@ def gate_rolls_deg(gates) -> np.ndarray:
     return np.degrees(np.asarray(jax.vmap(lambda q: qm.roll_pitch(q)[0])(gates.quat)))
 
 
+def _fly(env: GapEnv, apply, params, state, steps: int, out):
+    """Closed-loop flight of a policy ``apply(params, obs, carry)`` from ``state`` for ``steps`` control steps,
+    frozen after termination: (final state, ``out(state, action, next_state)`` stacked over the steps)."""
+
+    def body(s, _):
+        a, _ = apply(params, s.obs, jnp.zeros((0,)))
+        nxt = _frozen_step(env, s, a)
+        return nxt, out(s, a, nxt)
+
+    return jax.lax.scan(body, state, None, length=steps)
+
+
+def _recorded(s, a, nxt):
+    """What a demonstration keeps of one step."""
+    return s.obs["privileged"], ~s.done, a, nxt.metrics["speed"]
+
+
 @functools.lru_cache(maxsize=8)
 def _recorder(env_cfg: EnvConfig, apply=None, tail: int = 0):
     env = GapEnv(env_cfg)
@@ -71,16 +88,13 @@ def _recorder(env_cfg: EnvConfig, apply=None, tail: int = 0):
     def one(actions, gate, start, goal, prev_action, params):
         def body(s, a):
             nxt = _frozen_step(env, s, a)
-            return nxt, (s.obs["privileged"], ~s.done, a, nxt.metrics["speed"])
-
-        def body_policy(s, _):
-            return body(s, apply(params, s.obs, jnp.zeros((0,)))[0])
+            return nxt, _recorded(s, a, nxt)
 
         s0 = _start_state(env, gate, start, goal).replace(prev_action=prev_action)
         final, rec = jax.lax.scan(body, s0.replace(obs=env.observe(s0, s0.key)), actions)
         plan_end = final.quad.pos
         if tail:
-            final, more = jax.lax.scan(body_policy, final, None, length=tail)
+            final, more = _fly(env, apply, params, final, tail, _recorded)
             rec = jax.tree.map(lambda x, y: jnp.concatenate([x, y]), rec, more)
         return final, plan_end, rec
 
@@ -214,12 +228,8 @@ def _flyer(env_cfg: EnvConfig, apply, steps: int):
     env = GapEnv(env_cfg)
 
     def one(params, gate, start, goal):
-        def body(s, _):
-            a, _ = apply(params, s.obs, jnp.zeros((0,)))
-            nxt = _frozen_step(env, s, a)
-            return nxt, (s.quad, s.prev_action, ~s.done, a)
-
-        return jax.lax.scan(body, _start_state(env, gate, start, goal), None, length=steps)[1]
+        visited = lambda s, a, nxt: (s.quad, s.prev_action, ~s.done, a)  # noqa: E731
+        return _fly(env, apply, params, _start_state(env, gate, start, goal), steps, visited)[1]
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
 
