@@ -1,4 +1,5 @@
-"""Several seeds in one program (``train_seeds``): each run is the run ``train`` makes with its seed; and the
+"""Several seeds in one program (``train_seeds``): each run is the run ``train`` makes with its seed, with its own
+curriculum; and the
 behaviour-cloning term inside the iteration. One config for both, so that the single-run iteration compiles once."""
 
 import csv
@@ -88,3 +89,24 @@ def test_cli_seeds_errors():
         main(["--preset", "cpu", "--algo", "ppo", "--seeds", "0", "1"])
     with pytest.raises(SystemExit, match="--final-eval takes one run"):
         main(["--preset", "cpu", "--seeds", "0", "1", "--final-eval", "10"])
+
+
+def test_each_seed_keeps_its_own_curriculum(tmp_path, cfg, monkeypatch):
+    """The curriculum's range is per run: an evaluation that widens seed 3's range leaves seed 5's where it was, in
+    the stacked state, in each run's curriculum.csv and in its checkpoint."""
+    import math
+
+    import mjx_gap.algos.qpg.train as qt
+
+    widen = qt.widen_roll
+    monkeypatch.setattr(qt, "widen_roll", lambda c, roll, success: widen(c, roll, 1.0) if c.seed == 3 else roll)
+    env = dataclasses.replace(cfg.env, gate_roll_max=math.pi / 2)
+    cur = dataclasses.replace(cfg, env=env, roll_curriculum=True, roll_start_deg=0, roll_step_deg=30, eval_every=1,
+                              eval_envs=2, iterations=2, bc_demos=(), bc_weight=0.0)  # fmt: skip
+    runs = train_seeds(cur, str(tmp_path / "m"), [3, 5], log=lambda *_: None)
+    assert [math.degrees(float(r.gate_roll_max)) for r in runs] == pytest.approx([60.0, 0.0], abs=1e-4)
+    steps = {s: [float(r["next_roll_deg"]) for r in _rows(tmp_path / "m" / f"seed_{s}" / "curriculum.csv")]
+             for s in (3, 5)}  # fmt: skip
+    assert steps[3] == pytest.approx([30.0, 60.0]) and steps[5] == pytest.approx([0.0, 0.0])
+    rows = _rows(tmp_path / "m" / "seed_3" / "metrics.csv")
+    assert [float(r["gate_roll_max_deg"]) for r in rows] == pytest.approx([0.0, 30.0], abs=1e-4)  # trained on it
