@@ -1,6 +1,6 @@
 """Several seeds in one program (``train_seeds``): each run is the run ``train`` makes with its seed, with its own
-curriculum; and the
-behaviour-cloning term inside the iteration. One config for both, so that the single-run iteration compiles once."""
+curriculum; and the behaviour-cloning term inside the iteration. One config for both, so that the single-run
+iteration compiles once."""
 
 import csv
 import dataclasses
