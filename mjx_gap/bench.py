@@ -172,34 +172,10 @@ def bench_grad(n: int, h: int, backend: str):
     return dt, comp
 
 
-def bench_iteration(n: int, physics: str, collision_capacity: float = 0.0):
-    import dataclasses
-
-    from mjx_gap.algos.qpg.train import QPGConfig, make_trainer
-    from mjx_gap.env import EnvConfig
-
-    env = EnvConfig(physics=physics, collision_capacity=collision_capacity)
-    cfg = dataclasses.replace(QPGConfig(), env=env, num_envs=n)
-    init, it = make_trainer(cfg)
-    ts = init(jax.random.PRNGKey(0))
-    t0 = time.perf_counter()
-    compiled = it.lower(ts).compile()
-    comp = time.perf_counter() - t0
-    LAST_MB[0] = _memory_mb(compiled)
-    it = compiled
-    ts, m = it(ts)
-    jax.block_until_ready(m)
-    t0 = time.perf_counter()
-    for _ in range(2):
-        ts, m = it(ts)
-    jax.block_until_ready(m)
-    return (time.perf_counter() - t0) / 2, comp
-
-
-def bench_seeds_iteration(n: int, physics: str, seeds: int, collision_capacity: float):
-    """One QPG iteration (SPEC's config, h = 64) of ``seeds`` runs in one program (``train_seeds``: the iteration
-    vmapped over a seed axis, the collision broad phase folded over it): (seconds per iteration of all of them,
-    compile seconds). seeds=1 is the ordinary iteration."""
+def bench_iteration(n: int, physics: str, collision_capacity: float = 0.0, seeds: int = 1):
+    """One QPG iteration (SPEC's config, h = 64): (seconds per iteration, compile seconds). ``seeds`` > 1: that many
+    runs in one program (``train_seeds``: the iteration vmapped over a seed axis, the collision broad phase folded
+    over it), timed together."""
     import dataclasses
 
     from mjx_gap.algos.qpg.train import QPGConfig, make_seeds_trainer, make_trainer, stack_runs
@@ -339,7 +315,7 @@ def main(argv=None):
             add(f"  {name} ({physics})", a.iter_envs, t, "s", comps[name])
     for physics in ("mjx", "jax") if a.only in ("all", "seeds") else ():
         for k in a.seeds:
-            dt, c = bench_seeds_iteration(a.iter_envs, physics, k, a.capacity)
+            dt, c = bench_iteration(a.iter_envs, physics, a.capacity, seeds=k)
             add(f"QPG iteration, {k} seed(s) in one program ({physics}, cap {a.capacity:.0%})", a.iter_envs, dt,
                 "s / iteration", c)  # fmt: skip
     if a.json:
