@@ -60,6 +60,12 @@ def roll_pitch(q):
     return roll, pitch
 
 
+def yaw(q):
+    """Yaw of q for the z-y'-x'' convention of ``euler_quat``."""
+    w, x, y, z = jnp.moveaxis(q, -1, 0)
+    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
 def normalize(v, eps=1e-12):
     """v / |v| with a guarded norm (gradient-safe at zero)."""
     n2 = jnp.sum(v * v, axis=-1, keepdims=True)

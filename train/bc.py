@@ -15,6 +15,12 @@ MJX by default), keeps those that pass cleanly, and fits the actor of ``--init-f
 (``mjx_gap.algos.bc.train``). The output is a QPG run directory: evaluate it with ``python -m train.evaluate
 --checkpoint runs/bc``; ``python -m train.expert --init-from runs/bc`` fine-tunes it (with ``--set actor_warmup=N``
 the critic learns first; the fine-tunes measured so far undid the clone: docs/results/stage1/README.md).
+``--track`` clones closed-loop teachers instead of the open-loop plans (``mjx_gap.algos.bc.tracking``: LQR
+tracking of each feasible plan, then LQR hover at the goal): DART flights of the teachers with action noise, then
+``--track-rounds`` DAgger rounds in which the clone flies and the teachers label (``bc.train.dagger_tracked``).
+Stored ``--demos`` need ``--demos-seeds`` (the ``--seed`` each was collected with) so that their starts can be drawn
+again; plans from ``--starts`` use ``--seed``.
+
 ``--tail-policy RUN`` flies RUN after each plan to the end of the episode (whole-episode demonstrations, goal held);
 ``--rerecord`` adds such tails to one stored file of reset demonstrations (same ``--seed``).
 """
@@ -60,6 +66,13 @@ def main(argv=None):
         action="store_true",
         help="record the --demos (collected from resets with this --seed) again, with the tail",
     )
+    ap.add_argument("--track", action="store_true",
+                    help="clone the plans' LQR teachers (DART flights, then DAgger rounds) instead of the plans")  # fmt: skip
+    ap.add_argument("--demos-seeds", type=int, nargs="+", default=None,
+                    help="with --track: the --seed each --demos file was collected with (one per file)")  # fmt: skip
+    ap.add_argument("--track-rounds", type=int, default=2, help="with --track: DAgger rounds after the DART round")
+    ap.add_argument("--track-rollouts", type=int, default=8, help="with --track: noisy teacher flights per plan")
+    ap.add_argument("--track-noise", type=float, default=0.1, help="with --track: action noise std of those flights")
     ap.add_argument("--hidden", type=int, nargs="+", default=(),
                     help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
     a = ap.parse_args(argv)
@@ -69,6 +82,12 @@ def main(argv=None):
         ap.error("--rerecord needs one --demos file, --tail-policy and no --starts")
     if a.demos is None and a.starts <= 0:
         ap.error("give --starts N (with --plans or --dagger) and/or --demos FILE.npz ...")
+    if a.track and (a.dagger or a.rerecord):
+        ap.error("--track plans from resets: it does not combine with --dagger or --rerecord")
+    if a.track and a.demos and (a.demos_seeds is None or len(a.demos_seeds) != len(a.demos)):
+        ap.error("--track with --demos needs --demos-seeds, one seed per file")
+    if a.track and (a.track_rounds < 0 or a.track_rollouts < 1 or a.track_noise < 0):
+        ap.error("need --track-rounds >= 0, --track-rollouts >= 1 and --track-noise >= 0")
     if a.dagger and not os.path.exists(os.path.join(a.dagger, "policy.msgpack")):
         ap.error(f"--dagger {a.dagger!r}: no policy.msgpack there (not a run directory)")
     if a.starts and not a.dagger and not (a.plans and os.path.exists(a.plans)):
@@ -126,6 +145,9 @@ def main(argv=None):
         if a.demos_out:
             _save_npz(a.demos_out, new)
         parts.append(new)
+    if a.track:
+        seeds = list(a.demos_seeds or ()) + ([a.seed] if a.starts else [])
+        return _track(a, env_cfg, parts, seeds, source)
     demos = merge(parts)
     feas = demos["feasible"]
     rolls = np.abs(demos["gate_roll_deg"])
@@ -139,6 +161,40 @@ def main(argv=None):
                    hidden=tuple(a.hidden), seed=a.seed)  # fmt: skip
     out = fit(cfg, demos)
     save_run(a.out, cfg, *out, summary=summary)
+    print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
+    return 0
+
+
+def _track(a, env_cfg, parts, seeds, source):
+    """``--track``: the LQR teachers of every feasible plan of ``parts`` (each collected from resets with its seed)."""
+    import jax
+    import numpy as np
+
+    from mjx_gap.algos.bc.demos import problems_of, trackers_of
+    from mjx_gap.algos.bc.tracking import TrackingConfig
+    from mjx_gap.algos.bc.train import BCConfig, dagger_tracked
+
+    t0, tcfg, problems = time.time(), TrackingConfig(), []
+    for d, seed in zip(parts, seeds):
+        gates, starts, goals = problems_of(env_cfg, d, jax.random.PRNGKey(seed))
+        keep = np.flatnonzero(d["feasible"])
+        take = lambda t, keep=keep: jax.tree.map(lambda x: x[keep], t)  # noqa: E731
+        sub = take(dict(action=d["action"]))
+        problems.append((take(gates), take(starts), goals[keep], sub))
+    gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), *problems)
+    if goals.shape[0] == 0:
+        raise SystemExit("--track: no feasible plan among the demonstrations")
+    teachers = trackers_of(tcfg, env_cfg, sub, gates, starts, goals, a.steps)
+    print(f"--track: {goals.shape[0]} LQR teachers ({time.time() - t0:.0f} s)", flush=True)
+    cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
+                   hidden=tuple(a.hidden), seed=a.seed)  # fmt: skip
+    _, history = dagger_tracked(cfg, env_cfg, teachers, gates, starts, goals, jax.random.PRNGKey(a.seed + 1), a.out,
+                                a.track_rounds, a.track_rollouts, a.track_noise)  # fmt: skip
+    summary = dict(source, teachers=int(goals.shape[0]), tracking=dataclasses.asdict(tcfg), rounds=a.track_rounds,
+                   rollouts=a.track_rollouts, noise=a.track_noise, history=history,
+                   seconds=round(time.time() - t0, 1))  # fmt: skip
+    with open(os.path.join(a.out, "track.json"), "w") as f:
+        json.dump(summary, f, indent=2)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
     return 0
 

@@ -153,10 +153,8 @@ def rerecord(env_cfg: EnvConfig, demos: dict, key, tail_policy: str, tail_steps:
     """Record ``collect``'s demonstrations again (its plans are ``demos["action"]``; the starts are drawn again from
     ``key``, the key ``collect`` was given), now with a ``tail_policy`` tail (``record``). Checks that the first
     observations agree with the stored ones, so a wrong key or environment is refused."""
-    if "offset" in demos:
-        raise ValueError("DAgger demonstrations start mid-flight and cannot be drawn again from a key")
+    gates, starts, goals = problems_of(env_cfg, demos, key)
     n = demos["action"].shape[0]
-    gates, starts, goals = sample_problem_batch(env_cfg, key, n)
     parts = []
     for lo in range(0, n, chunk):
         sl = slice(lo, min(n, lo + chunk))
@@ -164,13 +162,25 @@ def rerecord(env_cfg: EnvConfig, demos: dict, key, tail_policy: str, tail_steps:
         parts.append(record(env_cfg, demos["action"][sl], take(gates), take(starts), goals[sl], None, tail_policy,
                             tail_steps))  # fmt: skip
     out = merge(parts)
-    err = float(np.abs(out["obs"][:, 0] - np.asarray(demos["obs"][:, 0], np.float32)).max())
-    if err > 0.05:
-        raise ValueError(f"the starts drawn from this key do not match the demonstrations (first observations differ "
-                         f"by up to {err:.3g}): pass the seed and environment they were collected with")  # fmt: skip
     out["gate_roll_deg"] = gate_rolls_deg(gates)
     out["optimised"] = demos.get("optimised", np.ones(n, bool))
     return out
+
+
+def problems_of(env_cfg: EnvConfig, demos: dict, key):
+    """(gates, starts, goals) of ``collect``'s demonstrations, drawn again from ``key`` (the key ``collect`` was
+    given). Checks that the first observations agree with the stored ones, so a wrong key or environment is refused."""
+    if "offset" in demos:
+        raise ValueError("DAgger demonstrations start mid-flight and cannot be drawn again from a key")
+    n = demos["action"].shape[0]
+    gates, starts, goals = sample_problem_batch(env_cfg, key, n)
+    env = GapEnv(env_cfg)
+    first = jax.vmap(lambda g, st, go: _start_state(env, g, st, go).obs["privileged"])(gates, starts, goals)
+    err = float(np.abs(np.asarray(first) - np.asarray(demos["obs"][:, 0], np.float32)).max())
+    if err > 0.05:
+        raise ValueError(f"the starts drawn from this key do not match the demonstrations (first observations differ "
+                         f"by up to {err:.3g}): pass the seed and environment they were collected with")  # fmt: skip
+    return gates, starts, goals
 
 
 def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=None, steps: int = 200,
@@ -290,3 +300,75 @@ def merge(parts) -> dict:
 
     common = set.intersection(*(set(p) for p in parts))
     return {k: np.concatenate([pad(np.asarray(p[k]), k) for p in parts]) for k in sorted(common)}
+
+
+def trackers_of(cfg, env_cfg: EnvConfig, demos: dict, gates, starts, goals, steps: int):
+    """The LQR teachers (``tracking.build``, stacked (B,)) of the demonstrations' plans: their first ``steps`` actions
+    flown from their starts (``problems_of``)."""
+    from mjx_gap.algos.bc import tracking
+
+    us = jnp.asarray(demos["action"][:, :steps], jnp.float32)
+    build = jax.jit(jax.vmap(lambda g, st, go, u: tracking.build(cfg, env_cfg.params, g, st, go, u)))
+    return build(gates, starts, goals, us)
+
+
+@functools.lru_cache(maxsize=4)
+def _tracked_flyer(env_cfg: EnvConfig, apply=None):
+    from mjx_gap.algos.bc import tracking
+
+    env = GapEnv(env_cfg)
+
+    def one(key, tracker, gate, start, goal, sigma, beta, params):
+        def body(s, inp):
+            k, kk = inp
+            label = tracking.action(tracker, k, s.quad.as_vector())
+            a = label
+            if apply is not None:
+                a_pol, _ = apply(params, s.obs, jnp.zeros((0,)))
+                a = jnp.where(jax.random.uniform(kk[0]) < beta, label, a_pol)
+            a = jnp.clip(a + sigma * jax.random.normal(kk[1], (4,)), -1.0, 1.0)
+            nxt = _frozen_step(env, s, a)
+            return nxt, (s.obs["privileged"], ~s.done, label)
+
+        steps = env_cfg.episode_steps
+        keys = jax.random.split(key, steps * 2).reshape(steps, 2, 2)
+        final, rec = jax.lax.scan(body, _start_state(env, gate, start, goal), (jnp.arange(steps), keys))
+        return final.metrics, rec
+
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None, None, None)))
+
+
+def fly_tracked(env_cfg: EnvConfig, trackers, gates, starts, goals, key, rollouts: int = 1, sigma: float = 0.0,
+                policy: str | None = None, beta: float = 0.0, chunk: int = 1024) -> dict:  # fmt: skip
+    """Whole episodes from each plan's start, labelled by its LQR teacher (DART / DAgger with a feedback expert).
+
+    Each of the B plans is flown ``rollouts`` times for ``env_cfg.episode_steps`` steps, frozen after termination. At
+    every step the teacher's action (``tracking.action``) is the label; the action flown is the teacher's (no
+    ``policy``) or, with ``policy`` (a privileged run directory), the policy's deterministic action, replaced by the
+    teacher's with probability ``beta``; then Gaussian noise of std ``sigma`` is added (clipped to [-1, 1]).
+    Returns a demonstration dict (B·R rows, plan-major): ``obs`` (B·R, T, 29), ``action`` (the labels), ``valid``, the
+    flights' outcome flags ``clean``, ``collision``, ``success`` and ``feasible`` (all True: every labelled state of
+    a flight counts, whatever its outcome)."""
+    if rollouts < 1 or sigma < 0 or not 0.0 <= beta <= 1.0:
+        raise ValueError("need rollouts >= 1, sigma >= 0 and beta in [0, 1]")
+    apply, params = None, None
+    if policy is not None:
+        pol = _load_mlp_policy(policy)
+        apply, params = pol.apply, pol.params
+    rep = lambda t: jax.tree.map(lambda x: jnp.repeat(x, rollouts, axis=0), t)  # noqa: E731
+    trackers, gates, starts, goals = rep(trackers), rep(gates), rep(starts), rep(goals)
+    n = goals.shape[0]
+    keys = jax.random.split(key, n)
+    run = _tracked_flyer(env_cfg, apply)
+    parts = []
+    for lo in range(0, n, chunk):
+        take = lambda t, lo=lo: jax.tree.map(lambda x: x[lo : lo + chunk], t)  # noqa: E731
+        m, (obs, valid, label) = run(keys[lo : lo + chunk], take(trackers), take(gates), take(starts),
+                                     goals[lo : lo + chunk], sigma, beta, params)  # fmt: skip
+        m = jax.device_get(m)
+        parts.append(dict(obs=np.asarray(obs, np.float32), action=np.asarray(label), valid=np.asarray(valid),
+                          clean=np.asarray(m["clean"]), collision=np.asarray(m["collision"]),
+                          success=np.asarray(m["success"]), gate_roll_deg=gate_rolls_deg(take(gates))))  # fmt: skip
+    out = merge(parts)
+    out["feasible"] = np.ones(n, bool)
+    return out

@@ -1,0 +1,145 @@
+"""The LQR teacher of a plan (mjx_gap.algos.bc.tracking) and the flights it labels (demos.fly_tracked)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_gap import math as qm
+from mjx_gap.algos.bc import demos as dm
+from mjx_gap.algos.bc import tracking as tk
+from mjx_gap.env import EnvConfig, full_distribution
+from mjx_gap.geometry import Gate
+from mjx_gap.physics import QuadState
+from mjx_gap.tools import feasibility as fe
+
+CFG = full_distribution(EnvConfig(physics="jax"))
+P = CFG.params
+
+
+def _riccati_loop(a, b, q, r, p_final):
+    """Plain numpy reference of the backward recursion."""
+    p, ks = np.array(p_final, float), []
+    for k in reversed(range(a.shape[0])):
+        ak, bk = np.asarray(a[k], float), np.asarray(b[k], float)
+        gain = np.linalg.inv(r + bk.T @ p @ bk) @ bk.T @ p @ ak
+        p = q + ak.T @ p @ (ak - bk @ gain)
+        ks.append(gain)
+    return np.stack(ks[::-1])
+
+
+def test_tvlqr_gains_equal_a_plain_loop_and_a_hand_worked_scalar_step():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 3, 3)).astype(np.float32)
+    b = rng.normal(size=(5, 3, 2)).astype(np.float32)
+    q, r, pf = np.diag([1.0, 2.0, 0.5]), np.diag([0.3, 1.0]), np.eye(3) * 4.0
+    k = tk.tvlqr_gains(jnp.asarray(a), jnp.asarray(b), jnp.asarray(q, jnp.float32), jnp.asarray(r, jnp.float32),
+                       jnp.asarray(pf, jnp.float32))  # fmt: skip
+    np.testing.assert_allclose(k, _riccati_loop(a, b, q, r, pf), rtol=2e-3, atol=2e-4)
+    # one scalar step by hand: x' = 2x + u, q = 1, r = 1, P = 3: K = b P a / (r + b² P) = 6 / 4
+    k1 = tk.tvlqr_gains(jnp.full((1, 1, 1), 2.0), jnp.ones((1, 1, 1)), jnp.eye(1), jnp.eye(1), jnp.full((1, 1), 3.0))
+    np.testing.assert_allclose(k1, [[[1.5]]], rtol=1e-6)
+
+
+def _far_gate():
+    return Gate.rectangle(jnp.array([50.0, 0.0, 1.4]), 0.0, 0.0)  # never in the way
+
+
+def test_hover_target_is_an_equilibrium_with_a_stabilising_gain():
+    goal = jnp.array([0.3, -0.2, 1.5])
+    quat = qm.euler_quat(0.2, -0.1, 0.7)
+    x_h, u_h = tk.hover_target(P, goal, quat)
+    np.testing.assert_allclose(qm.yaw(x_h[6:10]), 0.7, atol=1e-5)
+    np.testing.assert_allclose(qm.roll_pitch(x_h[6:10]), (0.0, 0.0), atol=1e-6)
+    np.testing.assert_allclose(tk.control_step(P, _far_gate(), x_h, u_h), x_h, atol=2e-5)  # stays put
+    tr = tk.build(tk.TrackingConfig(), P, _far_gate(), QuadState.at_rest(goal, x_h[6:10], P), goal,
+                  jnp.tile(u_h, (4, 1)))  # fmt: skip
+    f = lambda x, u: tk.control_step(P, _far_gate(), x, u)  # noqa: E731
+    a, b = jax.jacfwd(f, 0)(x_h, u_h), jax.jacfwd(f, 1)(x_h, u_h)
+    closed = np.asarray(a - b @ tr.gain_hover, float)
+    # the quaternion's norm direction is neutral (normalised every substep); every other mode decays
+    rho = np.sort(np.abs(np.linalg.eigvals(closed)))
+    assert rho[-1] <= 1.0 + 1e-4 and rho[-2] < 0.999, rho[-3:]
+
+
+def test_the_teacher_brings_a_displaced_drone_back_where_the_open_loop_plan_does_not():
+    gate = _far_gate()
+    goal = jnp.array([1.0, 0.0, 1.4])
+    start = QuadState.at_rest(jnp.array([0.0, 0.0, 1.4]), jnp.array([1.0, 0.0, 0.0, 0.0]), P)
+    # a plan: pitch forward, fly, brake, then hover actions (it need not end exactly at the goal)
+    us = np.tile(np.asarray(P.hover_action, np.float32), (60, 1))
+    us[0:8, 2], us[30:38, 2] = 0.3, -0.3
+    us = jnp.asarray(us)
+    tr = tk.build(tk.TrackingConfig(), P, gate, start, goal, us)
+    assert tr.xs.shape == (60, 17) and tr.gains.shape == (60, 4, 17) and tr.gain_hover.shape == (4, 17)
+    np.testing.assert_allclose(tr.xs[0], start.as_vector())
+    # at the plan's own states the teacher returns the plan's actions
+    np.testing.assert_allclose(jax.vmap(tk.action, (None, 0, 0))(tr, jnp.arange(60), tr.xs), us, atol=1e-6)
+    x0 = start.as_vector().at[:3].add(jnp.array([0.0, 0.1, -0.08]))  # 13 cm off
+
+    def fly(closed):
+        def body(x, k):
+            u = tk.action(tr, k, x) if closed else us[jnp.minimum(k, 59)]
+            return tk.control_step(P, gate, x, u), x
+
+        return jax.lax.scan(body, x0, jnp.arange(200))[0]
+
+    err = lambda x: float(jnp.linalg.norm(x[:3] - goal))  # noqa: E731
+    assert err(fly(True)) < 0.02  # settled at the goal, 1.4 s after the plan's end
+    assert err(fly(False)) > 0.1
+
+
+def test_fly_tracked_labels_every_running_step_and_flies_the_label_without_noise():
+    cfg = dataclasses.replace(CFG, episode_steps=110)
+    gate, start, goal = fe.nominal_problem(0.0, cfg)
+    stack = lambda *t: jax.tree.map(lambda *x: jnp.stack(x), *t)  # noqa: E731
+    gates, starts, goals = stack(*([(gate, start, goal)] * 2))
+    us = jnp.asarray(fe.knots_to_actions(fe.hover_knots(P, 60, 5), 60, 5))
+    trs = jax.vmap(lambda g, s, go, u: tk.build(tk.TrackingConfig(), P, g, s, go, u))(gates, starts, goals,
+                                                                                      jnp.stack([us, us]))  # fmt: skip
+    out = dm.fly_tracked(cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), rollouts=2, sigma=0.0)
+    assert out["obs"].shape == (4, 110, 29) and out["action"].shape == (4, 110, 4) and out["feasible"].all()
+    v = out["valid"]
+    assert v[:, :50].all() and not (v[:, 1:] & ~v[:, :-1]).any()  # running, then frozen once terminated
+    np.testing.assert_allclose(out["obs"][0], out["obs"][3], atol=1e-6)  # no noise: every flight the same
+    # the recorded labels, flown open loop, reproduce the flight (what was flown is the label)
+    rec = dm.record(cfg, out["action"][:1], *jax.tree.map(lambda x: x[:1], (gates, starts, goals)))
+    np.testing.assert_allclose(rec["obs"][0][v[0]], out["obs"][0][v[0]], atol=1e-4)
+    np.testing.assert_array_equal(rec["valid"][0], v[0])
+    noisy = dm.fly_tracked(cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), rollouts=1, sigma=0.2)
+    assert np.abs(noisy["obs"][0] - out["obs"][0]).max() > 1e-3
+    with pytest.raises(ValueError, match="rollouts"):
+        dm.fly_tracked(cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), rollouts=0)
+
+
+def test_dagger_tracked_writes_every_round_and_aggregates_labels(tmp_path):
+    from mjx_gap.algos.bc import train as bt
+
+    cfg = dataclasses.replace(CFG, episode_steps=110)
+    gate, start, goal = fe.nominal_problem(0.0, cfg)
+    gates, starts, goals = jax.tree.map(lambda *x: jnp.stack(x), *([(gate, start, goal)] * 2))
+    us = jnp.asarray(fe.knots_to_actions(fe.hover_knots(P, 60, 5), 60, 5))
+    trs = jax.vmap(lambda g, s, go: tk.build(tk.TrackingConfig(), P, g, s, go, us))(gates, starts, goals)
+    bcfg = bt.BCConfig(updates=4, batch_size=64, hidden=(16, 16))
+    out, hist = bt.dagger_tracked(bcfg, cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), str(tmp_path / "r"),
+                                  rounds=1, rollouts=2, log=None)  # fmt: skip
+    assert [h["round"] for h in hist] == [0, 1]
+    assert [h["flights"] for h in hist] == [4, 6]  # 2 plans x 2 teacher flights, then 2 x 1 clone flights
+    for h in hist:
+        assert 0.0 <= h["success"] <= h["clean"] <= 1.0 and np.isfinite(h["train_loss"])
+    for sub in ("r/round0", "r/round1", "r"):
+        assert (tmp_path / sub / "policy.msgpack").exists() and (tmp_path / sub / "config.json").exists()
+
+
+def test_train_bc_track_refuses_demos_without_their_seeds(tmp_path, capsys):
+    from train import bc
+
+    np.savez(tmp_path / "d.npz", obs=np.zeros((1, 2, 29)))
+    with pytest.raises(SystemExit):
+        bc.main(["--track", "--demos", str(tmp_path / "d.npz"), "--out", str(tmp_path / "o")])
+    assert "--demos-seeds" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bc.main(["--track", "--dagger", "pretrained/expert", "--starts", "2", "--out", str(tmp_path / "o")])
+    assert "does not combine" in capsys.readouterr().err
