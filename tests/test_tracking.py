@@ -110,6 +110,10 @@ def test_fly_tracked_labels_every_running_step_and_flies_the_label_without_noise
     np.testing.assert_array_equal(rec["valid"][0], v[0])
     noisy = dm.fly_tracked(cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), rollouts=1, sigma=0.2)
     assert np.abs(noisy["obs"][0] - out["obs"][0]).max() > 1e-3
+    # a label radius drops the steps far from the plan, not the flight: the same noisy flight, fewer labels
+    near = dm.fly_tracked(cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), rollouts=1, sigma=0.2, radius=0.01)
+    np.testing.assert_allclose(near["obs"], noisy["obs"], atol=1e-6)
+    assert near["valid"][:, 0].all() and 0 < near["valid"].sum() < noisy["valid"].sum()
     with pytest.raises(ValueError, match="rollouts"):
         dm.fly_tracked(cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), rollouts=0)
 

@@ -73,6 +73,10 @@ def main(argv=None):
     ap.add_argument("--track-rounds", type=int, default=2, help="with --track: DAgger rounds after the DART round")
     ap.add_argument("--track-rollouts", type=int, default=8, help="with --track: noisy teacher flights per plan")
     ap.add_argument("--track-noise", type=float, default=0.1, help="with --track: action noise std of those flights")
+    ap.add_argument("--track-beta", type=float, default=0.0,
+                    help="with --track: in DAgger rounds, the teacher flies each step with this probability")  # fmt: skip
+    ap.add_argument("--track-radius", type=float, default=float("inf"),
+                    help="with --track: in DAgger rounds, label only states this close [m] to the plan or goal")  # fmt: skip
     ap.add_argument("--hidden", type=int, nargs="+", default=(),
                     help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
     a = ap.parse_args(argv)
@@ -189,9 +193,11 @@ def _track(a, env_cfg, parts, seeds, source):
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
                    hidden=tuple(a.hidden), seed=a.seed)  # fmt: skip
     _, history = dagger_tracked(cfg, env_cfg, teachers, gates, starts, goals, jax.random.PRNGKey(a.seed + 1), a.out,
-                                a.track_rounds, a.track_rollouts, a.track_noise)  # fmt: skip
+                                a.track_rounds, a.track_rollouts, a.track_noise, beta=a.track_beta,
+                                radius=a.track_radius)  # fmt: skip
     summary = dict(source, teachers=int(goals.shape[0]), tracking=dataclasses.asdict(tcfg), rounds=a.track_rounds,
-                   rollouts=a.track_rollouts, noise=a.track_noise, history=history,
+                   rollouts=a.track_rollouts, noise=a.track_noise, beta=a.track_beta,
+                   radius=a.track_radius if a.track_radius < float("inf") else None, history=history,
                    seconds=round(time.time() - t0, 1))  # fmt: skip
     with open(os.path.join(a.out, "track.json"), "w") as f:
         json.dump(summary, f, indent=2)

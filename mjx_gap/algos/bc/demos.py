@@ -318,39 +318,45 @@ def _tracked_flyer(env_cfg: EnvConfig, apply=None):
 
     env = GapEnv(env_cfg)
 
-    def one(key, tracker, gate, start, goal, sigma, beta, params):
+    def one(key, tracker, gate, start, goal, sigma, beta, radius, params):
         def body(s, inp):
             k, kk = inp
-            label = tracking.action(tracker, k, s.quad.as_vector())
+            x = s.quad.as_vector()
+            label = tracking.action(tracker, k, x)
+            near = tracking.position_error(tracker, k, x) < radius
             a = label
             if apply is not None:
                 a_pol, _ = apply(params, s.obs, jnp.zeros((0,)))
                 a = jnp.where(jax.random.uniform(kk[0]) < beta, label, a_pol)
             a = jnp.clip(a + sigma * jax.random.normal(kk[1], (4,)), -1.0, 1.0)
             nxt = _frozen_step(env, s, a)
-            return nxt, (s.obs["privileged"], ~s.done, label)
+            return nxt, (s.obs["privileged"], ~s.done & near, label)
 
         steps = env_cfg.episode_steps
         keys = jax.random.split(key, steps * 2).reshape(steps, 2, 2)
         final, rec = jax.lax.scan(body, _start_state(env, gate, start, goal), (jnp.arange(steps), keys))
         return final.metrics, rec
 
-    return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None, None, None)))
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None, None, None, None)))
 
 
 def fly_tracked(env_cfg: EnvConfig, trackers, gates, starts, goals, key, rollouts: int = 1, sigma: float = 0.0,
-                policy: str | None = None, beta: float = 0.0, chunk: int = 1024) -> dict:  # fmt: skip
+                policy: str | None = None, beta: float = 0.0, radius: float = float("inf"),
+                chunk: int = 1024) -> dict:  # fmt: skip
     """Whole episodes from each plan's start, labelled by its LQR teacher (DART / DAgger with a feedback expert).
 
     Each of the B plans is flown ``rollouts`` times for ``env_cfg.episode_steps`` steps, frozen after termination. At
     every step the teacher's action (``tracking.action``) is the label; the action flown is the teacher's (no
     ``policy``) or, with ``policy`` (a privileged run directory), the policy's deterministic action, replaced by the
-    teacher's with probability ``beta``; then Gaussian noise of std ``sigma`` is added (clipped to [-1, 1]).
+    teacher's with probability ``beta``; then Gaussian noise of std ``sigma`` is added (clipped to [-1, 1]). A step
+    is labelled (``valid``) while the world runs and the drone is within ``radius`` [m] of the teacher's reference
+    position (``tracking.position_error``): far from the plan its linearisation, and so the label, is not to be
+    trusted.
     Returns a demonstration dict (B·R rows, plan-major): ``obs`` (B·R, T, 29), ``action`` (the labels), ``valid``, the
     flights' outcome flags ``clean``, ``collision``, ``success`` and ``feasible`` (all True: every labelled state of
     a flight counts, whatever its outcome)."""
-    if rollouts < 1 or sigma < 0 or not 0.0 <= beta <= 1.0:
-        raise ValueError("need rollouts >= 1, sigma >= 0 and beta in [0, 1]")
+    if rollouts < 1 or sigma < 0 or not 0.0 <= beta <= 1.0 or not radius > 0:
+        raise ValueError("need rollouts >= 1, sigma >= 0, beta in [0, 1] and radius > 0")
     apply, params = None, None
     if policy is not None:
         pol = _load_mlp_policy(policy)
@@ -364,7 +370,7 @@ def fly_tracked(env_cfg: EnvConfig, trackers, gates, starts, goals, key, rollout
     for lo in range(0, n, chunk):
         take = lambda t, lo=lo: jax.tree.map(lambda x: x[lo : lo + chunk], t)  # noqa: E731
         m, (obs, valid, label) = run(keys[lo : lo + chunk], take(trackers), take(gates), take(starts),
-                                     goals[lo : lo + chunk], sigma, beta, params)  # fmt: skip
+                                     goals[lo : lo + chunk], sigma, beta, radius, params)  # fmt: skip
         m = jax.device_get(m)
         parts.append(dict(obs=np.asarray(obs, np.float32), action=np.asarray(label), valid=np.asarray(valid),
                           clean=np.asarray(m["clean"]), collision=np.asarray(m["collision"]),

@@ -129,3 +129,10 @@ def action(tracker: Tracker, k, x):
     plan = tracker.us[i] - tracker.gains[i] @ (x - tracker.xs[i])
     hover = tracker.u_hover - tracker.gain_hover @ (x - tracker.x_hover)
     return jnp.clip(jnp.where(k < s, plan, hover), -ACTION_LIMIT, ACTION_LIMIT)
+
+
+def position_error(tracker: Tracker, k, x):
+    """Distance [m] () of the state x (17,) from the teacher's reference position at control step k: the plan's
+    before its end, the goal after."""
+    ref = jnp.where(k < tracker.us.shape[0], tracker.xs[jnp.clip(k, 0, tracker.us.shape[0] - 1)], tracker.x_hover)
+    return jnp.linalg.norm(x[:3] - ref[:3])
