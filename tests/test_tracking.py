@@ -147,3 +147,21 @@ def test_train_bc_track_refuses_demos_without_their_seeds(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bc.main(["--track", "--dagger", "pretrained/expert", "--starts", "2", "--out", str(tmp_path / "o")])
     assert "does not combine" in capsys.readouterr().err
+
+
+def test_a_mirrored_plan_flies_the_mirrored_path():
+    gates, starts, goals = fe.sample_problem_batch(CFG, jax.random.PRNGKey(3), 2)
+    us = jnp.asarray(np.random.default_rng(1).uniform(-0.4, 0.4, (2, 40, 4)), jnp.float32)
+    us = us.at[:, :, 0].add(float(P.hover_action[0]))
+    mg, ms, mgo, mu = dm.mirrored(gates, starts, goals, us)
+    np.testing.assert_allclose(qm.roll_pitch(mg.quat)[0], -qm.roll_pitch(gates.quat)[0], atol=1e-6)
+    np.testing.assert_allclose(qm.yaw(mg.quat), -qm.yaw(gates.quat), atol=1e-6)
+    np.testing.assert_allclose(mgo[:, 1], -goals[:, 1])
+    back = dm.mirrored(mg, ms, mgo, mu)  # an involution
+    np.testing.assert_allclose(back[1].as_vector(), starts.as_vector(), atol=0)
+    np.testing.assert_allclose(back[3], us, atol=0)
+    xs = jax.vmap(lambda g, s, u: tk.plan_states(P, g, s, u))(gates, starts, us)
+    mxs = jax.vmap(lambda g, s, u: tk.plan_states(P, g, s, u))(mg, ms, mu)
+    flip = jnp.array([1, -1, 1] * 2 + [1, -1, 1, -1] + [-1, 1, -1] * 2 + [1], jnp.float32)
+    np.testing.assert_allclose(mxs, xs * flip, atol=2e-4)
+    assert float(jnp.abs(xs[:, -1, 1] - xs[:, 0, 1]).max()) > 0.01  # the paths move sideways: a real check

@@ -77,6 +77,8 @@ def main(argv=None):
                     help="with --track: in DAgger rounds, the teacher flies each step with this probability")  # fmt: skip
     ap.add_argument("--track-radius", type=float, default=float("inf"),
                     help="with --track: in DAgger rounds, label only states this close [m] to the plan or goal")  # fmt: skip
+    ap.add_argument("--track-mirror", action="store_true",
+                    help="with --track: also teach every plan reflected through the gate's x-z plane (twice the teachers)")  # fmt: skip
     ap.add_argument("--hidden", type=int, nargs="+", default=(),
                     help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
     a = ap.parse_args(argv)
@@ -174,7 +176,7 @@ def _track(a, env_cfg, parts, seeds, source):
     import jax
     import numpy as np
 
-    from mjx_gap.algos.bc.demos import problems_of, trackers_of
+    from mjx_gap.algos.bc.demos import mirrored, problems_of, trackers_of
     from mjx_gap.algos.bc.tracking import TrackingConfig
     from mjx_gap.algos.bc.train import BCConfig, dagger_tracked
 
@@ -188,6 +190,11 @@ def _track(a, env_cfg, parts, seeds, source):
     gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), *problems)
     if goals.shape[0] == 0:
         raise SystemExit("--track: no feasible plan among the demonstrations")
+    if a.track_mirror:
+        sub = dict(action=sub["action"][:, : a.steps])
+        mg, ms, mgo, mu = mirrored(gates, starts, goals, sub["action"])
+        gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), (gates, starts, goals, sub),
+                                                 (mg, ms, mgo, dict(action=mu)))  # fmt: skip
     teachers = trackers_of(tcfg, env_cfg, sub, gates, starts, goals, a.steps)
     print(f"--track: {goals.shape[0]} LQR teachers ({time.time() - t0:.0f} s)", flush=True)
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
@@ -196,7 +203,7 @@ def _track(a, env_cfg, parts, seeds, source):
                                 a.track_rounds, a.track_rollouts, a.track_noise, beta=a.track_beta,
                                 radius=a.track_radius)  # fmt: skip
     summary = dict(source, teachers=int(goals.shape[0]), tracking=dataclasses.asdict(tcfg), rounds=a.track_rounds,
-                   rollouts=a.track_rollouts, noise=a.track_noise, beta=a.track_beta,
+                   rollouts=a.track_rollouts, noise=a.track_noise, beta=a.track_beta, mirror=a.track_mirror,
                    radius=a.track_radius if a.track_radius < float("inf") else None, history=history,
                    seconds=round(time.time() - t0, 1))  # fmt: skip
     with open(os.path.join(a.out, "track.json"), "w") as f:

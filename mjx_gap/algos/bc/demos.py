@@ -302,6 +302,21 @@ def merge(parts) -> dict:
     return {k: np.concatenate([pad(np.asarray(p[k]), k) for p in parts]) for k in sorted(common)}
 
 
+def mirrored(gates, starts, goals, actions):
+    """The problems and plans reflected through the world x-z plane (y -> -y), stacked as given: gate roll and yaw
+    change sign, the drone's y, its quaternion's x and z components and its body rates about x and z too, and the
+    plans' roll- and yaw-rate commands (``MIRROR``). The physics is symmetric under this reflection and SPEC's reset
+    distribution with it, so a plan that passes its problem passes the mirrored one: twice the teachers from one set
+    of plans. The opening is kept as it is: all of SPEC's openings are symmetric about the gate's z axis."""
+    f = jnp.array([1.0, -1.0, 1.0])
+    fq = jnp.array([1.0, -1.0, 1.0, -1.0])
+    fw = jnp.array([-1.0, 1.0, -1.0])
+    gates = gates.replace(center=gates.center * f, quat=gates.quat * fq)
+    starts = starts.replace(pos=starts.pos * f, vel=starts.vel * f, quat=starts.quat * fq,
+                            rate_dot=starts.rate_dot * fw, rate=starts.rate * fw)  # fmt: skip
+    return gates, starts, goals * f, jnp.asarray(actions) * MIRROR
+
+
 def trackers_of(cfg, env_cfg: EnvConfig, demos: dict, gates, starts, goals, steps: int):
     """The LQR teachers (``tracking.build``, stacked (B,)) of the demonstrations' plans: their first ``steps`` actions
     flown from their starts (``problems_of``)."""
