@@ -165,3 +165,30 @@ def test_a_mirrored_plan_flies_the_mirrored_path():
     flip = jnp.array([1, -1, 1] * 2 + [1, -1, 1, -1] + [-1, 1, -1] * 2 + [1], jnp.float32)
     np.testing.assert_allclose(mxs, xs * flip, atol=2e-4)
     assert float(jnp.abs(xs[:, -1, 1] - xs[:, 0, 1]).max()) > 0.01  # the paths move sideways: a real check
+
+
+def test_a_moved_start_flies_the_plan_past_the_moved_gate():
+    gates, starts, goals = fe.sample_problem_batch(CFG, jax.random.PRNGKey(4), 2)
+    g0, s0 = jax.tree.map(lambda x: x[0], (gates, starts))
+    g1 = jax.tree.map(lambda x: x[1], gates)
+    # gate 1 with gate 0's roll: then the plan's path past gate 0, carried over, passes gate 1 the same way
+    roll0 = qm.roll_pitch(g0.quat)[0]
+    g1 = Gate.rectangle(g1.center, roll0, qm.yaw(g1.quat))
+    us = jnp.asarray(np.random.default_rng(2).uniform(-0.3, 0.3, (30, 4)), jnp.float32)
+    m = dm.moved_start(g0, s0, g1)
+    xa, xb = tk.plan_states(P, g0, s0, us), tk.plan_states(P, g1, m, us)
+    to_gate = lambda g, p: (p - g.center) @ g.rot()  # noqa: E731  positions in the gate frame
+    np.testing.assert_allclose(to_gate(g1, xb[:, :3]), to_gate(g0, xa[:, :3]), atol=2e-4)
+    f = dm.problem_features(jax.tree.map(lambda *x: jnp.stack(x), g0, g1), jax.tree.map(lambda *x: jnp.stack(x), s0, m))
+    np.testing.assert_allclose(f[0], f[1], atol=1e-4)  # same roll, same offset in the gate's yaw frame
+
+
+def test_grow_library_returns_the_successful_flights_as_plans():
+    cfg = dataclasses.replace(CFG, episode_steps=110)
+    gates, starts, goals = fe.sample_problem_batch(cfg, jax.random.PRNGKey(5), 2)
+    us = jnp.tile(jnp.asarray(fe.knots_to_actions(fe.hover_knots(P, 60, 5), 60, 5))[None], (2, 1, 1))
+    (ng, ns, ngo, nu), rate = dm.grow_library(tk.TrackingConfig(), cfg, (gates, starts, goals, us),
+                                              jax.random.PRNGKey(6), 4)  # fmt: skip
+    k = ngo.shape[0]
+    assert 0.0 <= rate <= 1.0 and k == round(rate * 4)
+    assert nu.shape == (k, 60, 4) and ns.pos.shape == (k, 3) and ng.quat.shape == (k, 4)

@@ -79,6 +79,8 @@ def main(argv=None):
                     help="with --track: in DAgger rounds, label only states this close [m] to the plan or goal")  # fmt: skip
     ap.add_argument("--track-mirror", action="store_true",
                     help="with --track: also teach every plan reflected through the gate's x-z plane (twice the teachers)")  # fmt: skip
+    ap.add_argument("--track-grow", type=int, default=0, metavar="N",
+                    help="with --track: fly the nearest plan's teacher from N new starts; successful flights become plans")  # fmt: skip
     ap.add_argument("--hidden", type=int, nargs="+", default=(),
                     help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
     a = ap.parse_args(argv)
@@ -176,7 +178,7 @@ def _track(a, env_cfg, parts, seeds, source):
     import jax
     import numpy as np
 
-    from mjx_gap.algos.bc.demos import mirrored, problems_of, trackers_of
+    from mjx_gap.algos.bc.demos import grow_library, mirrored, problems_of, trackers_of
     from mjx_gap.algos.bc.tracking import TrackingConfig
     from mjx_gap.algos.bc.train import BCConfig, dagger_tracked
 
@@ -195,6 +197,14 @@ def _track(a, env_cfg, parts, seeds, source):
         mg, ms, mgo, mu = mirrored(gates, starts, goals, sub["action"])
         gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), (gates, starts, goals, sub),
                                                  (mg, ms, mgo, dict(action=mu)))  # fmt: skip
+    if a.track_grow:
+        lib = (gates, starts, goals, sub["action"][:, : a.steps])
+        (ng, ns, ngo, nu), rate = grow_library(tcfg, env_cfg, lib, jax.random.PRNGKey(a.seed + 2), a.track_grow)
+        print(f"--track-grow: {goals.shape[0]} plans flew {a.track_grow} new starts, {rate:.3f} of them successfully: "
+              f"{ngo.shape[0]} new plans ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+        gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), (*lib[:3], dict(action=lib[3])),
+                                                 (ng, ns, ngo, dict(action=nu)))  # fmt: skip
+        source.update(grow=a.track_grow, grow_success=rate)
     teachers = trackers_of(tcfg, env_cfg, sub, gates, starts, goals, a.steps)
     print(f"--track: {goals.shape[0]} LQR teachers ({time.time() - t0:.0f} s)", flush=True)
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,

@@ -393,3 +393,47 @@ def fly_tracked(env_cfg: EnvConfig, trackers, gates, starts, goals, key, rollout
     out = merge(parts)
     out["feasible"] = np.ones(n, bool)
     return out
+
+
+def problem_features(gates, starts, roll_scale_deg: float = 15.0, offset_scale: float = 0.2):
+    """(B, 4) features of stacked problems for a nearest-plan lookup: the gate roll [deg] / ``roll_scale_deg`` and the
+    start's offset from the gate centre in the gate's yaw frame [m] / ``offset_scale``."""
+    roll = jnp.degrees(jax.vmap(lambda q: qm.roll_pitch(q)[0])(gates.quat))
+    yaw = jax.vmap(qm.yaw)(gates.quat)
+    rel = starts.pos - gates.center
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    x, y = c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]
+    return jnp.stack([roll / roll_scale_deg, x / offset_scale, y / offset_scale, rel[:, 2] / offset_scale], 1)
+
+
+def moved_start(gate_from, start_from, gate_to):
+    """A plan's start carried to another gate: rotated about z by the gates' yaw difference around the gate centre
+    and shifted with it (the plant is invariant under both), so the plan's actions fly the same path past the new
+    gate if the two gates differ only in height and yaw."""
+    da = qm.yaw(gate_to.quat) - qm.yaw(gate_from.quat)
+    rz = qm.quat_to_rot(qm.euler_quat(0.0, 0.0, da))
+    return start_from.replace(pos=rz @ (start_from.pos - gate_from.center) + gate_to.center, vel=rz @ start_from.vel,
+                              quat=qm.quat_mul(qm.euler_quat(0.0, 0.0, da), start_from.quat))  # fmt: skip
+
+
+def grow_library(tcfg, env_cfg: EnvConfig, library, key, n: int, roll_scale_deg: float = 15.0):
+    """New plans without planning: for n starts of ``env_cfg``'s reset distribution, the LQR teacher of the nearest
+    plan of ``library`` (``problem_features``; its start carried to the new gate by ``moved_start``) flies one whole
+    episode from the new start; the action sequences of the flights that meet SPEC's success are new plans for their
+    own starts. ``library`` = (gates, starts, goals, actions (L, S, 4)), stacked. Returns the successful problems and
+    plans in the same form, and the success rate."""
+    from mjx_gap.algos.bc import tracking
+
+    lg, ls, _, lu = library
+    steps = lu.shape[1]
+    gates, starts, goals = sample_problem_batch(env_cfg, key, n)
+    f_lib, f_new = problem_features(lg, ls, roll_scale_deg), problem_features(gates, starts, roll_scale_deg)
+    idx = jnp.argmin(jnp.sum((f_new[:, None] - f_lib[None]) ** 2, -1), axis=1)
+    take = lambda t, i: jax.tree.map(lambda x: jnp.asarray(x)[i], t)  # noqa: E731
+    moved = jax.vmap(moved_start)(take(lg, idx), take(ls, idx), gates)
+    build = jax.jit(jax.vmap(lambda g, st, go, u: tracking.build(tcfg, env_cfg.params, g, st, go, u)))
+    teachers = build(gates, moved, goals, jnp.asarray(lu)[idx])
+    out = fly_tracked(env_cfg, teachers, gates, starts, goals, jax.random.fold_in(key, 1), 1, 0.0)
+    ok = np.flatnonzero(out["success"])
+    new = (take(gates, ok), take(starts, ok), np.asarray(goals)[ok], out["action"][ok, :steps])
+    return new, float(out["success"].mean())
