@@ -79,8 +79,9 @@ def main(argv=None):
                     help="with --track: in DAgger rounds, label only states this close [m] to the plan or goal")  # fmt: skip
     ap.add_argument("--track-mirror", action="store_true",
                     help="with --track: also teach every plan reflected through the gate's x-z plane (twice the teachers)")  # fmt: skip
-    ap.add_argument("--track-grow", type=int, default=0, metavar="N",
-                    help="with --track: fly the nearest plan's teacher from N new starts; successful flights become plans")  # fmt: skip
+    ap.add_argument("--track-grow", type=int, nargs="+", default=(), metavar="N",
+                    help="with --track: fly the nearest plan's teacher from N new starts; successful flights become "
+                         "plans (several N: successive rounds, each from the library so far)")  # fmt: skip
     ap.add_argument("--hidden", type=int, nargs="+", default=(),
                     help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
     a = ap.parse_args(argv)
@@ -94,8 +95,10 @@ def main(argv=None):
         ap.error("--track plans from resets: it does not combine with --dagger or --rerecord")
     if a.track and a.demos and (a.demos_seeds is None or len(a.demos_seeds) != len(a.demos)):
         ap.error("--track with --demos needs --demos-seeds, one seed per file")
-    if a.track and (a.track_rounds < 0 or a.track_rollouts < 1 or a.track_noise < 0):
-        ap.error("need --track-rounds >= 0, --track-rollouts >= 1 and --track-noise >= 0")
+    if a.track and (
+        a.track_rounds < 0 or a.track_rollouts < 1 or a.track_noise < 0 or min(a.track_grow, default=1) < 1
+    ):
+        ap.error("need --track-rounds >= 0, --track-rollouts >= 1, --track-noise >= 0 and --track-grow N >= 1")
     if a.dagger and not os.path.exists(os.path.join(a.dagger, "policy.msgpack")):
         ap.error(f"--dagger {a.dagger!r}: no policy.msgpack there (not a run directory)")
     if a.starts and not a.dagger and not (a.plans and os.path.exists(a.plans)):
@@ -197,14 +200,17 @@ def _track(a, env_cfg, parts, seeds, source):
         mg, ms, mgo, mu = mirrored(gates, starts, goals, sub["action"])
         gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), (gates, starts, goals, sub),
                                                  (mg, ms, mgo, dict(action=mu)))  # fmt: skip
-    if a.track_grow:
+    rates = []
+    for i, m in enumerate(a.track_grow):  # each round grows the library built so far
         lib = (gates, starts, goals, sub["action"][:, : a.steps])
-        (ng, ns, ngo, nu), rate = grow_library(tcfg, env_cfg, lib, jax.random.PRNGKey(a.seed + 2), a.track_grow)
-        print(f"--track-grow: {goals.shape[0]} plans flew {a.track_grow} new starts, {rate:.3f} of them successfully: "
+        (ng, ns, ngo, nu), rate = grow_library(tcfg, env_cfg, lib, jax.random.PRNGKey(a.seed + 2 + i), m)
+        print(f"--track-grow: {goals.shape[0]} plans flew {m} new starts, {rate:.3f} of them successfully: "
               f"{ngo.shape[0]} new plans ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
         gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), (*lib[:3], dict(action=lib[3])),
                                                  (ng, ns, ngo, dict(action=nu)))  # fmt: skip
-        source.update(grow=a.track_grow, grow_success=rate)
+        rates.append(rate)
+    if a.track_grow:
+        source.update(grow=a.track_grow, grow_success=rates)
     teachers = trackers_of(tcfg, env_cfg, sub, gates, starts, goals, a.steps)
     print(f"--track: {goals.shape[0]} LQR teachers ({time.time() - t0:.0f} s)", flush=True)
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
