@@ -1,12 +1,19 @@
-import dataclasses, sys, time
-import jax, numpy as np
-from mjx_gap.env import full_distribution
+import dataclasses
+import time
+
+import jax
+import numpy as np
+
+from mjx_gap.algos.bc import demos as dm
+from mjx_gap.algos.bc import tracking
 from mjx_gap.algos.qpg.train import load_config
-from mjx_gap.algos.bc import demos as dm, tracking
+from mjx_gap.env import full_distribution
+
 env_cfg = dataclasses.replace(full_distribution(load_config("pretrained/expert").env), physics="jax")
 cfg = tracking.TrackingConfig()
 for f, seed in (("runs/s9/yaw_101.npz", 101),):
-    d = dict(np.load(f)); t0 = time.time()
+    d = dict(np.load(f))
+    t0 = time.time()
     g, st, go = dm.problems_of(env_cfg, d, jax.random.PRNGKey(seed))
     tr = dm.trackers_of(cfg, env_cfg, d, g, st, go, 200)
     print("trackers", time.time() - t0, flush=True)
@@ -15,5 +22,8 @@ for f, seed in (("runs/s9/yaw_101.npz", 101),):
         t0 = time.time()
         out = dm.fly_tracked(env_cfg, tr, g, st, go, jax.random.PRNGKey(1), 2, sigma)
         fr = np.repeat(feas, 2)
-        print(f"sigma {sigma}: success {out['success'][fr].mean():.2f} clean {out['clean'][fr].mean():.2f} "
-              f"(infeasible plans: success {out['success'][~fr].mean():.2f}) {time.time()-t0:.0f}s", flush=True)
+        print(
+            f"sigma {sigma}: success {out['success'][fr].mean():.2f} clean {out['clean'][fr].mean():.2f} "
+            f"(infeasible plans: success {out['success'][~fr].mean():.2f}) {time.time() - t0:.0f}s",
+            flush=True,
+        )
