@@ -192,3 +192,24 @@ def test_grow_library_returns_the_successful_flights_as_plans():
     k = ngo.shape[0]
     assert 0.0 <= rate <= 1.0 and k == round(rate * 4)
     assert nu.shape == (k, 60, 4) and ns.pos.shape == (k, 3) and ng.quat.shape == (k, 4)
+
+
+def test_a_plan_library_survives_a_round_trip_and_a_foreign_file_is_refused(tmp_path):
+    gates, starts, goals = fe.sample_problem_batch(CFG, jax.random.PRNGKey(7), 3)
+    us = np.random.default_rng(3).uniform(-1, 1, (3, 20, 4)).astype(np.float32)
+    path = str(tmp_path / "lib.npz")
+    dm.save_library(path, (gates, starts, goals, us))
+    g, s, go, u = dm.load_library(path, CFG)
+    assert isinstance(g, Gate) and isinstance(s, QuadState)
+    for a, b in zip(jax.tree.leaves((gates, starts, goals, us)), jax.tree.leaves((g, s, go, u))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lib.npz"]  # no temporary file left
+    with pytest.raises(ValueError, match="L = 3"):
+        dm.save_library(str(tmp_path / "bad.npz"), (gates, starts, goals, us[:2]))
+    np.savez(tmp_path / "plans.npz", action=us)  # a demonstrations file, not a library
+    with pytest.raises(ValueError, match="not a plan library"):
+        dm.load_library(str(tmp_path / "plans.npz"), CFG)
+    from train import bc
+
+    with pytest.raises(SystemExit):
+        bc.main(["--track-library", path, "--out", str(tmp_path / "o")])

@@ -48,7 +48,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0, help="seed of the starts and of the fit")
     ap.add_argument("--iters", type=int, default=300, help="Adam iterations per plan")
     ap.add_argument("--steps", type=int, default=200, help="plan length in control steps")
-    ap.add_argument("--chunk", type=int, default=1024, help="plans optimised at once")
+    ap.add_argument("--chunk", type=int, default=1024, help="plans optimised (with --track: flights flown) at once")
     ap.add_argument("--physics", choices=("mjx", "jax"), default="mjx", help="physics of the replays")
     ap.add_argument("--updates", type=int, default=3000, help="Adam updates of the fit")
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -82,6 +82,10 @@ def main(argv=None):
     ap.add_argument("--track-grow", type=int, nargs="+", default=(), metavar="N",
                     help="with --track: fly the nearest plan's teacher from N new starts; successful flights become "
                          "plans (several N: successive rounds, each from the library so far)")  # fmt: skip
+    ap.add_argument("--track-library", nargs="+", default=(), metavar="PATH",
+                    help="with --track: start from these plan libraries (--track-library-out files) as well")  # fmt: skip
+    ap.add_argument("--track-library-out", default=None, metavar="PATH",
+                    help="with --track: write the plan library (after mirroring and growth, before the fit) here")  # fmt: skip
     ap.add_argument("--hidden", type=int, nargs="+", default=(),
                     help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
     a = ap.parse_args(argv)
@@ -89,7 +93,9 @@ def main(argv=None):
         ap.error(f"--tail-policy {a.tail_policy!r}: no policy.msgpack there (not a run directory)")
     if a.rerecord and not (a.demos and a.tail_policy and len(a.demos) == 1 and not a.starts):
         ap.error("--rerecord needs one --demos file, --tail-policy and no --starts")
-    if a.demos is None and a.starts <= 0:
+    if (a.track_library or a.track_library_out) and not a.track:
+        ap.error("--track-library and --track-library-out go with --track")
+    if a.demos is None and a.starts <= 0 and not a.track_library:
         ap.error("give --starts N (with --plans or --dagger) and/or --demos FILE.npz ...")
     if a.track and (a.dagger or a.rerecord):
         ap.error("--track plans from resets: it does not combine with --dagger or --rerecord")
@@ -103,12 +109,13 @@ def main(argv=None):
         ap.error(f"--dagger {a.dagger!r}: no policy.msgpack there (not a run directory)")
     if a.starts and not a.dagger and not (a.plans and os.path.exists(a.plans)):
         ap.error(f"--starts needs --plans, the JSON of a nominal feasibility sweep (got {a.plans!r})")
-    for p in a.demos or ():
-        if not os.path.exists(p):
-            ap.error(f"--demos: no file {p!r}")
+    for flag, paths in (("--demos", a.demos or ()), ("--track-library", a.track_library)):
+        for p in paths:
+            if not os.path.exists(p):
+                ap.error(f"{flag}: no file {p!r}")
     if not os.path.exists(os.path.join(a.init_from, "policy.msgpack")):
         ap.error(f"--init-from {a.init_from!r}: no policy.msgpack there (not a run directory)")
-    for path in (a.out, a.demos_out):
+    for path in (a.out, a.demos_out, a.track_library_out):
         if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
             ap.error(f"folder {os.path.dirname(os.path.abspath(path))!r} does not exist")
 
@@ -181,7 +188,7 @@ def _track(a, env_cfg, parts, seeds, source):
     import jax
     import numpy as np
 
-    from mjx_gap.algos.bc.demos import grow_library, mirrored, problems_of, trackers_of
+    from mjx_gap.algos.bc.demos import grow_library, load_library, mirrored, problems_of, save_library, trackers_of
     from mjx_gap.algos.bc.tracking import TrackingConfig
     from mjx_gap.algos.bc.train import BCConfig, dagger_tracked
 
@@ -190,20 +197,25 @@ def _track(a, env_cfg, parts, seeds, source):
         gates, starts, goals = problems_of(env_cfg, d, jax.random.PRNGKey(seed))
         keep = np.flatnonzero(d["feasible"])
         take = lambda t, keep=keep: jax.tree.map(lambda x: x[keep], t)  # noqa: E731
-        sub = take(dict(action=d["action"]))
-        problems.append((take(gates), take(starts), goals[keep], sub))
-    gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), *problems)
-    if goals.shape[0] == 0:
-        raise SystemExit("--track: no feasible plan among the demonstrations")
-    if a.track_mirror:
-        sub = dict(action=sub["action"][:, : a.steps])
+        problems.append((take(gates), take(starts), goals[keep], dict(action=d["action"][keep, : a.steps])))
+    if a.track_mirror and problems:  # the plans' mirror images (a loaded library holds its own already)
+        gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), *problems)
         mg, ms, mgo, mu = mirrored(gates, starts, goals, sub["action"])
-        gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), (gates, starts, goals, sub),
-                                                 (mg, ms, mgo, dict(action=mu)))  # fmt: skip
+        problems.append((mg, ms, mgo, dict(action=mu)))
+    for path in a.track_library:
+        lg, ls, lgo, lu = load_library(path, env_cfg)
+        if lu.shape[1] != a.steps:
+            raise SystemExit(f"--track-library {path}: plans of {lu.shape[1]} steps, not --steps {a.steps}")
+        problems.append((lg, ls, lgo, dict(action=lu)))
+        print(f"--track-library: {lgo.shape[0]} plans from {path}", flush=True)
+    if problems:
+        gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), *problems)
+    if not problems or goals.shape[0] == 0:
+        raise SystemExit("--track: no feasible plan among the demonstrations")
     rates = []
     for i, m in enumerate(a.track_grow):  # each round grows the library built so far
         lib = (gates, starts, goals, sub["action"][:, : a.steps])
-        (ng, ns, ngo, nu), rate = grow_library(tcfg, env_cfg, lib, jax.random.PRNGKey(a.seed + 2 + i), m)
+        (ng, ns, ngo, nu), rate = grow_library(tcfg, env_cfg, lib, jax.random.PRNGKey(a.seed + 2 + i), m, chunk=a.chunk)
         print(f"--track-grow: {goals.shape[0]} plans flew {m} new starts, {rate:.3f} of them successfully: "
               f"{ngo.shape[0]} new plans ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
         gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), (*lib[:3], dict(action=lib[3])),
@@ -211,13 +223,18 @@ def _track(a, env_cfg, parts, seeds, source):
         rates.append(rate)
     if a.track_grow:
         source.update(grow=a.track_grow, grow_success=rates)
+    if a.track_library:
+        source.update(libraries=list(a.track_library))
+    if a.track_library_out:
+        save_library(a.track_library_out, (gates, starts, goals, sub["action"][:, : a.steps]))
+        print(f"wrote the library of {goals.shape[0]} plans to {a.track_library_out}", flush=True)
     teachers = trackers_of(tcfg, env_cfg, sub, gates, starts, goals, a.steps)
     print(f"--track: {goals.shape[0]} LQR teachers ({time.time() - t0:.0f} s)", flush=True)
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
                    hidden=tuple(a.hidden), seed=a.seed)  # fmt: skip
     _, history = dagger_tracked(cfg, env_cfg, teachers, gates, starts, goals, jax.random.PRNGKey(a.seed + 1), a.out,
                                 a.track_rounds, a.track_rollouts, a.track_noise, beta=a.track_beta,
-                                radius=a.track_radius)  # fmt: skip
+                                radius=a.track_radius, chunk=a.chunk)  # fmt: skip
     summary = dict(source, teachers=int(goals.shape[0]), tracking=dataclasses.asdict(tcfg), rounds=a.track_rounds,
                    rollouts=a.track_rollouts, noise=a.track_noise, beta=a.track_beta, mirror=a.track_mirror,
                    radius=a.track_radius if a.track_radius < float("inf") else None, history=history,

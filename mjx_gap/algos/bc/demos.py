@@ -416,11 +416,11 @@ def moved_start(gate_from, start_from, gate_to):
                               quat=qm.quat_mul(qm.euler_quat(0.0, 0.0, da), start_from.quat))  # fmt: skip
 
 
-def grow_library(tcfg, env_cfg: EnvConfig, library, key, n: int, roll_scale_deg: float = 15.0):
+def grow_library(tcfg, env_cfg: EnvConfig, library, key, n: int, roll_scale_deg: float = 15.0, chunk: int = 1024):
     """New plans without planning: for n starts of ``env_cfg``'s reset distribution, the LQR teacher of the nearest
     plan of ``library`` (``problem_features``; its start carried to the new gate by ``moved_start``) flies one whole
     episode from the new start; the action sequences of the flights that meet SPEC's success are new plans for their
-    own starts. ``library`` = (gates, starts, goals, actions (L, S, 4)), stacked. Returns the successful problems and
+    own starts (flown ``chunk`` at a time). ``library`` = (gates, starts, goals, actions (L, S, 4)), stacked. Returns the successful problems and
     plans in the same form, and the success rate."""
     from mjx_gap.algos.bc import tracking
 
@@ -433,7 +433,57 @@ def grow_library(tcfg, env_cfg: EnvConfig, library, key, n: int, roll_scale_deg:
     moved = jax.vmap(moved_start)(take(lg, idx), take(ls, idx), gates)
     build = jax.jit(jax.vmap(lambda g, st, go, u: tracking.build(tcfg, env_cfg.params, g, st, go, u)))
     teachers = build(gates, moved, goals, jnp.asarray(lu)[idx])
-    out = fly_tracked(env_cfg, teachers, gates, starts, goals, jax.random.fold_in(key, 1), 1, 0.0)
+    out = fly_tracked(env_cfg, teachers, gates, starts, goals, jax.random.fold_in(key, 1), 1, 0.0, chunk=chunk)
     ok = np.flatnonzero(out["success"])
     new = (take(gates, ok), take(starts, ok), np.asarray(goals)[ok], out["action"][ok, :steps])
     return new, float(out["success"].mean())
+
+
+LIBRARY_VERSION = 1
+"""Format of ``save_library``'s files (a key ``version`` in the .npz)."""
+
+
+def save_library(path: str, library) -> None:
+    """Write a plan library (gates, starts, goals, actions (L, S, 4), stacked; ``grow_library``'s form) to ``path``
+    (.npz): the gates' and starts' fields under ``gate.NAME`` and ``start.NAME``. Written to a temporary file first,
+    so an interrupted write leaves no half file."""
+    import os
+
+    from flax import serialization
+
+    gates, starts, goals, actions = library
+    arrays = {f"gate.{k}": np.asarray(v) for k, v in serialization.to_state_dict(gates).items()}
+    arrays |= {f"start.{k}": np.asarray(v) for k, v in serialization.to_state_dict(starts).items()}
+    arrays |= dict(goal=np.asarray(goals), action=np.asarray(actions, np.float32), version=np.array(LIBRARY_VERSION))
+    n = arrays["goal"].shape[0]
+    bad = [k for k, v in arrays.items() if k != "version" and v.shape[:1] != (n,)]
+    if bad or arrays["action"].ndim != 3 or arrays["action"].shape[2] != 4:
+        raise ValueError(f"a library is (gates, starts, goals, actions (L, S, 4)) stacked over L = {n} plans; "
+                         f"these do not match: {bad or ['action ' + str(arrays['action'].shape)]}")  # fmt: skip
+    tmp = path + ".tmp.npz"
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load_library(path: str, env_cfg: EnvConfig):
+    """The plan library ``save_library`` wrote to ``path``: (gates, starts, goals, actions), in the types of
+    ``env_cfg``'s resets. Refuses a file of another format with a message naming what is missing."""
+    from flax import serialization
+
+    with np.load(path) as f:
+        d = {k: f[k] for k in f.files}
+    if int(d.get("version", -1)) != LIBRARY_VERSION:
+        raise ValueError(f"{path}: not a plan library of format {LIBRARY_VERSION} (train.bc --track-library-out)")
+    gates, starts, _ = sample_problem_batch(env_cfg, jax.random.PRNGKey(0), 1)
+    out = []
+    for prefix, template in (("gate.", gates), ("start.", starts)):
+        fields = serialization.to_state_dict(template)
+        missing = [k for k in fields if prefix + k not in d]
+        if missing:
+            raise ValueError(f"{path}: the library lacks {', '.join(prefix + k for k in missing)}")
+        wrong = [k for k, v in fields.items() if d[prefix + k].shape[1:] != np.shape(v)[1:]]
+        if wrong:
+            raise ValueError(f"{path}: {', '.join(prefix + k for k in wrong)} of another shape than this environment's "
+                             f"(another gate shape?)")  # fmt: skip
+        out.append(serialization.from_state_dict(template, {k: jnp.asarray(d[prefix + k]) for k in fields}))
+    return out[0], out[1], d["goal"], d["action"]

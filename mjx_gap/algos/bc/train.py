@@ -155,14 +155,14 @@ def save_run(out_dir: str, cfg: BCConfig, qcfg, actor_params, stats, critic, tar
 
 def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, out_dir: str, rounds: int = 2,
                    rollouts: int = 8, sigma: float = 0.1, dagger_sigma: float = 0.05, beta: float = 0.0,
-                   radius: float = float("inf"), log=print):  # fmt: skip
+                   radius: float = float("inf"), chunk: int = 1024, log=print):  # fmt: skip
     """Behaviour cloning with the plans' LQR teachers (``tracking``; stacked (B,) with their problems).
 
     Round 0 (DART): every teacher flies ``rollouts`` whole episodes with action noise ``sigma``, labelling each state
     it visits; the clone is fitted to the labels. Rounds 1 … ``rounds`` (DAgger): the latest clone flies
     ``rollouts // 2`` (at least 1) episodes from every plan's start with noise ``dagger_sigma``, the teachers label
     the states it reaches (a step is the teacher's with probability ``beta``; only states within ``radius`` of the
-    teacher's reference are labelled: ``demos.fly_tracked``), and a clone is fitted afresh to all labels so far. Each round's clone is written to
+    teacher's reference are labelled: ``demos.fly_tracked``, ``chunk`` flights at a time), and a clone is fitted afresh to all labels so far. Each round's clone is written to
     ``out_dir/round{r}`` (a QPG run directory) and the last one to ``out_dir`` itself; the returned history holds
     per round the fit's losses and how the clone flew from the plans' starts (deterministic, with ``env_cfg``'s
     physics): success, clean and collision rates."""
@@ -171,7 +171,7 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
     if rounds < 0:
         raise ValueError(f"rounds must be >= 0, got {rounds}")
     keys = jax.random.split(key, 2 * rounds + 2)
-    data = [dm.fly_tracked(env_cfg, teachers, gates, starts, goals, keys[0], rollouts, sigma)]
+    data = [dm.fly_tracked(env_cfg, teachers, gates, starts, goals, keys[0], rollouts, sigma, chunk=chunk)]
     history = []
     if log:
         log(f"DART: {data[0]['obs'].shape[0]} teacher flights (noise {sigma}), teacher success "
@@ -182,7 +182,7 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
         out = fit(rcfg, demos, log=None)
         run = os.path.join(out_dir, f"round{r}")
         save_run(run, rcfg, *out, summary=dict(round=r, flights=int(demos["obs"].shape[0])))
-        own = dm.fly_tracked(env_cfg, teachers, gates, starts, goals, keys[2 * r + 1], 1, 0.0, policy=run)
+        own = dm.fly_tracked(env_cfg, teachers, gates, starts, goals, keys[2 * r + 1], 1, 0.0, policy=run, chunk=chunk)
         row = dict(round=r, flights=int(demos["obs"].shape[0]), train_loss=out[-1][-1]["train_loss"],
                    val_loss=out[-1][-1]["val_loss"], success=float(own["success"].mean()),
                    clean=float(own["clean"].mean()), collision=float(own["collision"].mean()))  # fmt: skip
@@ -193,6 +193,6 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
                 f"{row['collision']:.3f}")  # fmt: skip
         if r < rounds:
             data.append(dm.fly_tracked(env_cfg, teachers, gates, starts, goals, keys[2 * r + 2], max(1, rollouts // 2),
-                                       dagger_sigma, policy=run, beta=beta, radius=radius))  # fmt: skip
+                                       dagger_sigma, policy=run, beta=beta, radius=radius, chunk=chunk))  # fmt: skip
     save_run(out_dir, rcfg, *out, summary=dict(rounds=rounds, history=history))
     return out, history
