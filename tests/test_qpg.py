@@ -294,8 +294,10 @@ def test_actor_warmup_trains_only_the_critic_first(tmp_path):
     ts3, _ = step(ts2)
     diff = lambda a, b: max(float(jnp.abs(x - y).max()) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
     assert diff(ts2.actor_params, ts0.actor_params) == 0.0 and diff(ts2.actor_opt, ts0.actor_opt) == 0.0
+    assert diff(ts2.obs_stats, ts0.obs_stats) == 0.0  # the normaliser is part of the held actor
     assert diff(ts1.critic_params, ts0.critic_params) > 0.0  # the critic learns meanwhile
     assert diff(ts3.actor_params, ts2.actor_params) > 0.0  # then the actor
+    assert diff(ts3.obs_stats, ts2.obs_stats) > 0.0  # and the normaliser
 
 
 @pytest.mark.parametrize("actor", ["mlp", "visual"])

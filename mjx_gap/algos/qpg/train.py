@@ -81,9 +81,9 @@ class QPGConfig:
     value_grad_ramp: int = 100
     """Iterations over which the value gradient's weight then rises linearly from 0 to 1."""
     actor_warmup: int = 0
-    """Iterations at the start in which only the critic learns: the actor and its optimiser state stay as they were
-    (for an actor warm-started by behaviour cloning, whose critic does not yet know the cloned policy). Set
-    value_grad_warmup past it."""
+    """Iterations at the start in which only the critic learns: the actor, its optimiser state and the observation
+    normaliser stay as they were (for an actor warm-started by behaviour cloning, whose critic does not yet know the
+    cloned policy; with actor_warmup >= iterations, a critic for a fixed policy). Set value_grad_warmup past it."""
     bc_demos: tuple[str, ...] = ()
     """Demonstration files (``train.bc --demos-out``) for a behaviour-cloning term in the actor's loss: the actor
     descends clip(∇ QPG loss, grad_clip) + w ∇(mean ‖tanh μ(normalise(o)) − a‖² over ``bc_batch`` valid steps of the
@@ -453,6 +453,9 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         )  # fmt: skip
         if not cfg.train_critic:
             stats = ts.obs_stats  # a frozen critic keeps its normaliser too
+        if cfg.actor_warmup > 0:  # so does a held actor: the normaliser is part of the function it computes
+            stats = jax.tree.map(lambda new, old: jnp.where(ts.iteration < cfg.actor_warmup, old, new), stats,
+                                 ts.obs_stats)  # fmt: skip
         new = TrainState(ap, cp, tp, aopt, copt, stats, jax.lax.stop_gradient(env_final), carry_final, key,
                          ts.iteration + 1, ts.gate_roll_max)  # fmt: skip
         return new, metrics
