@@ -467,7 +467,8 @@ def save_library(path: str, library) -> None:
 
 def load_library(path: str, env_cfg: EnvConfig):
     """The plan library ``save_library`` wrote to ``path``: (gates, starts, goals, actions), in the types of
-    ``env_cfg``'s resets. Refuses a file of another format with a message naming what is missing."""
+    ``env_cfg``'s resets, the actions in float32 (a copy may store them in float16 to halve the file). Refuses a
+    file of another format with a message naming what is missing."""
     from flax import serialization
 
     with np.load(path) as f:
@@ -486,4 +487,4 @@ def load_library(path: str, env_cfg: EnvConfig):
             raise ValueError(f"{path}: {', '.join(prefix + k for k in wrong)} of another shape than this environment's "
                              f"(another gate shape?)")  # fmt: skip
         out.append(serialization.from_state_dict(template, {k: jnp.asarray(d[prefix + k]) for k in fields}))
-    return out[0], out[1], d["goal"], d["action"]
+    return out[0], out[1], d["goal"], d["action"].astype(np.float32)
