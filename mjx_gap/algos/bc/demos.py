@@ -420,8 +420,8 @@ def grow_library(tcfg, env_cfg: EnvConfig, library, key, n: int, roll_scale_deg:
     """New plans without planning: for n starts of ``env_cfg``'s reset distribution, the LQR teacher of the nearest
     plan of ``library`` (``problem_features``; its start carried to the new gate by ``moved_start``) flies one whole
     episode from the new start; the action sequences of the flights that meet SPEC's success are new plans for their
-    own starts (flown ``chunk`` at a time). ``library`` = (gates, starts, goals, actions (L, S, 4)), stacked. Returns the successful problems and
-    plans in the same form, and the success rate."""
+    own starts (flown ``chunk`` at a time). ``library`` = (gates, starts, goals, actions (L, S, 4)), stacked.
+    Returns the successful problems and plans in the same form, and the success rate."""
     from mjx_gap.algos.bc import tracking
 
     lg, ls, _, lu = library

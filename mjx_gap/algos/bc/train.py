@@ -162,8 +162,9 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
     it visits; the clone is fitted to the labels. Rounds 1 … ``rounds`` (DAgger): the latest clone flies
     ``rollouts // 2`` (at least 1) episodes from every plan's start with noise ``dagger_sigma``, the teachers label
     the states it reaches (a step is the teacher's with probability ``beta``; only states within ``radius`` of the
-    teacher's reference are labelled: ``demos.fly_tracked``, ``chunk`` flights at a time), and a clone is fitted afresh to all labels so far. Each round's clone is written to
-    ``out_dir/round{r}`` (a QPG run directory) and the last one to ``out_dir`` itself; the returned history holds
+    teacher's reference are labelled: ``demos.fly_tracked``, ``chunk`` flights at a time), and a clone is fitted
+    afresh to all labels so far. Each round's clone is written to ``out_dir/round{r}`` (a QPG run directory) and the
+    last one to ``out_dir`` itself; the returned history holds
     per round the fit's losses and how the clone flew from the plans' starts (deterministic, with ``env_cfg``'s
     physics): success, clean and collision rates."""
     from mjx_gap.algos.bc import demos as dm
