@@ -246,11 +246,9 @@ def _track(a, env_cfg, parts, seeds, source):
 
 
 def _save_npz(path: str, arrays: dict):
-    import numpy as np
+    from mjx_gap.algos.bc.demos import save_npz
 
-    tmp = path + ".tmp.npz"
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)
+    save_npz(path, arrays)
     print(f"wrote {path}")
 
 

@@ -447,8 +447,6 @@ def save_library(path: str, library) -> None:
     """Write a plan library (gates, starts, goals, actions (L, S, 4), stacked; ``grow_library``'s form) to ``path``
     (.npz): the gates' and starts' fields under ``gate.NAME`` and ``start.NAME``. Written to a temporary file first,
     so an interrupted write leaves no half file."""
-    import os
-
     from flax import serialization
 
     gates, starts, goals, actions = library
@@ -460,6 +458,13 @@ def save_library(path: str, library) -> None:
     if bad or arrays["action"].ndim != 3 or arrays["action"].shape[2] != 4:
         raise ValueError(f"a library is (gates, starts, goals, actions (L, S, 4)) stacked over L = {n} plans; "
                          f"these do not match: {bad or ['action ' + str(arrays['action'].shape)]}")  # fmt: skip
+    save_npz(path, arrays)
+
+
+def save_npz(path: str, arrays: dict) -> None:
+    """``np.savez_compressed`` through a temporary file beside ``path``: an interrupted write leaves no half file."""
+    import os
+
     tmp = path + ".tmp.npz"
     np.savez_compressed(tmp, **arrays)
     os.replace(tmp, path)
