@@ -300,6 +300,20 @@ def test_actor_warmup_trains_only_the_critic_first(tmp_path):
     assert diff(ts3.obs_stats, ts2.obs_stats) > 0.0  # and the normaliser
 
 
+def test_update_normaliser_false_keeps_the_normaliser_while_the_actor_learns():
+    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
+
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1,
+                              value_grad_warmup=0, update_normaliser=False)  # fmt: skip
+    init, step = make_trainer(cfg)
+    ts0 = init(jax.random.PRNGKey(0))
+    ts1, _ = step(ts0)
+    leaves = lambda t: jax.tree.leaves(t)  # noqa: E731
+    assert all(bool((x == y).all()) for x, y in zip(leaves(ts1.obs_stats), leaves(ts0.obs_stats)))
+    assert any(bool((x != y).any()) for x, y in zip(leaves(ts1.actor_params), leaves(ts0.actor_params)))
+
+
 @pytest.mark.parametrize("actor", ["mlp", "visual"])
 def test_train_state_types_are_a_fixed_point_of_the_iteration(actor):
     """No weak types in a fresh state and the same types after an iteration: otherwise the iteration compiles

@@ -127,6 +127,10 @@ class QPGConfig:
     roll_threshold: float = 0.6
     train_critic: bool = True
     """False freezes the critic (the frozen-critic ablation)."""
+    update_normaliser: bool = True
+    """False keeps the observation normaliser as it was initialised (``init_from``): for fine-tuning a
+    behaviour-cloned actor, whose normaliser was fitted to its demonstrations and is part of the function it
+    computes (shifts of a few hundredths of a standard deviation halved a clone's success: docs/results/stage1)."""
     seed: int = 0
     eval_every: int = 50
     """Evaluate every K iterations (0: never during training)."""
@@ -451,8 +455,8 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             train_success=traj["success"].sum() / n_done, train_collision=traj["collision"].sum() / n_done,
             train_traversed=traj["traversed"].sum() / n_done, log_std=ap["params"]["log_std"].mean(), **extra,
         )  # fmt: skip
-        if not cfg.train_critic:
-            stats = ts.obs_stats  # a frozen critic keeps its normaliser too
+        if not cfg.train_critic or not cfg.update_normaliser:
+            stats = ts.obs_stats  # a frozen critic keeps its normaliser too, and so does a clone being fine-tuned
         if cfg.actor_warmup > 0:  # so does a held actor: the normaliser is part of the function it computes
             stats = jax.tree.map(lambda new, old: jnp.where(ts.iteration < cfg.actor_warmup, old, new), stats,
                                  ts.obs_stats)  # fmt: skip
