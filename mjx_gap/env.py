@@ -133,7 +133,15 @@ class EnvConfig:
     tested; if more are near, all are tested. The flags equal those of 0 (test every world, per-world ``step``);
     only the work differs (docs/results/bench.md)."""
 
+    grad_model: str = "surrogate"
+    """What the gradient of a step goes through: "surrogate" (the paper's simplified model, joined to the full model's
+    state by alignment) or "full" (an ablation: the pure-JAX full model itself, every substep; needs physics="jax")."""
+
     def __post_init__(self):
+        if self.grad_model not in ("surrogate", "full"):
+            raise ValueError(f"grad_model must be 'surrogate' or 'full', got {self.grad_model!r}")
+        if self.grad_model == "full" and self.physics != "jax":
+            raise ValueError("grad_model='full' differentiates the pure-JAX full model: it needs physics='jax'")
         if self.physics not in BACKENDS:
             raise ValueError(f"physics must be one of {BACKENDS}, got {self.physics!r}")
         if self.gate_shape not in SHAPES:
@@ -361,8 +369,11 @@ class GapEnv:
         the poses at which ``step`` would test for collisions (``VecEnv`` tests them batched, near gates only)."""
         c = self.config
         _check_action(action)
-        x_sim = surrogate_step(c.params, state.quad, action, c.dt)
         sg = jax.lax.stop_gradient
+        if c.grad_model == "full":  # the full model's own gradient (alignment is then the identity)
+            x_full, pos, quat = full_step_poses(c.params, state.quad, action, state.gate, c.physics, c.substeps, c.dt)
+            return x_full, x_full, sg(pos), sg(quat)
+        x_sim = surrogate_step(c.params, state.quad, action, c.dt)
         x_full, pos, quat = full_step_poses(c.params, sg(state.quad), sg(action), state.gate, c.physics, c.substeps,
                                             c.dt)  # fmt: skip
         return x_sim, x_full, pos, quat

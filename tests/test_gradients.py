@@ -59,3 +59,27 @@ def test_gradient_matches_finite_differences_on_surrogate_path():
     fd = (float(f(theta + eps * d)) - float(f(theta - eps * d))) / (2 * eps)
     an = float(jnp.sum(g * d))
     assert an == pytest.approx(fd, rel=0.03, abs=1e-4)
+
+
+def test_full_grad_model_differentiates_the_full_model():
+    """grad_model="full": a step's gradient is the pure-JAX full model's (checked by finite differences),
+    not the surrogate's; it needs the pure-JAX backend."""
+    with pytest.raises(ValueError, match="physics='jax'"):
+        EnvConfig(physics="mjx", grad_model="full")
+    s0 = GapEnv(EnvConfig(physics="jax")).reset(jax.random.PRNGKey(6))
+    a0 = jnp.array([0.1, 0.3, -0.2, 0.25])
+
+    def velocity_after(env, a, steps=3):
+        s = s0
+        for _ in range(steps):
+            s = env.step(s, a)
+        return s.quad.vel
+
+    full = GapEnv(EnvConfig(physics="jax", grad_model="full"))
+    jac_full = np.asarray(jax.jacobian(lambda a: velocity_after(full, a))(a0))
+    jac_sur = np.asarray(jax.jacobian(lambda a: velocity_after(GapEnv(EnvConfig(physics="jax")), a))(a0))
+    eps = 1e-3
+    fd = np.stack([(np.asarray(velocity_after(full, a0.at[i].add(eps))) - np.asarray(velocity_after(full, a0.at[i].add(-eps))))
+                   / (2 * eps) for i in range(4)], axis=1)  # fmt: skip
+    np.testing.assert_allclose(jac_full, fd, rtol=0.02, atol=2e-4)
+    assert np.abs(jac_full - jac_sur).max() > 10 * np.abs(jac_full - fd).max()
