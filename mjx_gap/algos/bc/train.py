@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import time
 
 import flax
 import jax
@@ -127,6 +128,7 @@ def fit(cfg: BCConfig, demos: dict, log=print):
     if log:
         log(f"behaviour cloning: {int(tr_obs.shape[0])} training steps from {len(plans) - len(held)} plans, "
             f"{int(va_obs.shape[0])} validation steps from {len(held)} plans; {cfg.updates} updates")  # fmt: skip
+    t0 = time.time()
     for i in range(cfg.updates):
         key, k = jax.random.split(key)
         params, state, tr = update(params, state, k, tr_obs, tr_act)
@@ -135,7 +137,9 @@ def fit(cfg: BCConfig, demos: dict, log=print):
             row = dict(update=i + 1, train_loss=float(tr), val_loss=va)
             history.append(row)
             if log:
-                log(f"  update {i + 1:6d}: train {row['train_loss']:.4f}  validation {va:.4f}")
+                eta = (time.time() - t0) / (i + 1) * (cfg.updates - i - 1)
+                log(f"  update {i + 1:6d}/{cfg.updates}: train {row['train_loss']:.4f}  validation {va:.4f}  "
+                    f"ETA {eta / 60:.1f} min")  # fmt: skip
     if not all(np.isfinite(r["train_loss"]) for r in history):
         raise FloatingPointError("behaviour cloning diverged (non-finite loss); try a lower lr")
     return qcfg, params, stats, critic, target, history
@@ -180,7 +184,7 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
     for r in range(rounds + 1):
         demos = dm.merge(data)
         rcfg = dataclasses.replace(cfg, seed=cfg.seed + r)
-        out = fit(rcfg, demos, log=None)
+        out = fit(rcfg, demos, log=log)
         run = os.path.join(out_dir, f"round{r}")
         save_run(run, rcfg, *out, summary=dict(round=r, flights=int(demos["obs"].shape[0])))
         own = dm.fly_tracked(env_cfg, teachers, gates, starts, goals, keys[2 * r + 1], 1, 0.0, policy=run, chunk=chunk)
