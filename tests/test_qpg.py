@@ -3,6 +3,7 @@
 import dataclasses
 
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -312,6 +313,26 @@ def test_update_normaliser_false_keeps_the_normaliser_while_the_actor_learns():
     leaves = lambda t: jax.tree.leaves(t)  # noqa: E731
     assert all(bool((x == y).all()) for x, y in zip(leaves(ts1.obs_stats), leaves(ts0.obs_stats)))
     assert any(bool((x != y).any()) for x, y in zip(leaves(ts1.actor_params), leaves(ts0.actor_params)))
+
+
+def test_obs_gradient_changes_the_actor_gradient_and_not_the_loss():
+    """QPG stops the gradient at every observation; obs_gradient=True lets it flow through the closed loop: the
+    same rollout and loss, another (finite) gradient."""
+    from mjx_gap.algos.qpg.train import PRESETS, trainer_parts
+
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, physics="jax")
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=2, horizon=6, hidden=(8, 8), critic_epochs=1)
+    out = {}
+    for flag in (False, True):
+        parts = trainer_parts(dataclasses.replace(cfg, obs_gradient=flag))
+        ts = parts["init"](jax.random.PRNGKey(0))
+        eps = jax.random.normal(jax.random.PRNGKey(1), (cfg.horizon, cfg.num_envs, 4))
+        out[flag] = jax.value_and_grad(parts["rollout_loss"], has_aux=True)(ts.actor_params, ts, eps)
+    (l0, _), g0 = out[False]
+    (l1, _), g1 = out[True]
+    assert float(l0) == pytest.approx(float(l1), rel=1e-5)
+    flat0, flat1 = jax.flatten_util.ravel_pytree(g0)[0], jax.flatten_util.ravel_pytree(g1)[0]
+    assert bool(jnp.all(jnp.isfinite(flat1))) and float(jnp.abs(flat1 - flat0).max()) > 1e-6
 
 
 @pytest.mark.parametrize("actor", ["mlp", "visual"])

@@ -127,6 +127,9 @@ class QPGConfig:
     roll_threshold: float = 0.6
     train_critic: bool = True
     """False freezes the critic (the frozen-critic ablation)."""
+    obs_gradient: bool = False
+    """True lets the actor's observations carry gradient (back-propagation through the closed loop, as in SHAC);
+    False is QPG's stop-gradient on every observation (the paper). An ablation."""
     update_normaliser: bool = True
     """False keeps the observation normaliser as it was initialised (``init_from``): for fine-tuning a
     behaviour-cloned actor, whose normaliser was fitted to its demonstrations and is part of the function it
@@ -347,7 +350,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
 
         def body(carry, eps_k):
             env_state, hc = carry
-            obs_all = jax.lax.stop_gradient(env_state.obs)  # QPG: observations are constants
+            obs_all = env_state.obs if cfg.obs_gradient else jax.lax.stop_gradient(env_state.obs)  # QPG: constants
             obs = obs_all["privileged"]
             # the recurrent state carries gradient within the horizon (through its own recurrence only)
             mu, log_std, hc = actor.apply(actor_params, obs_all, stats, hc)
