@@ -135,13 +135,13 @@ class EnvConfig:
 
     grad_model: str = "surrogate"
     """What the gradient of a step goes through: "surrogate" (the paper's simplified model, joined to the full model's
-    state by alignment) or "full" (an ablation: the pure-JAX full model itself, every substep; needs physics="jax")."""
+    state by alignment) or "full" (an ablation: the pure-JAX full model itself, every substep). "full" takes effect
+    with physics="jax" only (MJX is not differentiated); the states are the same either way, so a run trained with it
+    evaluates with MJX unchanged, and the QPG trainer refuses "full" with physics="mjx"."""
 
     def __post_init__(self):
         if self.grad_model not in ("surrogate", "full"):
             raise ValueError(f"grad_model must be 'surrogate' or 'full', got {self.grad_model!r}")
-        if self.grad_model == "full" and self.physics != "jax":
-            raise ValueError("grad_model='full' differentiates the pure-JAX full model: it needs physics='jax'")
         if self.physics not in BACKENDS:
             raise ValueError(f"physics must be one of {BACKENDS}, got {self.physics!r}")
         if self.gate_shape not in SHAPES:
@@ -370,7 +370,7 @@ class GapEnv:
         c = self.config
         _check_action(action)
         sg = jax.lax.stop_gradient
-        if c.grad_model == "full":  # the full model's own gradient (alignment is then the identity)
+        if c.grad_model == "full" and c.physics == "jax":  # the full model's own gradient (alignment: identity)
             x_full, pos, quat = full_step_poses(c.params, state.quad, action, state.gate, c.physics, c.substeps, c.dt)
             return x_full, x_full, sg(pos), sg(quat)
         x_sim = surrogate_step(c.params, state.quad, action, c.dt)

@@ -63,9 +63,14 @@ def test_gradient_matches_finite_differences_on_surrogate_path():
 
 def test_full_grad_model_differentiates_the_full_model():
     """grad_model="full": a step's gradient is the pure-JAX full model's (checked by finite differences),
-    not the surrogate's; it needs the pure-JAX backend."""
+    not the surrogate's; the trainer refuses it with MJX physics (which is not differentiated)."""
+    import dataclasses
+
+    from mjx_gap.algos.qpg.train import PRESETS, trainer_parts
+
+    cfg = PRESETS["cpu"]
     with pytest.raises(ValueError, match="physics='jax'"):
-        EnvConfig(physics="mjx", grad_model="full")
+        trainer_parts(dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, physics="mjx", grad_model="full")))
     s0 = GapEnv(EnvConfig(physics="jax")).reset(jax.random.PRNGKey(6))
     a0 = jnp.array([0.1, 0.3, -0.2, 0.25])
 

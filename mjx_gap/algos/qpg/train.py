@@ -327,6 +327,8 @@ def trainer_parts(cfg: QPGConfig) -> dict:
     """The un-jitted pieces of one QPG iteration, for the benchmark's split timing:
     ``init(key)``, ``rollout_loss(actor_params, ts, eps) -> (loss, aux)``, ``critic_update(ts, traj, key)``,
     ``iteration(ts)``; ``eps`` has shape (horizon, num_envs, 4)."""
+    if cfg.env.grad_model == "full" and cfg.env.physics != "jax":
+        raise ValueError("env.grad_model='full' differentiates the pure-JAX full model: train with physics='jax'")
     env = GapEnv(cfg.env)
     venv = VecEnv(env, cfg.num_envs)
     actor, critic = _networks(cfg)
