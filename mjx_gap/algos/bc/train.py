@@ -128,18 +128,20 @@ def fit(cfg: BCConfig, demos: dict, log=print):
     if log:
         log(f"behaviour cloning: {int(tr_obs.shape[0])} training steps from {len(plans) - len(held)} plans, "
             f"{int(va_obs.shape[0])} validation steps from {len(held)} plans; {cfg.updates} updates")  # fmt: skip
-    t0 = time.time()
+    t1 = None  # the clock starts after the first update, which compiles
     for i in range(cfg.updates):
         key, k = jax.random.split(key)
         params, state, tr = update(params, state, k, tr_obs, tr_act)
+        if i == 0:
+            tr.block_until_ready()
+            t1 = time.time()
         if (i + 1) % every == 0 or i == 0:
             va = float(evaluate(params, va_obs, va_act)) if va_obs.shape[0] else float("nan")
             row = dict(update=i + 1, train_loss=float(tr), val_loss=va)
             history.append(row)
             if log:
-                eta = (time.time() - t0) / (i + 1) * (cfg.updates - i - 1)
-                log(f"  update {i + 1:6d}/{cfg.updates}: train {row['train_loss']:.4f}  validation {va:.4f}  "
-                    f"ETA {eta / 60:.1f} min")  # fmt: skip
+                eta = f"  ETA {(time.time() - t1) / i * (cfg.updates - i - 1) / 60:.1f} min" if i > 0 else ""
+                log(f"  update {i + 1:6d}/{cfg.updates}: train {row['train_loss']:.4f}  validation {va:.4f}{eta}")
     if not all(np.isfinite(r["train_loss"]) for r in history):
         raise FloatingPointError("behaviour cloning diverged (non-finite loss); try a lower lr")
     return qcfg, params, stats, critic, target, history
