@@ -81,10 +81,11 @@ def test_full_grad_model_differentiates_the_full_model():
         return s.quad.vel
 
     full = GapEnv(EnvConfig(physics="jax", grad_model="full"))
-    jac_full = np.asarray(jax.jacobian(lambda a: velocity_after(full, a))(a0))
-    jac_sur = np.asarray(jax.jacobian(lambda a: velocity_after(GapEnv(EnvConfig(physics="jax")), a))(a0))
+    f_full = lambda a: velocity_after(full, a)  # noqa: E731
+    jac_full = np.asarray(jax.jit(jax.jacobian(f_full))(a0))
+    jac_sur = np.asarray(jax.jit(jax.jacobian(lambda a: velocity_after(GapEnv(EnvConfig(physics="jax")), a)))(a0))
     eps = 1e-3
-    fd = np.stack([(np.asarray(velocity_after(full, a0.at[i].add(eps))) - np.asarray(velocity_after(full, a0.at[i].add(-eps))))
-                   / (2 * eps) for i in range(4)], axis=1)  # fmt: skip
+    v = np.asarray(jax.jit(jax.vmap(f_full))(jnp.concatenate([a0 + eps * jnp.eye(4), a0 - eps * jnp.eye(4)])))
+    fd = (v[:4] - v[4:]).T / (2 * eps)  # (3, 4): d velocity / d action
     np.testing.assert_allclose(jac_full, fd, rtol=0.02, atol=2e-4)
     assert np.abs(jac_full - jac_sur).max() > 10 * np.abs(jac_full - fd).max()
