@@ -135,6 +135,10 @@ def test_dagger_tracked_writes_every_round_and_aggregates_labels(tmp_path):
         assert 0.0 <= h["success"] <= h["clean"] <= 1.0 and np.isfinite(h["train_loss"])
     for sub in ("r/round0", "r/round1", "r"):
         assert (tmp_path / sub / "policy.msgpack").exists() and (tmp_path / sub / "config.json").exists()
+    # dagger_from: round 0 also holds an existing clone's labelled flights (2 plans x 1), in a single fit
+    _, hist = bt.dagger_tracked(bcfg, cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), str(tmp_path / "d"),
+                                rounds=0, rollouts=2, dagger_from=str(tmp_path / "r/round0"), log=None)  # fmt: skip
+    assert [h["flights"] for h in hist] == [6]
 
 
 def test_train_bc_track_refuses_demos_without_their_seeds(tmp_path, capsys):

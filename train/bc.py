@@ -17,7 +17,8 @@ MJX by default), keeps those that pass cleanly, and fits the actor of ``--init-f
 the critic learns first; the fine-tunes measured so far undid the clone: docs/results/stage1/README.md).
 ``--track`` clones closed-loop teachers instead of the open-loop plans (``mjx_gap.algos.bc.tracking``: LQR
 tracking of each feasible plan, then LQR hover at the goal): DART flights of the teachers with action noise, then
-``--track-rounds`` DAgger rounds in which the clone flies and the teachers label (``bc.train.dagger_tracked``).
+``--track-rounds`` DAgger rounds in which the clone flies and the teachers label (``bc.train.dagger_tracked``);
+``--track-dagger-from RUN`` adds one such round flown by an existing clone to the first fit.
 Stored ``--demos`` need ``--demos-seeds`` (the ``--seed`` each was collected with) so that their starts can be drawn
 again; plans from ``--starts`` use ``--seed``.
 
@@ -77,6 +78,9 @@ def main(argv=None):
                     help="with --track: in DAgger rounds, the teacher flies each step with this probability")  # fmt: skip
     ap.add_argument("--track-radius", type=float, default=float("inf"),
                     help="with --track: in DAgger rounds, label only states this close [m] to the plan or goal")  # fmt: skip
+    ap.add_argument("--track-dagger-from", default=None, metavar="RUN_DIR",
+                    help="with --track: round 0 also fits the teachers' labels of states this policy reaches "
+                         "(a DAgger round from an existing clone)")  # fmt: skip
     ap.add_argument("--track-mirror", action="store_true",
                     help="with --track: also teach every plan reflected through the gate's x-z plane (twice the teachers)")  # fmt: skip
     ap.add_argument("--track-grow", type=int, nargs="+", default=(), metavar="N",
@@ -105,6 +109,8 @@ def main(argv=None):
         a.track_rounds < 0 or a.track_rollouts < 1 or a.track_noise < 0 or min(a.track_grow, default=1) < 1
     ):
         ap.error("need --track-rounds >= 0, --track-rollouts >= 1, --track-noise >= 0 and --track-grow N >= 1")
+    if a.track_dagger_from and not (a.track and os.path.exists(os.path.join(a.track_dagger_from, "policy.msgpack"))):
+        ap.error(f"--track-dagger-from {a.track_dagger_from!r}: needs --track and a run directory with policy.msgpack")
     if a.dagger and not os.path.exists(os.path.join(a.dagger, "policy.msgpack")):
         ap.error(f"--dagger {a.dagger!r}: no policy.msgpack there (not a run directory)")
     if a.starts and not a.dagger and not (a.plans and os.path.exists(a.plans)):
@@ -234,10 +240,11 @@ def _track(a, env_cfg, parts, seeds, source):
                    hidden=tuple(a.hidden), seed=a.seed)  # fmt: skip
     _, history = dagger_tracked(cfg, env_cfg, teachers, gates, starts, goals, jax.random.PRNGKey(a.seed + 1), a.out,
                                 a.track_rounds, a.track_rollouts, a.track_noise, beta=a.track_beta,
-                                radius=a.track_radius, chunk=a.chunk)  # fmt: skip
+                                radius=a.track_radius, chunk=a.chunk, dagger_from=a.track_dagger_from)  # fmt: skip
     summary = dict(source, teachers=int(goals.shape[0]), tracking=dataclasses.asdict(tcfg), rounds=a.track_rounds,
                    rollouts=a.track_rollouts, noise=a.track_noise, beta=a.track_beta, mirror=a.track_mirror,
                    radius=a.track_radius if a.track_radius < float("inf") else None, history=history,
+                   dagger_from=a.track_dagger_from,
                    seconds=round(time.time() - t0, 1))  # fmt: skip
     with open(os.path.join(a.out, "track.json"), "w") as f:
         json.dump(summary, f, indent=2)

@@ -161,7 +161,8 @@ def save_run(out_dir: str, cfg: BCConfig, qcfg, actor_params, stats, critic, tar
 
 def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, out_dir: str, rounds: int = 2,
                    rollouts: int = 8, sigma: float = 0.1, dagger_sigma: float = 0.05, beta: float = 0.0,
-                   radius: float = float("inf"), chunk: int = 1024, log=print):  # fmt: skip
+                   radius: float = float("inf"), chunk: int = 1024, dagger_from: str | None = None,
+                   log=print):  # fmt: skip
     """Behaviour cloning with the plans' LQR teachers (``tracking``; stacked (B,) with their problems).
 
     Round 0 (DART): every teacher flies ``rollouts`` whole episodes with action noise ``sigma``, labelling each state
@@ -172,7 +173,9 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
     afresh to all labels so far. Each round's clone is written to ``out_dir/round{r}`` (a QPG run directory) and the
     last one to ``out_dir`` itself; the returned history holds
     per round the fit's losses and how the clone flew from the plans' starts (deterministic, with ``env_cfg``'s
-    physics): success, clean and collision rates."""
+    physics): success, clean and collision rates. ``dagger_from`` (a privileged run directory, for example an earlier
+    clone) adds a DAgger round flown by that policy to round 0's labels, so a single fit (``rounds=0``) already sees
+    the states an existing clone reaches."""
     from mjx_gap.algos.bc import demos as dm
 
     if rounds < 0:
@@ -183,6 +186,12 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
     if log:
         log(f"DART: {data[0]['obs'].shape[0]} teacher flights (noise {sigma}), teacher success "
             f"{data[0]['success'].mean():.3f}")  # fmt: skip
+    if dagger_from is not None:
+        data.append(dm.fly_tracked(env_cfg, teachers, gates, starts, goals, jax.random.fold_in(key, 1), max(1, rollouts // 2),
+                                   dagger_sigma, policy=dagger_from, beta=beta, radius=radius, chunk=chunk))  # fmt: skip
+        if log:
+            log(f"DAgger flights of {dagger_from}: {data[-1]['obs'].shape[0]}, labelled steps "
+                f"{data[-1]['valid'].mean():.3f}, its success {data[-1]['success'].mean():.3f}")  # fmt: skip
     for r in range(rounds + 1):
         demos = dm.merge(data)
         rcfg = dataclasses.replace(cfg, seed=cfg.seed + r)
