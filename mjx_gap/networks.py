@@ -32,6 +32,39 @@ class MLP(nn.Module):
         return nn.Dense(self.out, kernel_init=kernel_init, bias_init=bias_init)(x)
 
 
+def widen_mlp(params: dict, hidden: Sequence[int], key, noise: float = 0.0) -> dict:
+    """``MLP`` parameters widened to the layer sizes ``hidden`` with the same function (Net2WiderNet).
+
+    Layer i of width n_i becomes k_i · n_i wide (each k_i a whole number): every unit is copied k_i times, and the
+    next layer's weights from the copies are divided by k_i. Copying every unit the same number of times keeps a
+    LayerNorm's mean and variance, so the widened network computes the same output. Copies would stay identical under
+    gradient descent; ``noise`` > 0 adds Gaussian noise of that size relative to each kernel's standard deviation
+    to break the symmetry (the function then changes by about as much). ``params`` is the MLP's dict (Dense_0 …
+    Dense_L, optional LayerNorm_i); raises ValueError for another depth or a width that is not a whole multiple."""
+    import numpy as np
+
+    old = [int(params[f"Dense_{i}"]["bias"].shape[0]) for i in range(len(hidden))]
+    if f"Dense_{len(hidden)}" not in params or f"Dense_{len(hidden) + 1}" in params:
+        raise ValueError(f"widen_mlp: {len(hidden)} hidden layers asked for, the parameters have another depth")
+    if any(h % n for h, n in zip(hidden, old)):
+        raise ValueError(f"widen_mlp: each new width must be a whole multiple of the old one ({old} -> {list(hidden)})")
+    ks = [h // n for h, n in zip(hidden, old)]
+    out, keys = {}, jax.random.split(key, len(hidden) + 1)
+    for i in range(len(hidden) + 1):
+        d = {k: np.asarray(v) for k, v in params[f"Dense_{i}"].items()}
+        kin = ks[i - 1] if i > 0 else 1
+        kernel = np.tile(d["kernel"], (kin, 1)) / kin
+        bias = d["bias"]
+        if i < len(hidden):
+            kernel, bias = np.tile(kernel, (1, ks[i])), np.tile(bias, ks[i])
+            if f"LayerNorm_{i}" in params:
+                out[f"LayerNorm_{i}"] = {k: jnp.tile(v, ks[i]) for k, v in params[f"LayerNorm_{i}"].items()}
+        if noise > 0:
+            kernel = kernel + noise * kernel.std() * np.asarray(jax.random.normal(keys[i], kernel.shape))
+        out[f"Dense_{i}"] = dict(kernel=jnp.asarray(kernel, jnp.float32), bias=jnp.asarray(bias, jnp.float32))
+    return out
+
+
 class Actor(nn.Module):
     """Gaussian policy u = tanh(μ(o) + ε σ) with state-independent log σ (SPEC §10).
 

@@ -201,3 +201,45 @@ def test_yaw_rate_penalty_is_the_hand_worked_sum():
     pen, _ = fe.cost(z, CFG.params, start, gate, goal, 60, 5, 10, w_yaw_rate=2.0)
     expected = 2.0 * 60 * float(np.tanh(0.4)) ** 2  # 60 steps of u3 = tanh(0.4)
     assert float(pen) - float(base) == pytest.approx(expected, rel=1e-4)
+
+
+def test_widen_mlp_keeps_the_function_and_noise_tells_copies_apart():
+    from mjx_gap.networks import MLP, widen_mlp
+
+    net, wide_net = MLP((8, 6), 3), MLP((16, 18), 3)
+    x = jax.random.normal(jax.random.PRNGKey(1), (32, 5))
+    params = net.init(jax.random.PRNGKey(0), x)["params"]
+    params["Dense_2"]["kernel"] = params["Dense_2"]["kernel"] + 0.3  # a non-trivial output layer
+    exact = widen_mlp(params, (16, 18), jax.random.PRNGKey(2))
+    y = net.apply({"params": params}, x)
+    np.testing.assert_allclose(wide_net.apply({"params": exact}, x), y, atol=1e-5)
+    k = exact["Dense_1"]["kernel"]
+    np.testing.assert_array_equal(k[:, :6], k[:, 6:12])  # exact copies, which gradient descent would keep tied
+    noisy = widen_mlp(params, (16, 18), jax.random.PRNGKey(2), noise=0.01)
+    k = noisy["Dense_1"]["kernel"]
+    assert not np.allclose(k[:, :6], k[:, 6:12])
+    yn = wide_net.apply({"params": noisy}, x)
+    assert 0 < float(jnp.max(jnp.abs(yn - y))) < 0.05 * float(jnp.max(jnp.abs(y)))
+    with pytest.raises(ValueError, match="whole multiple"):
+        widen_mlp(params, (12, 6), jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="depth"):
+        widen_mlp(params, (16,), jax.random.PRNGKey(0))
+
+
+def test_fit_with_widen_starts_from_the_same_functions():
+    d = _synthetic_demos(n_plans=4, steps=20)
+    cfg = bt.BCConfig(init_from=EXPERT, updates=1, batch_size=64, lr=1e-9, hidden=(256, 256), widen=True,
+                      widen_noise=0.0, val_fraction=0.0)  # fmt: skip
+    qcfg, params, stats, critic, _, _ = bt.fit(cfg, d, log=None)
+    qcfg0, actor0, _, critic0, _ = load_policy(EXPERT)
+    assert qcfg.hidden == (256, 256) and qcfg0.hidden == (128, 128)
+    obs, _, _ = bt.demo_arrays(d)
+    obs = jnp.asarray(obs[:64])
+    mu = bt.ActorSpec(qcfg).apply(params, {"privileged": obs}, stats, None)[0]
+    mu0 = bt.ActorSpec(qcfg0).apply(actor0, {"privileged": obs}, stats, None)[0]
+    np.testing.assert_allclose(mu, mu0, atol=1e-4)
+    v = jax.vmap(lambda o: bt._networks(qcfg)[1].apply(critic, o))(obs)
+    v0 = jax.vmap(lambda o: bt._networks(qcfg0)[1].apply(critic0, o))(obs)
+    np.testing.assert_allclose(v, v0, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="hidden"):
+        bt.BCConfig(widen=True)

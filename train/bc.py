@@ -92,7 +92,12 @@ def main(argv=None):
                     help="with --track: write the plan library (after mirroring and growth, before the fit) here")  # fmt: skip
     ap.add_argument("--hidden", type=int, nargs="+", default=(),
                     help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
+    ap.add_argument("--widen", action="store_true",
+                    help="with --hidden a whole multiple of --init-from's sizes: widen its networks to the same "
+                         "functions instead of starting afresh")  # fmt: skip
     a = ap.parse_args(argv)
+    if a.widen and not a.hidden:
+        ap.error("--widen needs --hidden (the new layer sizes)")
     if a.tail_policy and not os.path.exists(os.path.join(a.tail_policy, "policy.msgpack")):
         ap.error(f"--tail-policy {a.tail_policy!r}: no policy.msgpack there (not a run directory)")
     if a.rerecord and not (a.demos and a.tail_policy and len(a.demos) == 1 and not a.starts):
@@ -182,7 +187,7 @@ def main(argv=None):
     print(f"{int(feas.sum())}/{feas.size} plans pass cleanly; by |gate roll|: "
           + ", ".join(f"{k}°: {v:.2f}" for k, v in by_bin.items() if v is not None))  # fmt: skip
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
-                   hidden=tuple(a.hidden), seed=a.seed)  # fmt: skip
+                   hidden=tuple(a.hidden), widen=a.widen, seed=a.seed)  # fmt: skip
     out = fit(cfg, demos)
     save_run(a.out, cfg, *out, summary=summary)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
@@ -237,7 +242,7 @@ def _track(a, env_cfg, parts, seeds, source):
     teachers = trackers_of(tcfg, env_cfg, sub, gates, starts, goals, a.steps)
     print(f"--track: {goals.shape[0]} LQR teachers ({time.time() - t0:.0f} s)", flush=True)
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
-                   hidden=tuple(a.hidden), seed=a.seed)  # fmt: skip
+                   hidden=tuple(a.hidden), widen=a.widen, seed=a.seed)  # fmt: skip
     _, history = dagger_tracked(cfg, env_cfg, teachers, gates, starts, goals, jax.random.PRNGKey(a.seed + 1), a.out,
                                 a.track_rounds, a.track_rollouts, a.track_noise, beta=a.track_beta,
                                 radius=a.track_radius, chunk=a.chunk, dagger_from=a.track_dagger_from)  # fmt: skip

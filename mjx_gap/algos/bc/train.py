@@ -34,7 +34,7 @@ from mjx_gap.algos.qpg.train import (
     load_policy,
 )
 from mjx_gap.env import PRIVILEGED_DIM
-from mjx_gap.networks import RunningStats
+from mjx_gap.networks import RunningStats, widen_mlp
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,9 +54,15 @@ class BCConfig:
     hidden: tuple[int, ...] = ()
     """Layer sizes of the clone (and of its critic); () keeps ``init_from``'s. Other sizes start both networks
     afresh (seeded by ``seed``) instead of from ``init_from``'s weights."""
+    widen: bool = False
+    """With ``hidden`` a whole multiple of ``init_from``'s sizes (same depth): start both networks from
+    ``init_from``'s, widened to the same functions (``networks.widen_mlp``, copies told apart by ``widen_noise``)."""
+    widen_noise: float = 0.01
     seed: int = 0
 
     def __post_init__(self):
+        if self.widen and not self.hidden:
+            raise ValueError("widen needs the new layer sizes (hidden)")
         if self.updates < 1 or self.batch_size < 1 or self.lr <= 0:
             raise ValueError("updates, batch_size and lr must be positive")
         if not 0.0 <= self.val_fraction < 1.0:
@@ -99,9 +105,15 @@ def fit(cfg: BCConfig, demos: dict, log=print):
     if cfg.hidden and tuple(cfg.hidden) != tuple(qcfg.hidden):
         qcfg = dataclasses.replace(qcfg, hidden=tuple(cfg.hidden))
         k_a, k_c = jax.random.split(jax.random.PRNGKey(cfg.seed))
-        net, critic_net = _networks(qcfg)
-        actor_params = net.init(k_a)
-        critic = target = critic_net.init(k_c, jnp.zeros((PRIVILEGED_DIM,)))
+        if cfg.widen:
+            wide = lambda p, k: widen_mlp(p, cfg.hidden, k, cfg.widen_noise)  # noqa: E731
+            actor_params = {"params": {**actor_params["params"], "MLP_0": wide(actor_params["params"]["MLP_0"], k_a)}}
+            critic = {"params": {"MLP_0": wide(critic["params"]["MLP_0"], k_c)}}
+            target = {"params": {"MLP_0": wide(target["params"]["MLP_0"], k_c)}}
+        else:
+            net, critic_net = _networks(qcfg)
+            actor_params = net.init(k_a)
+            critic = target = critic_net.init(k_c, jnp.zeros((PRIVILEGED_DIM,)))
     obs, act, plan = demo_arrays(demos)
     rng = np.random.default_rng(cfg.seed)
     plans = np.unique(plan)
