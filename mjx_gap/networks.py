@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 
@@ -41,8 +42,6 @@ def widen_mlp(params: dict, hidden: Sequence[int], key, noise: float = 0.0) -> d
     gradient descent; ``noise`` > 0 adds Gaussian noise of that size relative to each kernel's standard deviation
     to break the symmetry (the function then changes by about as much). ``params`` is the MLP's dict (Dense_0 …
     Dense_L, optional LayerNorm_i); raises ValueError for another depth or a width that is not a whole multiple."""
-    import numpy as np
-
     old = [int(params[f"Dense_{i}"]["bias"].shape[0]) for i in range(len(hidden))]
     if f"Dense_{len(hidden)}" not in params or f"Dense_{len(hidden) + 1}" in params:
         raise ValueError(f"widen_mlp: {len(hidden)} hidden layers asked for, the parameters have another depth")

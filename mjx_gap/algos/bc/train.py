@@ -199,8 +199,9 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
         log(f"DART: {data[0]['obs'].shape[0]} teacher flights (noise {sigma}), teacher success "
             f"{data[0]['success'].mean():.3f}")  # fmt: skip
     if dagger_from is not None:
-        data.append(dm.fly_tracked(env_cfg, teachers, gates, starts, goals, jax.random.fold_in(key, 1), max(1, rollouts // 2),
-                                   dagger_sigma, policy=dagger_from, beta=beta, radius=radius, chunk=chunk))  # fmt: skip
+        k_from = jax.random.fold_in(key, 1)  # apart from the rounds' keys, so rounds=0 runs stay as they were
+        data.append(dm.fly_tracked(env_cfg, teachers, gates, starts, goals, k_from, max(1, rollouts // 2), dagger_sigma,
+                                   policy=dagger_from, beta=beta, radius=radius, chunk=chunk))  # fmt: skip
         if log:
             log(f"DAgger flights of {dagger_from}: {data[-1]['obs'].shape[0]}, labelled steps "
                 f"{data[-1]['valid'].mean():.3f}, its success {data[-1]['success'].mean():.3f}")  # fmt: skip
