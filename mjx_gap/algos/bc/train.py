@@ -53,7 +53,7 @@ class BCConfig:
     """Share of the demonstrations (whole plans) held out for the validation loss."""
     hidden: tuple[int, ...] = ()
     """Layer sizes of the clone (and of its critic); () keeps ``init_from``'s. Other sizes start both networks
-    afresh (seeded by ``seed``) instead of from ``init_from``'s weights."""
+    afresh (seeded by ``seed``) instead of from ``init_from``'s weights, unless ``widen``."""
     widen: bool = False
     """With ``hidden`` a whole multiple of ``init_from``'s sizes (same depth): start both networks from
     ``init_from``'s, widened to the same functions (``networks.widen_mlp``, copies told apart by ``widen_noise``)."""
