@@ -217,3 +217,30 @@ def test_a_plan_library_survives_a_round_trip_and_a_foreign_file_is_refused(tmp_
 
     with pytest.raises(SystemExit):
         bc.main(["--track-library", path, "--out", str(tmp_path / "o")])
+
+
+def test_oversampled_repeats_the_steep_plans_after_the_library(tmp_path, capsys):
+    gates, starts, goals = fe.sample_problem_batch(CFG, jax.random.PRNGKey(8), 12)
+    us = np.random.default_rng(4).uniform(-1, 1, (12, 5, 4)).astype(np.float32)
+    rolls = np.abs(dm.gate_rolls_deg(gates))
+    deg = float(np.median(rolls))
+    steep = np.flatnonzero(rolls >= deg)
+    assert 0 < steep.size < 12  # some plans steep, some not: a real check
+    g, s, go, u = dm.oversampled(gates, starts, goals, us, deg, 3)
+    assert go.shape[0] == 12 + 2 * steep.size and u.shape == (12 + 2 * steep.size, 5, 4)
+    np.testing.assert_array_equal(u[:12], us)  # the library first, as given
+    np.testing.assert_array_equal(u[12:], np.concatenate([us[steep], us[steep]]))  # then the steep plans twice
+    np.testing.assert_array_equal(np.asarray(g.quat[12:]), np.asarray(jnp.concatenate([gates.quat[steep]] * 2)))
+    np.testing.assert_array_equal(np.asarray(s.pos[12:]), np.asarray(jnp.concatenate([starts.pos[steep]] * 2)))
+    assert (np.abs(dm.gate_rolls_deg(g)[12:]) >= deg).all()
+    same = dm.oversampled(gates, starts, goals, us, deg, 1)
+    np.testing.assert_array_equal(same[3], us)
+    with pytest.raises(ValueError, match="at least 1"):
+        dm.oversampled(gates, starts, goals, us, deg, 0)
+    from train import bc
+
+    for bad in (["--track-oversample", "60", "2"], ["--track", "--track-oversample", "95", "2"],
+                ["--track", "--track-oversample", "60", "1.5"]):  # fmt: skip
+        with pytest.raises(SystemExit):
+            bc.main(["--demos", str(tmp_path / "d.npz"), "--out", str(tmp_path / "o"), *bad])
+        assert "--track-oversample" in capsys.readouterr().err  # refused for the option, not the missing file

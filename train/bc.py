@@ -88,6 +88,8 @@ def main(argv=None):
                          "plans (several N: successive rounds, each from the library so far)")  # fmt: skip
     ap.add_argument("--track-library", nargs="+", default=(), metavar="PATH",
                     help="with --track: start from these plan libraries (--track-library-out files) as well")  # fmt: skip
+    ap.add_argument("--track-oversample", nargs=2, type=float, default=None, metavar=("DEG", "K"),
+                    help="with --track: plans whose gate |roll| >= DEG appear K times (K x their flights in the fit)")  # fmt: skip
     ap.add_argument("--track-library-out", default=None, metavar="PATH",
                     help="with --track: write the plan library (after mirroring and growth, before the fit) here")  # fmt: skip
     ap.add_argument("--hidden", type=int, nargs="+", default=(),
@@ -104,6 +106,11 @@ def main(argv=None):
         ap.error("--rerecord needs one --demos file, --tail-policy and no --starts")
     if (a.track_library or a.track_library_out) and not a.track:
         ap.error("--track-library and --track-library-out go with --track")
+    if a.track_oversample and not a.track:
+        ap.error("--track-oversample goes with --track")
+    if a.track_oversample and not (0 <= a.track_oversample[0] <= 90 and a.track_oversample[1] >= 1
+                                   and a.track_oversample[1] == int(a.track_oversample[1])):  # fmt: skip
+        ap.error(f"--track-oversample DEG K: DEG in [0, 90] and K a whole number >= 1, not {a.track_oversample}")
     if a.demos is None and a.starts <= 0 and not a.track_library:
         ap.error("give --starts N (with --plans or --dagger) and/or --demos FILE.npz ...")
     if a.track and (a.dagger or a.rerecord):
@@ -199,7 +206,15 @@ def _track(a, env_cfg, parts, seeds, source):
     import jax
     import numpy as np
 
-    from mjx_gap.algos.bc.demos import grow_library, load_library, mirrored, problems_of, save_library, trackers_of
+    from mjx_gap.algos.bc.demos import (
+        grow_library,
+        load_library,
+        mirrored,
+        oversampled,
+        problems_of,
+        save_library,
+        trackers_of,
+    )
     from mjx_gap.algos.bc.tracking import TrackingConfig
     from mjx_gap.algos.bc.train import BCConfig, dagger_tracked
 
@@ -239,6 +254,16 @@ def _track(a, env_cfg, parts, seeds, source):
     if a.track_library_out:
         save_library(a.track_library_out, (gates, starts, goals, sub["action"][:, : a.steps]))
         print(f"wrote the library of {goals.shape[0]} plans to {a.track_library_out}", flush=True)
+    if a.track_oversample:
+        deg, k = a.track_oversample
+        n = goals.shape[0]
+        gates, starts, goals, u = oversampled(gates, starts, goals, sub["action"][:, : a.steps], deg, int(k))
+        sub = dict(action=u)
+        source.update(oversample=dict(min_roll_deg=deg, times=int(k), plans=n))
+        print(
+            f"--track-oversample: the plans of |roll| >= {deg:g} deg x {int(k)}: {n} plans, {goals.shape[0]} teachers",
+            flush=True,
+        )
     teachers = trackers_of(tcfg, env_cfg, sub, gates, starts, goals, a.steps)
     print(f"--track: {goals.shape[0]} LQR teachers ({time.time() - t0:.0f} s)", flush=True)
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,

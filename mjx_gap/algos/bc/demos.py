@@ -317,6 +317,18 @@ def mirrored(gates, starts, goals, actions):
     return gates, starts, goals * f, jnp.asarray(actions) * MIRROR
 
 
+def oversampled(gates, starts, goals, actions, min_roll_deg: float, times: int):
+    """The plans whose gate |roll| is at least ``min_roll_deg`` repeated so that each appears ``times`` times: the
+    library as given, then ``times - 1`` copies of those plans appended in their order (each copy flies its own
+    noisy DART flights, so they weigh ``times`` as much in the fit). ``times = 1`` returns the library unchanged."""
+    if times < 1:
+        raise ValueError(f"oversampled: times must be at least 1, not {times}")
+    idx = np.flatnonzero(np.abs(gate_rolls_deg(gates)) >= min_roll_deg)
+    idx = np.concatenate([np.arange(goals.shape[0]), np.tile(idx, times - 1)])
+    take = lambda x: x[idx]  # noqa: E731
+    return jax.tree.map(take, gates), jax.tree.map(take, starts), np.asarray(goals)[idx], np.asarray(actions)[idx]
+
+
 def trackers_of(cfg, env_cfg: EnvConfig, demos: dict, gates, starts, goals, steps: int):
     """The LQR teachers (``tracking.build``, stacked (B,)) of the demonstrations' plans: their first ``steps`` actions
     flown from their starts (``problems_of``)."""
