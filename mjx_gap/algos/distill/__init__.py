@@ -1,0 +1,1 @@
+"""Stage 2 by distillation: the visual actor fitted to the privileged expert's actions over DAgger rounds (``train``)."""

@@ -1,0 +1,242 @@
+"""Distil the privileged expert into the visual actor (DAgger), into a stage-2 run directory.
+
+The teacher is a stage-1 run (``load_policy``); the student is the visual CNN+GRU actor of ``student_cfg``
+(``train.visual``'s config: cameras, features, the teacher's critic sizes). Each round flies ``episodes`` whole
+episodes in ``GapEnv`` with the visual observation; at every step the executed action is the teacher's
+(probability ``beta ** round``: round 0 is the teacher alone) or the student's, plus Gaussian noise ``noise``, and
+the label is the teacher's deterministic action on the privileged observation. The fit sees windows of ``window``
+steps, starting at multiples of ``window``, unrolled from the student's recurrent state recorded at the window's
+first step: loss = mean over valid steps of ‖tanh μ_student − a_teacher‖². Masks are not stored: the fit renders
+them again from the recorded position, attitude and gate (``render.render_masks``, the same function the
+environment uses), so a round of 256 episodes × 500 steps costs a few megabytes.
+
+After each round the student flies ``eval_episodes`` of the train suite alone (deterministic) and the run directory
+is written: policy.msgpack (the student actor; the teacher's critic, target critic and normaliser, so that
+``train.visual --critic-from TEACHER --set init_from=RUN`` fine-tunes it with QPG and the warm-started critic),
+config.json (the student's QPGConfig and this config) and distill.json (per-round history). A run that stops
+between rounds resumes from the last round written; the earlier rounds' flights are not kept (only the student).
+
+Shapes: n episodes per round, T = episode_steps padded up to a multiple of W = window, B windows per update.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import time
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mjx_gap.algos.qpg.train import (
+    ActorSpec,
+    QPGConfig,
+    _atomic_write,
+    config_to_dict,
+    evaluate,
+    load_policy,
+    make_policy,
+)
+from mjx_gap.env import GapEnv, step_batch
+from mjx_gap.render import render_masks
+
+
+@dataclasses.dataclass(frozen=True)
+class DistillConfig:
+    teacher: str = "pretrained/expert_track"
+    """Stage-1 run directory whose (privileged) actor labels the actions."""
+    rounds: int = 4
+    """DAgger rounds; round r lets the teacher act with probability beta ** r."""
+    episodes: int = 256
+    """Episodes flown per round (all rounds' flights are kept for the fit)."""
+    updates: int = 1000
+    """Adam updates after each round."""
+    batch: int = 32
+    """Windows per update."""
+    window: int = 32
+    """Steps per window: the GRU is unrolled over them from the recorded recurrent state."""
+    lr: float = 3e-4
+    grad_clip: float = 1.0
+    beta: float = 0.5
+    noise: float = 0.05
+    """Std of the Gaussian noise added to every executed action (clipped to [-1, 1]); 0: none."""
+    eval_episodes: int = 256
+    chunk: int = 256
+    """Episodes flown at once."""
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("rounds", "episodes", "updates", "batch", "window", "eval_episodes", "chunk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"DistillConfig.{name} must be at least 1, not {getattr(self, name)}")
+        if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0 or self.lr <= 0.0:
+            raise ValueError(f"DistillConfig: beta in [0, 1], noise >= 0 and lr > 0 (got {self.beta}, {self.noise}, "
+                             f"{self.lr})")  # fmt: skip
+
+
+def padded_steps(episode_steps: int, window: int) -> int:
+    """T: the episode length rounded up to whole windows."""
+    return -(-episode_steps // window) * window
+
+
+@functools.lru_cache(maxsize=8)
+def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, n: int, window: int, noise: float):
+    """Jitted ``fly(teacher_params, student_params, key, beta)`` of n whole episodes: (records, gates, success).
+    Records are (n, T, ...): pos (3), quat (4), lowdim (12), label (4), valid; carry (n, T / window, 256), the
+    student's recurrent state at each window's first step."""
+    env = GapEnv(student_cfg.env)
+    steps, t_pad = student_cfg.env.episode_steps, padded_steps(student_cfg.env.episode_steps, window)
+    teacher_apply = make_policy(teacher_cfg, None, None).apply
+    spec = ActorSpec(student_cfg)
+
+    @jax.jit
+    def fly(teacher_params, student_params, key, beta):
+        k_reset, k_run = jax.random.split(key)
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+
+        def body(c, k):
+            s, fin, h, ok = c
+            label, _ = jax.vmap(lambda o: teacher_apply(teacher_params, o, jnp.zeros((0,))))(s.obs)
+            mu, _, h_next = jax.vmap(lambda o, hc: spec.apply(student_params, o, None, hc))(s.obs, h)
+            k_mix, k_eps = jax.random.split(k)
+            teach = jax.random.uniform(k_mix, (n, 1)) < beta
+            a = jnp.where(teach, label, jnp.tanh(mu)) + noise * jax.random.normal(k_eps, (n, 4))
+            nxt = step_batch(env, s, jnp.clip(a, -1.0, 1.0), active=~fin)
+            rec = dict(pos=s.quad.pos, quat=s.quad.quat, lowdim=s.obs["lowdim"], label=label, valid=~fin, carry=h)
+            ok = ok | (nxt.done & ~fin & nxt.metrics["success"])
+            frozen = lambda a_, b_: jnp.where(fin.reshape(fin.shape + (1,) * (a_.ndim - 1)), a_, b_)  # noqa: E731
+            return (jax.tree.map(frozen, s, nxt), fin | nxt.done, h_next, ok), rec
+
+        init = (s0, jnp.zeros(n, bool), jnp.zeros((n, spec.carry_dim)), jnp.zeros(n, bool))
+        (_, _, _, ok), rec = jax.lax.scan(body, init, jax.random.split(k_run, steps))
+        rec = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec)  # (n, steps, ...)
+        pad = lambda x: jnp.pad(x, [(0, 0), (0, t_pad - steps)] + [(0, 0)] * (x.ndim - 2))  # noqa: E731
+        rec = {k: pad(v) for k, v in rec.items()}
+        rec["carry"] = rec["carry"][:, ::window]
+        return rec, s0.gate, ok
+
+    return fly
+
+
+def window_loss(spec: ActorSpec, rig, params, batch: dict):
+    """Mean over valid steps of ‖tanh μ − label‖² over B windows: batch holds pos (B, W, 3), quat (B, W, 4), lowdim
+    (B, W, 12), label (B, W, 4), valid (B, W), carry (B, 256) and gate (a Gate stacked over B). The masks are
+    rendered from pos, quat and gate; the GRU runs over the W steps from carry."""
+    masks = jax.vmap(lambda g, p, q: jax.vmap(lambda pp, qq: render_masks(pp, qq, g, rig))(p, q))(
+        batch["gate"], batch["pos"], batch["quat"]
+    )  # (B, W, 84, width)
+
+    def step(h, x):
+        m, low = x
+        mu, _, h = spec.net.apply(params, m, low, h)
+        return h, mu
+
+    _, mu = jax.lax.scan(step, batch["carry"], (jnp.swapaxes(masks, 0, 1), jnp.swapaxes(batch["lowdim"], 0, 1)))
+    err = jnp.sum((jnp.tanh(jnp.swapaxes(mu, 0, 1)) - batch["label"]) ** 2, -1)  # (B, W)
+    valid = batch["valid"].astype(jnp.float32)
+    return jnp.sum(err * valid) / jnp.maximum(jnp.sum(valid), 1.0)
+
+
+def take_windows(data: dict, gates, episode, start, window: int) -> dict:
+    """The windows (episode[i], steps start[i] * window ...) of the stacked records ``data`` (n, T, ...)."""
+    steps = start[:, None] * window + jnp.arange(window)[None]  # (B, W)
+    out = {k: data[k][episode[:, None], steps] for k in ("pos", "quat", "lowdim", "label", "valid")}
+    out["carry"] = data["carry"][episode, start]
+    out["gate"] = jax.tree.map(lambda x: x[episode], gates)
+    return out
+
+
+def _stack(parts):
+    return jax.tree.map(lambda *x: jnp.concatenate(x), *parts)
+
+
+def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print):
+    """DAgger rounds (see the module docstring); returns (student actor params, history). Writes ``out_dir``
+    after every round; resumes after the last round found there (same configs)."""
+    if student_cfg.actor != "visual" or not student_cfg.env.visual:
+        raise ValueError("distill: the student config must be a visual one (actor='visual', env.visual=True)")
+    teacher_cfg, t_actor, t_stats, t_critic, t_target = load_policy(cfg.teacher)
+    if teacher_cfg.actor == "visual":
+        raise ValueError(f"distill: {cfg.teacher} holds a {teacher_cfg.actor!r} actor; the teacher must be a stage-1 "
+                         "(privileged) run")  # fmt: skip
+    spec, rig = ActorSpec(student_cfg), student_cfg.env.rig
+    key = jax.random.PRNGKey(cfg.seed)
+    params = spec.init(jax.random.fold_in(key, 0))
+    opt = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
+    opt_state = opt.init(params)
+    history, first = [], 0
+    meta_path = os.path.join(out_dir, "distill.json")
+    if os.path.exists(meta_path):
+        with open(meta_path) as f:
+            saved = json.load(f)
+        same = lambda d: json.loads(json.dumps(d))  # noqa: E731  (tuples read back as lists)
+        if saved["config"] != same(dataclasses.asdict(cfg)) or saved["student"] != same(config_to_dict(student_cfg)):
+            raise ValueError(f"{out_dir} holds a distillation with other settings; use another --out")
+        params = _load_student(out_dir, params)
+        history, first = saved["history"], len(saved["history"])
+        log(f"resumed from {out_dir} after round {first} (earlier rounds' flights are not kept)")
+
+    @jax.jit
+    def update(params, opt_state, data, gates, episode, start):
+        batch = take_windows(data, gates, episode, start, cfg.window)
+        loss, grads = jax.value_and_grad(lambda p: window_loss(spec, rig, p, batch))(params)
+        upd, opt_state = opt.update(grads, opt_state, params)
+        return optax.apply_updates(params, upd), opt_state, loss
+
+    chunk = min(cfg.chunk, cfg.episodes)
+    fly = _collector(student_cfg, teacher_cfg, chunk, cfg.window, cfg.noise)
+    rng = np.random.default_rng(cfg.seed)
+    records, gate_parts = [], []
+    for r in range(first, cfg.rounds):
+        t0, beta = time.time(), cfg.beta**r
+        oks = []
+        for c in range(-(-cfg.episodes // chunk)):
+            rec, gates, ok = fly((t_actor, t_stats), params, jax.random.fold_in(key, 1000 * (r + 1) + c), beta)
+            records.append(rec), gate_parts.append(gates), oks.append(ok)
+        data, gates = _stack(records), _stack(gate_parts)
+        starts = np.argwhere(np.asarray(data["valid"][:, :: cfg.window]))  # (episode, window) pairs with data
+        flown = float(jnp.concatenate(oks).mean())
+        log(f"round {r}: {len(oks) * chunk} episodes flown (teacher acts with p = {beta:.3f}), success {flown:.3f}; "
+            f"{int(np.asarray(data['valid']).sum())} labelled steps in all ({time.time() - t0:.0f} s)")  # fmt: skip
+        losses, t1 = [], time.time()
+        for i in range(cfg.updates):
+            pick = starts[rng.integers(0, starts.shape[0], cfg.batch)]
+            params, opt_state, loss = update(params, opt_state, data, gates, jnp.asarray(pick[:, 0]),
+                                             jnp.asarray(pick[:, 1]))  # fmt: skip
+            losses.append(float(loss))
+            if (i + 1) % max(1, cfg.updates // 5) == 0 or i + 1 == cfg.updates:
+                eta = (time.time() - t1) / (i + 1) * (cfg.updates - i - 1) / 60
+                log(f"  update {i + 1:6d}/{cfg.updates}: loss {np.mean(losses[-50:]):.4f}  ETA {eta:.1f} min")
+        if not np.all(np.isfinite(losses)):
+            raise FloatingPointError(f"distillation diverged in round {r} (non-finite loss); try a lower lr")
+        res = evaluate(student_cfg.env, make_policy(student_cfg, params, t_stats), jax.random.fold_in(key, 7 + r),
+                       cfg.eval_episodes, batch=min(cfg.chunk, cfg.eval_episodes))  # fmt: skip
+        history.append(dict(round=r, beta=beta, flights_success=flown, loss=float(np.mean(losses[-50:])),
+                            success=res["success"], collision=res["collision"], seconds=round(time.time() - t0, 1)))  # fmt: skip
+        log(f"round {r}: the student alone: success {res['success']:.3f}, collision {res['collision']:.3f} "
+            f"({cfg.eval_episodes} episodes, physics={student_cfg.env.physics})")  # fmt: skip
+        save_run(out_dir, cfg, student_cfg, params, t_stats, t_critic, t_target, history)
+    return params, history
+
+
+def _load_student(out_dir: str, template):
+    with open(os.path.join(out_dir, "policy.msgpack"), "rb") as f:
+        raw = flax.serialization.msgpack_restore(f.read())
+    return flax.serialization.from_state_dict(template, raw["actor_params"])
+
+
+def save_run(out_dir: str, cfg: DistillConfig, student_cfg: QPGConfig, params, stats, critic, target, history):
+    """Write a stage-2 run directory (policy.msgpack, config.json, distill.json), each atomically."""
+    os.makedirs(out_dir, exist_ok=True)
+    policy = dict(actor_params=params, critic_params=critic, target_params=target, obs_stats=stats,
+                  iteration=jnp.zeros((), jnp.int32))  # fmt: skip
+    _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(jax.device_get(policy)))
+    meta = dict(config=config_to_dict(student_cfg), distillation=dataclasses.asdict(cfg))
+    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
+    out = dict(config=dataclasses.asdict(cfg), student=config_to_dict(student_cfg), history=history)
+    _atomic_write(os.path.join(out_dir, "distill.json"), json.dumps(out, indent=2).encode())

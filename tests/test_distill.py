@@ -1,0 +1,95 @@
+"""Stage 2 by distillation (mjx_gap.algos.distill, train.distill): flights, windows, loss, run directory."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_gap.algos.distill import train as dt
+from mjx_gap.algos.qpg.train import ActorSpec, evaluate, load_policy, make_policy
+from mjx_gap.env import GapEnv
+
+TEACHER = "pretrained/expert_track"
+
+
+def _student(steps=24, window=8):
+    from train.visual import build_config, make_parser
+
+    cfg = build_config(make_parser().parse_args(["--critic-from", TEACHER, "--single-camera", "--physics", "jax"]))
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, episode_steps=steps, goal_hold_steps=5))
+
+
+def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean():
+    scfg, window, n = _student(), 8, 2
+    tcfg, t_actor, t_stats, _, _ = load_policy(TEACHER)
+    spec = ActorSpec(scfg)
+    params = spec.init(jax.random.PRNGKey(3))
+    fly = dt._collector(scfg, tcfg, n, window, 0.0)
+    key = jax.random.PRNGKey(5)
+    rec, gates, _ = fly((t_actor, t_stats), params, key, 1.0)  # the teacher alone, no noise
+    assert rec["pos"].shape == (n, 24, 3) and rec["carry"].shape == (n, 3, 256) and rec["valid"].dtype == bool
+    # plain loop: the same resets, one world at a time, the teacher acting, the student's GRU run alongside
+    env, teacher = GapEnv(scfg.env), make_policy(tcfg, t_actor, t_stats)
+    step, student = jax.jit(env.step), jax.jit(lambda o, h: spec.apply(params, o, None, h))
+    mus, valid = np.zeros((n, 24, 4)), np.zeros((n, 24), bool)
+    for i, k in enumerate(jax.random.split(jax.random.split(key)[0], n)):
+        s, h = env.reset(k), jnp.zeros(256)
+        for t in range(24):
+            if t % window == 0:
+                np.testing.assert_allclose(rec["carry"][i, t // window], h, atol=1e-5)
+            np.testing.assert_allclose(rec["pos"][i, t], s.quad.pos, atol=1e-5)
+            a, _ = teacher.step(s.obs, jnp.zeros(0))
+            np.testing.assert_allclose(rec["label"][i, t], a, atol=1e-6)
+            mu, _, h = student(s.obs, h)
+            mus[i, t], valid[i, t] = np.asarray(mu), True
+            s = step(s, a)
+            if bool(s.done):
+                break
+    np.testing.assert_array_equal(np.asarray(rec["valid"]), valid)
+    # windows rebuilt from the records (masks rendered again) give the student's own outputs: the loss against
+    # labels of tanh(mu) of the loop is zero, against zero labels the mean of |tanh mu|^2 over valid steps
+    ep, st = jnp.array([0, 1, 1]), jnp.array([1, 0, 2])
+    batch = dt.take_windows(rec, gates, ep, st, window)
+    loop_mu = np.stack([mus[e, s * window : (s + 1) * window] for e, s in zip([0, 1, 1], [1, 0, 2])])
+    v = np.asarray(batch["valid"])
+    assert v.any()
+    zero = dict(batch, label=jnp.zeros_like(batch["label"]))
+    want = float(np.sum(np.sum(np.tanh(loop_mu) ** 2, -1) * v) / v.sum())
+    np.testing.assert_allclose(float(dt.window_loss(spec, scfg.env.rig, params, zero)), want, rtol=1e-4)
+    same = dict(batch, label=jnp.asarray(np.tanh(loop_mu), jnp.float32))
+    assert float(dt.window_loss(spec, scfg.env.rig, params, same)) < 1e-9
+    grads = jax.grad(lambda p: dt.window_loss(spec, scfg.env.rig, p, batch))(params)
+    assert all(bool(jnp.isfinite(g).all()) for g in jax.tree.leaves(grads))
+
+
+def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tmp_path, capsys):
+    from train import distill
+
+    out = str(tmp_path / "d")
+    argv = ["--out", out, "--physics", "jax", "--single-camera", "--set", "env.episode_steps=24",
+            "--set", "env.goal_hold_steps=5", "--rounds", "2", "--episodes", "2", "--updates", "2", "--batch", "2",
+            "--window", "8", "--eval-episodes", "2", "--chunk", "2"]  # fmt: skip
+    assert distill.main(argv) == 0
+    hist = json.load(open(f"{out}/distill.json"))["history"]
+    assert [h["round"] for h in hist] == [0, 1] and hist[1]["beta"] == 0.5
+    assert all(np.isfinite(h["loss"]) for h in hist)
+    cfg, actor, stats, critic, target = load_policy(out)
+    assert cfg.actor == "visual" and cfg.env.cameras == "forward"
+    _, _, t_stats, t_critic, t_target = load_policy(TEACHER)
+    for a, b in zip(jax.tree.leaves((critic, target, stats)), jax.tree.leaves((t_critic, t_target, t_stats))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # the teacher's critic, for the QPG fine-tune
+    res = evaluate(cfg.env, make_policy(cfg, actor, stats), jax.random.PRNGKey(0), 2)
+    assert 0.0 <= res["success"] <= 1.0
+    capsys.readouterr()
+    assert distill.main(argv) == 0  # same command again: resumes after round 1, nothing left to do
+    assert "resumed" in capsys.readouterr().out
+    assert len(json.load(open(f"{out}/distill.json"))["history"]) == 2
+    with pytest.raises(ValueError, match="other settings"):
+        distill.main([*argv[:-2], "--chunk", "1"])
+    for bad in (["--teacher", str(tmp_path / "none")], ["--window", "0"], ["--out", str(tmp_path / "no" / "d")]):
+        with pytest.raises(SystemExit):
+            distill.main([*argv, *bad])
+        assert "error" in capsys.readouterr().err
