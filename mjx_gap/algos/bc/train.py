@@ -19,7 +19,6 @@ import json
 import os
 import time
 
-import flax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,9 +28,9 @@ from mjx_gap.algos.qpg.train import (
     ActorSpec,
     _atomic_write,
     _networks,
-    config_to_dict,
     load_config,
     load_policy,
+    save_policy_run,
 )
 from mjx_gap.env import PRIVILEGED_DIM
 from mjx_gap.networks import RunningStats, widen_mlp
@@ -161,12 +160,7 @@ def fit(cfg: BCConfig, demos: dict, log=print):
 
 def save_run(out_dir: str, cfg: BCConfig, qcfg, actor_params, stats, critic, target, history, summary: dict):
     """Write a QPG run directory (policy.msgpack, config.json) and bc.json, each atomically."""
-    os.makedirs(out_dir, exist_ok=True)
-    policy = dict(actor_params=actor_params, critic_params=critic, target_params=target, obs_stats=stats,
-                  iteration=jnp.zeros((), jnp.int32))  # fmt: skip
-    _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(jax.device_get(policy)))
-    meta = dict(config=config_to_dict(qcfg), behaviour_cloning=dataclasses.asdict(cfg))
-    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
+    save_policy_run(out_dir, qcfg, actor_params, stats, critic, target, dict(behaviour_cloning=dataclasses.asdict(cfg)))
     bc = dict(config=dataclasses.asdict(cfg), history=history, demos=summary)
     _atomic_write(os.path.join(out_dir, "bc.json"), json.dumps(bc, indent=2).encode())
 

@@ -41,6 +41,7 @@ from mjx_gap.algos.qpg.train import (
     evaluate,
     load_policy,
     make_policy,
+    save_policy_run,
 )
 from mjx_gap.env import GapEnv, step_batch
 from mjx_gap.render import render_masks
@@ -232,11 +233,6 @@ def _load_student(out_dir: str, template):
 
 def save_run(out_dir: str, cfg: DistillConfig, student_cfg: QPGConfig, params, stats, critic, target, history):
     """Write a stage-2 run directory (policy.msgpack, config.json, distill.json), each atomically."""
-    os.makedirs(out_dir, exist_ok=True)
-    policy = dict(actor_params=params, critic_params=critic, target_params=target, obs_stats=stats,
-                  iteration=jnp.zeros((), jnp.int32))  # fmt: skip
-    _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(jax.device_get(policy)))
-    meta = dict(config=config_to_dict(student_cfg), distillation=dataclasses.asdict(cfg))
-    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
+    save_policy_run(out_dir, student_cfg, params, stats, critic, target, dict(distillation=dataclasses.asdict(cfg)))
     out = dict(config=dataclasses.asdict(cfg), student=config_to_dict(student_cfg), history=history)
     _atomic_write(os.path.join(out_dir, "distill.json"), json.dumps(out, indent=2).encode())

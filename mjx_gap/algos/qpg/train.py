@@ -708,6 +708,20 @@ def save_checkpoint(out_dir: str, cfg: QPGConfig, ts: TrainState, extra: dict | 
     _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
 
 
+def save_policy_run(
+    out_dir: str, cfg: QPGConfig, actor_params, obs_stats, critic_params, target_params, meta: dict | None = None
+):
+    """Write a run directory without a training state (a fitted actor: behaviour cloning, distillation):
+    policy.msgpack (actor, critic, target critic, normaliser; iteration 0) and config.json (``cfg`` and ``meta``),
+    each atomically; ``load_policy``, ``train.evaluate`` and ``init_from`` accept it."""
+    os.makedirs(out_dir, exist_ok=True)
+    policy = dict(actor_params=actor_params, critic_params=critic_params, target_params=target_params,
+                  obs_stats=obs_stats, iteration=jnp.zeros((), jnp.int32))  # fmt: skip
+    _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(jax.device_get(policy)))
+    data = dict(config=config_to_dict(cfg), **(meta or {}))
+    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(data, indent=2).encode())
+
+
 def load_config(ckpt_dir: str) -> QPGConfig:
     path = os.path.join(ckpt_dir, "config.json")
     if not os.path.exists(path):
