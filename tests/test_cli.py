@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 
@@ -85,4 +86,22 @@ def test_evaluate_at_fixed_gate_rolls(tmp_path, capsys):
     assert name == "train-roll±50" and res["episodes"] == 4
     bins = res["success_by_roll_deg"]
     assert not math.isnan(bins["45-60"]) and all(math.isnan(v) for k, v in bins.items() if k != "45-60")
+    assert res["episodes_by_gate_roll_deg"] == {"50": 4}
+    assert res["success_by_gate_roll_deg"]["50"] == res["success"]
     assert "gate roll exactly ±50°" in capsys.readouterr().err
+
+
+def test_roll_tables_keep_an_exact_roll_in_one_bin_and_count_each_roll():
+    from mjx_gap.algos.qpg.train import roll_tables
+
+    # gates set to exactly ±45, 60, 70, 80° read back with float error on either side of the bins' edges
+    roll = np.array([44.999997, -45.000003, 59.999996, 60.000004, -70.0, 70.000001, 79.999999, -90.000002])
+    success = np.array([1, 0, 1, 1, 0, 0, 1, 1], bool)
+    t = roll_tables(roll, success, np.zeros(8))
+    bins = t["success_by_roll_deg"]
+    assert bins["45-60"] == 0.5 and math.isnan(bins["30-45"])  # both 45° gates in one bin
+    assert bins["60-75"] == 0.5 and bins["75-90"] == 1.0  # the two 60° gates with the 70° ones; 90° closes the last
+    assert t["episodes_by_gate_roll_deg"] == {"45": 2, "60": 2, "70": 2, "80": 1, "90": 1}
+    assert t["success_by_gate_roll_deg"] == {"45": 0.5, "60": 1.0, "70": 0.0, "80": 1.0, "90": 1.0}
+    spread = roll_tables(np.linspace(0, 90, 50), np.ones(50, bool), np.zeros(50))
+    assert "success_by_gate_roll_deg" not in spread  # a distribution of rolls: bins only

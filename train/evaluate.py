@@ -98,6 +98,14 @@ def main(argv=None):
             "           success by |gate roll| [deg]: "
             + "  ".join(f"{k}: {v:.2f}" for k, v in res["success_by_roll_deg"].items())
         )
+        if "success_by_gate_roll_deg" in res:
+            print(
+                "           success at each |gate roll| [deg]: "
+                + "  ".join(
+                    f"{k}: {v:.3f} ({res['episodes_by_gate_roll_deg'][k]})"
+                    for k, v in res["success_by_gate_roll_deg"].items()
+                )
+            )
         print(
             "           under-roll at the gate [deg] (gate roll − drone roll at the crossing or the end, median): "
             + "  ".join(f"{k}: {v:+.0f}" for k, v in res["under_roll_by_roll_deg"].items())

@@ -649,16 +649,28 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
         missed=float((final["traversed"] & ~final["clean"] & ~final["collision"]).mean()),
         under_roll_deg=_nanmedian(under),
     )  # fmt: skip
-    bins = {}
-    for lo, hi in zip(ROLL_BINS[:-1], ROLL_BINS[1:]):
-        sel = (roll >= lo) & (roll < hi + (1e-6 if hi == 90 else 0))
-        bins[f"{lo}-{hi}"] = float(final["success"][sel].mean()) if sel.any() else float("nan")
-    res["success_by_roll_deg"] = bins
-    res["under_roll_by_roll_deg"] = {
-        k: _nanmedian(under[(roll >= lo) & (roll < hi + (1e-6 if hi == 90 else 0))])
-        for k, lo, hi in zip(bins, ROLL_BINS[:-1], ROLL_BINS[1:])
-    }
+    res.update(roll_tables(roll, final["success"], under))
     return res
+
+
+def roll_tables(roll_deg, success, under) -> dict:
+    """Success and median under-roll per |gate roll| bin (``ROLL_BINS``, [lo, hi), the last one closed), and, where
+    the episodes hold at most 8 distinct gate rolls (a fixed-roll suite such as ``real``), success and episode count
+    per roll. The rolls, recovered from the gates' quaternions, are rounded to 1e-4° first: a gate set to exactly 45°
+    reads 44.99999° or 45.00001°, which would split it between two bins."""
+    roll = np.round(np.abs(np.asarray(roll_deg, np.float64)), 4)
+    success = np.asarray(success, bool)
+    out = {"success_by_roll_deg": {}, "under_roll_by_roll_deg": {}}
+    for lo, hi in zip(ROLL_BINS[:-1], ROLL_BINS[1:]):
+        sel = (roll >= lo) & ((roll < hi) | ((hi == ROLL_BINS[-1]) & (roll <= hi)))
+        out["success_by_roll_deg"][f"{lo}-{hi}"] = float(success[sel].mean()) if sel.any() else float("nan")
+        out["under_roll_by_roll_deg"][f"{lo}-{hi}"] = _nanmedian(np.asarray(under)[sel])
+    values = np.unique(np.round(roll, 1))
+    if values.size <= 8:
+        near = np.round(roll, 1)
+        out["success_by_gate_roll_deg"] = {f"{v:g}": float(success[near == v].mean()) for v in values}
+        out["episodes_by_gate_roll_deg"] = {f"{v:g}": int((near == v).sum()) for v in values}
+    return out
 
 
 def _nanmedian(x) -> float:
