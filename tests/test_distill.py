@@ -42,7 +42,7 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
                 np.testing.assert_allclose(rec["carry"][i, t // window], h, atol=1e-5)
             np.testing.assert_allclose(rec["pos"][i, t], s.quad.pos, atol=1e-5)
             a, _ = teacher.step(s.obs, jnp.zeros(0))
-            np.testing.assert_allclose(rec["label"][i, t], a, atol=1e-6)
+            np.testing.assert_allclose(rec["label"][i, t], a, atol=1e-5)  # batched vs one-world float32 sums
             mu, _, h = student(s.obs, h)
             mus[i, t], valid[i, t] = np.asarray(mu), True
             s = step(s, a)
