@@ -187,15 +187,37 @@ def test_a_moved_start_flies_the_plan_past_the_moved_gate():
     np.testing.assert_allclose(f[0], f[1], atol=1e-4)  # same roll, same offset in the gate's yaw frame
 
 
-def test_grow_library_returns_the_successful_flights_as_plans():
+def test_grow_library_flies_each_start_with_its_nearest_plan_and_keeps_the_successful_flights(monkeypatch):
+    """The new starts are the library's own last four problems (same key), behind two decoys: each must be flown by
+    the teacher of its own plan (nearest, start carried unchanged), and exactly the flights reported successful come
+    back, as their own problems with the flown actions."""
     cfg = dataclasses.replace(CFG, episode_steps=110)
-    gates, starts, goals = fe.sample_problem_batch(cfg, jax.random.PRNGKey(5), 2)
-    us = jnp.tile(jnp.asarray(fe.knots_to_actions(fe.hover_knots(P, 60, 5), 60, 5))[None], (2, 1, 1))
-    (ng, ns, ngo, nu), rate = dm.grow_library(tk.TrackingConfig(), cfg, (gates, starts, goals, us),
-                                              jax.random.PRNGKey(6), 4)  # fmt: skip
-    k = ngo.shape[0]
-    assert 0.0 <= rate <= 1.0 and k == round(rate * 4)
-    assert nu.shape == (k, 60, 4) and ns.pos.shape == (k, 3) and ng.quat.shape == (k, 4)
+    key = jax.random.PRNGKey(5)
+    gates, starts, goals = fe.sample_problem_batch(cfg, key, 4)
+    decoys = fe.sample_problem_batch(cfg, jax.random.PRNGKey(55), 2)
+    hover = np.asarray(fe.knots_to_actions(fe.hover_knots(P, 60, 5), 60, 5))
+    us = hover[None] + np.random.default_rng(2).uniform(-0.05, 0.05, (6, 60, 4)).astype(np.float32)
+    library = (
+        *jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), decoys, (gates, starts, goals)),
+        us,
+    )
+    real, seen = dm.fly_tracked, {}
+
+    def spy(env_cfg, teachers, g, s, go, k, *args, **kw):
+        out = dict(real(env_cfg, teachers, g, s, go, k, *args, **kw))
+        seen.update(teachers=teachers, starts=s, out=dict(out))
+        out["success"] = np.array([True, False, True, False])
+        return out
+
+    monkeypatch.setattr(dm, "fly_tracked", spy)
+    (ng, ns, ngo, nu), rate = dm.grow_library(tk.TrackingConfig(), cfg, library, key, 4)
+    assert rate == 0.5
+    np.testing.assert_array_equal(np.asarray(seen["teachers"].us), us[2:])  # each start's own plan, not a decoy
+    own = jax.vmap(lambda g, st, go, u: tk.build(tk.TrackingConfig(), P, g, st, go, u))(gates, starts, goals, us[2:])
+    np.testing.assert_allclose(np.asarray(seen["teachers"].xs), np.asarray(own.xs), atol=1e-4)
+    for a, b in zip(jax.tree.leaves((gates, starts, goals)), jax.tree.leaves((ng, ns, ngo))):
+        np.testing.assert_array_equal(np.asarray(a)[[0, 2]], np.asarray(b))
+    np.testing.assert_array_equal(nu, np.asarray(seen["out"]["action"])[[0, 2], :60])
 
 
 def test_a_plan_library_survives_a_round_trip_and_a_foreign_file_is_refused(tmp_path):
