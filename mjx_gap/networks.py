@@ -154,7 +154,9 @@ class VisualActor(nn.Module):
     ``remat`` recomputes the CNN in the backward pass instead of storing its activations (same values and
     gradients; the activations of 1,024 environments × h steps dominate the iteration's memory).
 
-    Call with mask (..., 84, W) (bool/uint8/float), lowdim (..., 12) and carry (..., 256)."""
+    Call with mask (..., 84, W) (bool/uint8/float), lowdim (..., 12) and carry (..., 256); or with ``features``, the
+    encoder's output for the mask computed beforehand (``encode_masks``, batched over many steps at once), and then
+    ``mask`` is not read (pass None)."""
 
     gru: int = 256
     features: int = 32
@@ -164,11 +166,20 @@ class VisualActor(nn.Module):
     log_std_init: float = -3.5
 
     @nn.compact
-    def __call__(self, mask, lowdim, carry):
-        encoder = nn.remat(MaskEncoder) if self.remat else MaskEncoder
-        x = encoder(self.features, name="encoder")(mask)
-        x = jnp.concatenate([x, lowdim], -1)
+    def __call__(self, mask, lowdim, carry, features=None):
+        if features is None:
+            encoder = nn.remat(MaskEncoder) if self.remat else MaskEncoder
+            features = encoder(self.features, name="encoder")(mask)
+        x = jnp.concatenate([features, lowdim], -1)
         carry, y = nn.GRUCell(self.gru)(carry, x)
         mu = MLP(self.head, 4, layer_norm=False, out_scale=0.01, out_bias=self.mean_bias)(y)
         log_std = self.param("log_std", nn.initializers.constant(self.log_std_init), (4,))
         return mu, log_std, carry
+
+
+def encode_masks(actor: VisualActor, params, mask):
+    """What ``actor`` (with ``params``) computes from masks (..., 84, W) before its GRU, batched over every leading
+    axis: (..., features). Its recurrence does not reach the encoder, so a sequence's masks can be encoded in one
+    batch and fed step by step as ``actor(None, lowdim, carry, features=...)``: one large convolution instead of one
+    per step (four times faster on CPU for 16 windows of 32 steps, forward and backward)."""
+    return MaskEncoder(actor.features).apply({"params": params["params"]["encoder"]}, mask)

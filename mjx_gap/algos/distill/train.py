@@ -44,6 +44,7 @@ from mjx_gap.algos.qpg.train import (
     save_policy_run,
 )
 from mjx_gap.env import GapEnv, step_batch
+from mjx_gap.networks import encode_masks
 from mjx_gap.render import render_masks
 
 
@@ -131,13 +132,14 @@ def window_loss(spec: ActorSpec, rig, params, batch: dict):
     masks = jax.vmap(lambda g, p, q: jax.vmap(lambda pp, qq: render_masks(pp, qq, g, rig))(p, q))(
         batch["gate"], batch["pos"], batch["quat"]
     )  # (B, W, 84, width)
+    feats = encode_masks(spec.net, params, masks)  # (B, W, features): the CNN once over all B·W masks
 
     def step(h, x):
-        m, low = x
-        mu, _, h = spec.net.apply(params, m, low, h)
+        f, low = x
+        mu, _, h = spec.net.apply(params, None, low, h, features=f)
         return h, mu
 
-    _, mu = jax.lax.scan(step, batch["carry"], (jnp.swapaxes(masks, 0, 1), jnp.swapaxes(batch["lowdim"], 0, 1)))
+    _, mu = jax.lax.scan(step, batch["carry"], (jnp.swapaxes(feats, 0, 1), jnp.swapaxes(batch["lowdim"], 0, 1)))
     err = jnp.sum((jnp.tanh(jnp.swapaxes(mu, 0, 1)) - batch["label"]) ** 2, -1)  # (B, W)
     valid = batch["valid"].astype(jnp.float32)
     return jnp.sum(err * valid) / jnp.maximum(jnp.sum(valid), 1.0)
