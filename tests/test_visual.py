@@ -79,6 +79,27 @@ def test_visual_actor_feature_projection_sizes():
     assert spec - small == gru_in(flat + 12) - gru_in(32 + 12) - (flat * 32 + 32)
 
 
+def test_masks_encoded_in_one_batch_give_the_per_step_outputs():
+    """networks.encode_masks over a (B, T) stack of masks, fed step by step as features, gives the actor's outputs
+    and recurrent states of calling it on each mask (the distillation fit's path), with and without remat."""
+    from mjx_gap.networks import VisualActor, encode_masks
+
+    masks = jax.random.uniform(jax.random.PRNGKey(3), (2, 3, 84, 150)) > 0.9  # (B, T, 84, 150)
+    low = jax.random.normal(jax.random.PRNGKey(4), (2, 3, 12))
+    for remat in (True, False):
+        net = VisualActor(remat=remat)
+        p = net.init(jax.random.PRNGKey(0), jnp.zeros((84, 150)), jnp.zeros(12), jnp.zeros(256))
+        feats = encode_masks(net, p, masks)
+        assert feats.shape == (2, 3, 32)
+        h_a = h_b = jnp.zeros((2, 256))
+        for t in range(3):
+            mu_a, _, h_a = net.apply(p, masks[:, t], low[:, t], h_a)
+            mu_b, _, h_b = net.apply(p, None, low[:, t], h_b, features=feats[:, t])
+            np.testing.assert_allclose(mu_a, mu_b, atol=1e-6)
+            np.testing.assert_allclose(h_a, h_b, atol=1e-6)
+        assert float(jnp.abs(h_a).max()) > 0.0
+
+
 def test_visual_actor_remat_matches_stored_activations():
     """Recomputing the CNN in the backward pass changes neither the outputs nor the gradients."""
     from mjx_gap.networks import VisualActor
