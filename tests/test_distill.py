@@ -10,7 +10,7 @@ import pytest
 
 from mjx_gap.algos.distill import train as dt
 from mjx_gap.algos.qpg.train import ActorSpec, evaluate, load_policy, make_policy
-from mjx_gap.env import GapEnv
+from mjx_gap.env import GapEnv, full_distribution
 
 TEACHER = "pretrained/expert_track"
 
@@ -27,12 +27,17 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
     tcfg, t_actor, t_stats, _, _ = load_policy(TEACHER)
     spec = ActorSpec(scfg)
     params = spec.init(jax.random.PRNGKey(3))
-    fly = dt._collector(scfg, tcfg, n, window, 0.0)
+    env_cfg = dt.flight_env(dt.DistillConfig(), scfg)
+    assert (
+        env_cfg == full_distribution(scfg.env) and scfg.env.start_near_gate > 0
+    )  # SPEC's starts, not the curriculum's
+    assert dt.flight_env(dt.DistillConfig(spec_starts=False), scfg) == scfg.env
+    fly = dt._collector(scfg, tcfg, n, window, 0.0, env_cfg)
     key = jax.random.PRNGKey(5)
     rec, gates, _ = fly((t_actor, t_stats), params, key, 1.0)  # the teacher alone, no noise
     assert rec["pos"].shape == (n, 24, 3) and rec["carry"].shape == (n, 3, 256) and rec["valid"].dtype == bool
     # plain loop: the same resets, one world at a time, the teacher acting, the student's GRU run alongside
-    env, teacher = GapEnv(scfg.env), make_policy(tcfg, t_actor, t_stats)
+    env, teacher = GapEnv(env_cfg), make_policy(tcfg, t_actor, t_stats)
     step, student = jax.jit(env.step), jax.jit(lambda o, h: spec.apply(params, o, None, h))
     mus, valid = np.zeros((n, 24, 4)), np.zeros((n, 24), bool)
     for i, k in enumerate(jax.random.split(jax.random.split(key)[0], n)):

@@ -31,6 +31,8 @@ def main(argv=None):
         ap.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
     for name in ("lr", "grad_clip", "beta", "noise"):
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
+    ap.add_argument("--curriculum-starts", dest="spec_starts", action="store_false",
+                    help="fly from the training config's curriculum starts instead of SPEC's resets")  # fmt: skip
     ap.add_argument("--single-camera", action="store_true", help="one 84x150 forward view (ablation)")
     ap.add_argument("--physics", choices=("mjx", "jax"), default=None, help="physics of the flights (the teacher's)")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="student QPGConfig or env.FIELD; repeatable")

@@ -43,7 +43,7 @@ from mjx_gap.algos.qpg.train import (
     make_policy,
     save_policy_run,
 )
-from mjx_gap.env import GapEnv, step_batch
+from mjx_gap.env import EnvConfig, GapEnv, full_distribution, step_batch
 from mjx_gap.networks import encode_masks
 from mjx_gap.render import render_masks
 
@@ -70,6 +70,10 @@ class DistillConfig:
     eval_episodes: int = 256
     chunk: int = 256
     """Episodes flown at once."""
+    spec_starts: bool = True
+    """Fly from SPEC §5's reset distribution (``full_distribution``), where the student is evaluated, rather than
+    from the training config's curriculum starts (near-gate / past-gate states for QPG), which the teacher, a clone
+    fitted from SPEC's starts, flies less well."""
     seed: int = 0
 
     def __post_init__(self):
@@ -87,11 +91,17 @@ def padded_steps(episode_steps: int, window: int) -> int:
 
 
 @functools.lru_cache(maxsize=8)
-def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, n: int, window: int, noise: float):
-    """Jitted ``fly(teacher_params, student_params, key, beta)`` of n whole episodes: (records, gates, success).
-    Records are (n, T, ...): pos (3), quat (4), lowdim (12), label (4), valid; carry (n, T / window, 256), the
-    student's recurrent state at each window's first step."""
-    env = GapEnv(student_cfg.env)
+def flight_env(cfg: DistillConfig, student_cfg: QPGConfig) -> EnvConfig:
+    """The environment the rounds fly in: the student's, with SPEC's resets when ``cfg.spec_starts``."""
+    return full_distribution(student_cfg.env) if cfg.spec_starts else student_cfg.env
+
+
+def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, n: int, window: int, noise: float,
+               env_cfg: EnvConfig | None = None):  # fmt: skip
+    """Jitted ``fly(teacher_params, student_params, key, beta)`` of n whole episodes in ``env_cfg`` (default: the
+    student's): (records, gates, success). Records are (n, T, ...): pos (3), quat (4), lowdim (12), label (4),
+    valid; carry (n, T / window, 256), the student's recurrent state at each window's first step."""
+    env = GapEnv(student_cfg.env if env_cfg is None else env_cfg)
     steps, t_pad = student_cfg.env.episode_steps, padded_steps(student_cfg.env.episode_steps, window)
     teacher_apply = make_policy(teacher_cfg, None, None).apply
     spec = ActorSpec(student_cfg)
@@ -192,7 +202,7 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print)
         return optax.apply_updates(params, upd), opt_state, loss
 
     chunk = min(cfg.chunk, cfg.episodes)
-    fly = _collector(student_cfg, teacher_cfg, chunk, cfg.window, cfg.noise)
+    fly = _collector(student_cfg, teacher_cfg, chunk, cfg.window, cfg.noise, flight_env(cfg, student_cfg))
     rng = np.random.default_rng(cfg.seed)
     records, gate_parts = [], []
     for r in range(first, cfg.rounds):
