@@ -8,7 +8,8 @@ Gaussian noise ``noise``, and the label is the teacher's deterministic action on
 fit sees windows of ``window`` steps, starting at multiples of ``window``, unrolled from the student's recurrent
 state recorded at the window's first step: loss = mean over valid steps of ‖tanh μ_student − a_teacher‖². Masks
 are not stored: the fit renders them again from the recorded position, attitude and gate
-(``render.render_masks``, the same function the environment uses), so a round of 256 episodes × 500 steps costs a few megabytes.
+(``render.render_masks``, the same function the environment uses), so a round of 256 episodes × 500 steps costs a
+few megabytes.
 
 After each round the student flies ``eval_episodes`` of the train suite alone (deterministic) and the run directory
 is written: policy.msgpack (the student actor; the teacher's critic, target critic and normaliser, so that
