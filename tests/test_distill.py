@@ -28,11 +28,10 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
     spec = ActorSpec(scfg)
     params = spec.init(jax.random.PRNGKey(3))
     env_cfg = dt.flight_env(dt.DistillConfig(), scfg)
-    assert (
-        env_cfg == full_distribution(scfg.env) and scfg.env.start_near_gate > 0
-    )  # SPEC's starts, not the curriculum's
+    # the rounds fly from SPEC's starts, not the training curriculum's
+    assert scfg.env.start_near_gate > 0 and env_cfg == full_distribution(scfg.env)
     assert dt.flight_env(dt.DistillConfig(spec_starts=False), scfg) == scfg.env
-    fly = dt._collector(scfg, tcfg, n, window, 0.0, env_cfg)
+    fly = dt._collector(scfg, tcfg, env_cfg, n, window, 0.0)
     key = jax.random.PRNGKey(5)
     rec, gates, _ = fly((t_actor, t_stats), params, key, 1.0)  # the teacher alone, no noise
     assert rec["pos"].shape == (n, 24, 3) and rec["carry"].shape == (n, 3, 256) and rec["valid"].dtype == bool

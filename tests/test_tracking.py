@@ -205,7 +205,7 @@ def test_grow_library_flies_each_start_with_its_nearest_plan_and_keeps_the_succe
 
     def spy(env_cfg, teachers, g, s, go, k, *args, **kw):
         out = dict(real(env_cfg, teachers, g, s, go, k, *args, **kw))
-        seen.update(teachers=teachers, starts=s, out=dict(out))
+        seen.update(teachers=teachers, out=dict(out))
         out["success"] = np.array([True, False, True, False])
         return out
 

@@ -91,18 +91,18 @@ def padded_steps(episode_steps: int, window: int) -> int:
     return -(-episode_steps // window) * window
 
 
-@functools.lru_cache(maxsize=8)
 def flight_env(cfg: DistillConfig, student_cfg: QPGConfig) -> EnvConfig:
     """The environment the rounds fly in: the student's, with SPEC's resets when ``cfg.spec_starts``."""
     return full_distribution(student_cfg.env) if cfg.spec_starts else student_cfg.env
 
 
-def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, n: int, window: int, noise: float,
-               env_cfg: EnvConfig | None = None):  # fmt: skip
-    """Jitted ``fly(teacher_params, student_params, key, beta)`` of n whole episodes in ``env_cfg`` (default: the
-    student's): (records, gates, success). Records are (n, T, ...): pos (3), quat (4), lowdim (12), label (4),
-    valid; carry (n, T / window, 256), the student's recurrent state at each window's first step."""
-    env = GapEnv(student_cfg.env if env_cfg is None else env_cfg)
+@functools.lru_cache(maxsize=8)
+def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, env_cfg: EnvConfig, n: int, window: int,
+               noise: float):  # fmt: skip
+    """Jitted ``fly(teacher_params, student_params, key, beta)`` of n whole episodes in ``env_cfg`` (``flight_env``):
+    (records, gates, success). Records are (n, T, ...): pos (3), quat (4), lowdim (12), label (4), valid; carry
+    (n, T / window, 256), the student's recurrent state at each window's first step."""
+    env = GapEnv(env_cfg)
     steps, t_pad = student_cfg.env.episode_steps, padded_steps(student_cfg.env.episode_steps, window)
     teacher_apply = make_policy(teacher_cfg, None, None).apply
     spec = ActorSpec(student_cfg)
@@ -203,7 +203,7 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print)
         return optax.apply_updates(params, upd), opt_state, loss
 
     chunk = min(cfg.chunk, cfg.episodes)
-    fly = _collector(student_cfg, teacher_cfg, chunk, cfg.window, cfg.noise, flight_env(cfg, student_cfg))
+    fly = _collector(student_cfg, teacher_cfg, flight_env(cfg, student_cfg), chunk, cfg.window, cfg.noise)
     rng = np.random.default_rng(cfg.seed)
     records, gate_parts = [], []
     for r in range(first, cfg.rounds):
