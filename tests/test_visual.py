@@ -7,8 +7,19 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, evaluate, load_policy, make_policy, make_trainer, train
-from mjx_gap.env import EnvConfig
+from mjx_gap.algos.qpg.train import (
+    PRESETS,
+    QPGConfig,
+    _networks,
+    evaluate,
+    load_policy,
+    make_policy,
+    make_trainer,
+    save_policy_run,
+    train,
+)
+from mjx_gap.env import PRIVILEGED_DIM, EnvConfig
+from mjx_gap.networks import RunningStats
 
 
 def tiny_stage1():
@@ -23,33 +34,38 @@ def test_visual_needs_visual_env():
 
 
 def test_recurrent_state_resets_and_is_detached():
+    # episodes of exactly two horizons, all worlds starting together (desync off), one compiled trainer: the GRU
+    # state is live after the first horizon and zero after the second, whose last step resets every world
     cfg = tiny_stage1()
-    vcfg = dataclasses.replace(cfg, actor="visual", env=dataclasses.replace(cfg.env, visual=True, cameras="forward"))
+    env = dataclasses.replace(cfg.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
+    vcfg = dataclasses.replace(cfg, actor="visual", env=env, desync=False)
     init, it = make_trainer(vcfg)
     ts = init(jax.random.PRNGKey(0))
     assert ts.actor_carry.shape == (4, 256)
     ts, m = it(ts)
-    assert np.isfinite(float(m["actor_loss"])) and float(jnp.abs(ts.actor_carry).sum()) > 0
-    # episodes of exactly one horizon: every world is reset at the horizon's last step, so is its GRU state
-    # (desync off: all worlds start their first episode together)
-    short = dataclasses.replace(vcfg, env=dataclasses.replace(vcfg.env, episode_steps=4, goal_hold_steps=1),
-                                desync=False)  # fmt: skip
-    init, it = make_trainer(short)
-    ts, _ = it(init(jax.random.PRNGKey(1)))
-    assert float(jnp.abs(ts.actor_carry).max()) == 0.0
+    assert np.isfinite(float(m["actor_loss"])) and bool(np.all(np.asarray(ts.env_state.step) == 4))
+    assert bool(np.all(np.abs(np.asarray(ts.actor_carry)).sum(axis=1) > 0))  # every world's state carried on
+    ts, m = it(ts)
+    assert np.isfinite(float(m["actor_loss"])) and float(jnp.abs(ts.actor_carry).max()) == 0.0
 
 
 @pytest.mark.slow
 def test_warm_start_copies_critic_and_visual_policy_evaluates(tmp_path):
+    # a stage-1 run directory written directly (a trained one costs a compile and shows nothing more): critic,
+    # target critic and normaliser unlike anything the visual run would draw for itself
     s1 = tiny_stage1()
-    train(s1, str(tmp_path / "s1"), log=lambda *_: None)
-    _, _, stats1, cp1, tp1 = load_policy(str(tmp_path / "s1"))
+    actor, critic = _networks(s1)
+    cp1 = critic.init(jax.random.PRNGKey(11), jnp.zeros((PRIVILEGED_DIM,)))
+    tp1 = critic.init(jax.random.PRNGKey(12), jnp.zeros((PRIVILEGED_DIM,)))
+    stats1 = RunningStats.create(PRIVILEGED_DIM).update(jax.random.normal(jax.random.PRNGKey(13), (8, PRIVILEGED_DIM)))
+    save_policy_run(str(tmp_path / "s1"), s1, actor.init(jax.random.PRNGKey(10)), stats1, cp1, tp1)
     env = dataclasses.replace(s1.env, visual=True, cameras="forward")
     vcfg = dataclasses.replace(s1, actor="visual", env=env, critic_from=str(tmp_path / "s1"), train_critic=False,
                                iterations=1)  # fmt: skip
     ts = train(vcfg, str(tmp_path / "s2"), log=lambda *_: None)
-    for a, b in zip(jax.tree.leaves(cp1), jax.tree.leaves(ts.critic_params)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # frozen: still the stage-1 critic
+    for want, got in ((cp1, ts.critic_params), (tp1, ts.target_params)):
+        for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # frozen: still the stage-1 critic
     np.testing.assert_array_equal(np.asarray(stats1.mean), np.asarray(ts.obs_stats.mean))
     cfg2, ap, st, _, _ = load_policy(str(tmp_path / "s2"))
     assert cfg2.actor == "visual"
