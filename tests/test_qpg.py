@@ -218,8 +218,8 @@ def test_curriculum_run_records_its_range_and_init_from_copies(tmp_path):
         rows = f.read().splitlines()
     assert [float(r.split(",")[2]) for r in rows[1:]] == pytest.approx([0, 30, 60])
     assert os.path.exists(tmp_path / "a" / "metrics.csv")
-    # fine-tuning starts from the run's networks
-    ft = dataclasses.replace(cfg, init_from=str(tmp_path / "a"), iterations=1, roll_curriculum=False, seed=5)
+    # fine-tuning starts from the run's networks (the same trainer otherwise: its compilation is cached)
+    ft = dataclasses.replace(cfg, init_from=str(tmp_path / "a"), seed=5)
     _, ap, stats, _, _ = load_policy(str(tmp_path / "a"))
     ts2 = train(ft, str(tmp_path / "b"), log=lambda *_: None, stop_at=0)
     init, _ = make_trainer(ft)
