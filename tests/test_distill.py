@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -91,9 +92,27 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
     assert distill.main(argv) == 0  # same command again: resumes after round 1, nothing left to do
     assert "resumed" in capsys.readouterr().out
     assert len(json.load(open(f"{out}/distill.json"))["history"]) == 2
+    # interrupted after round 0 and resumed: the student of the uninterrupted run, bit for bit
+    part = str(tmp_path / "e")
+    assert distill.main([*argv, "--out", part, "--stop-after", "1"]) == 0
+    assert len(json.load(open(f"{part}/distill.json"))["history"]) == 1
+    capsys.readouterr()
+    assert distill.main([*argv, "--out", part]) == 0
+    assert "with its flights and optimiser state" in capsys.readouterr().out
+    for a, b in zip(jax.tree.leaves(load_policy(part)[1]), jax.tree.leaves(actor), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # brought back without its flight files: resumes with the student alone, and says so
+    lost = str(tmp_path / "f")
+    assert distill.main([*argv, "--out", lost, "--stop-after", "1"]) == 0
+    shutil.rmtree(f"{lost}/flights")
+    capsys.readouterr()
+    assert distill.main([*argv, "--out", lost]) == 0
+    assert "student only" in capsys.readouterr().out
+    assert len(json.load(open(f"{lost}/distill.json"))["history"]) == 2
     with pytest.raises(ValueError, match="other settings"):
         distill.main([*argv[:-2], "--chunk", "1"])
-    for bad in (["--teacher", str(tmp_path / "none")], ["--window", "0"], ["--out", str(tmp_path / "no" / "d")]):
+    for bad in (["--teacher", str(tmp_path / "none")], ["--window", "0"], ["--out", str(tmp_path / "no" / "d")],
+                ["--stop-after", "0"]):  # fmt: skip
         with pytest.raises(SystemExit):
             distill.main([*argv, *bad])
         assert "error" in capsys.readouterr().err

@@ -9,7 +9,7 @@
 DAgger (``mjx_gap.algos.distill.train``): round r flies ``--episodes`` episodes in which the teacher acts with
 probability beta ** r and the student otherwise; the teacher labels every step; the student is fitted to all
 rounds' labels. The output is a stage-2 run directory whose critic is the teacher's. Re-running the same command
-with the same --out resumes after the last round written.
+with the same --out resumes after the last round written, exactly (the run directory keeps each round's flights).
 """
 
 from __future__ import annotations
@@ -33,6 +33,8 @@ def main(argv=None):
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
     ap.add_argument("--curriculum-starts", dest="spec_starts", action="store_false",
                     help="fly from the training config's curriculum starts instead of SPEC's resets")  # fmt: skip
+    ap.add_argument("--stop-after", type=int, default=None, metavar="R",
+                    help="stop once R rounds are written; the same command without it resumes exactly")  # fmt: skip
     ap.add_argument("--single-camera", action="store_true", help="one 84x150 forward view (ablation)")
     ap.add_argument("--physics", choices=("mjx", "jax"), default=None, help="physics of the flights (the teacher's)")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="student QPGConfig or env.FIELD; repeatable")
@@ -56,7 +58,9 @@ def main(argv=None):
     student = build_config(make_parser().parse_args(vis))
     print(f"distil {a.teacher} into the visual actor (cameras={student.env.cameras}, physics={student.env.physics}): "
           f"{cfg.rounds} rounds x {cfg.episodes} episodes, {cfg.updates} updates each -> {a.out}", flush=True)  # fmt: skip
-    distill(cfg, student, a.out, log=lambda s: print(s, flush=True))
+    if a.stop_after is not None and a.stop_after < 1:
+        ap.error(f"--stop-after {a.stop_after}: must be at least 1")
+    distill(cfg, student, a.out, log=lambda s: print(s, flush=True), stop_after=a.stop_after)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
     return 0
 

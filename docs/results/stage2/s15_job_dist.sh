@@ -11,4 +11,4 @@ if [ -f runs/s15/dist/policy.msgpack ] && [ $R -gt 40 ]; then
     timeout $R python3 -m train.evaluate --checkpoint runs/s15/dist --episodes ${EV:-1000} --suite $SU --json runs/s15/dist/eval_${EV:-1000}_$SU.json > runs/s15/dist/ev_$SU.log 2>&1 & done; wait
   for SU in train real; do grep -v warp runs/s15/dist/ev_$SU.log | tail -4; done
 fi
-tar czf $OUT/dist.tgz runs/s15/dist runs/s15/dist.log; ls -la $OUT; echo "end at $(el) s"
+tar czf $OUT/dist.tgz --exclude=flights --exclude=opt_state.msgpack runs/s15/dist runs/s15/dist.log  # flight files: tens of MB; ls -la $OUT; echo "end at $(el) s"

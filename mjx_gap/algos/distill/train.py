@@ -14,8 +14,11 @@ few megabytes.
 After each round the student flies ``eval_episodes`` of the train suite alone (deterministic) and the run directory
 is written: policy.msgpack (the student actor; the teacher's critic, target critic and normaliser, so that
 ``train.visual --critic-from TEACHER --set init_from=RUN`` fine-tunes it with QPG and the warm-started critic),
-config.json (the student's QPGConfig and this config) and distill.json (per-round history). A run that stops
-between rounds resumes from the last round written; the earlier rounds' flights are not kept (only the student).
+config.json (the student's QPGConfig and this config), distill.json (per-round history), and for the resume
+flights/round_R.msgpack (that round's records) and opt_state.msgpack (Adam's state). A run that stops between
+rounds resumes after the last round written and continues exactly as the uninterrupted run would (each round draws
+its windows from its own generator); if the flight files are missing (a run directory brought back without them),
+it resumes with the student alone and says so.
 
 Shapes: n episodes per round, T = episode_steps padded up to a multiple of W = window, B windows per update.
 """
@@ -169,9 +172,10 @@ def _stack(parts):
     return jax.tree.map(lambda *x: jnp.concatenate(x), *parts)
 
 
-def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print):
+def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print, stop_after: int | None = None):
     """DAgger rounds (see the module docstring); returns (student actor params, history). Writes ``out_dir``
-    after every round; resumes after the last round found there (same configs)."""
+    after every round; resumes after the last round found there (same configs). ``stop_after``: return once that
+    many rounds are written (the rest is left for a resume)."""
     if student_cfg.actor != "visual" or not student_cfg.env.visual:
         raise ValueError("distill: the student config must be a visual one (actor='visual', env.visual=True)")
     teacher_cfg, t_actor, t_stats, t_critic, t_target = load_policy(cfg.teacher)
@@ -193,7 +197,6 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print)
             raise ValueError(f"{out_dir} holds a distillation with other settings; use another --out")
         params = _load_student(out_dir, params)
         history, first = saved["history"], len(saved["history"])
-        log(f"resumed from {out_dir} after round {first} (earlier rounds' flights are not kept)")
 
     @jax.jit
     def update(params, opt_state, data, gates, episode, start):
@@ -204,20 +207,27 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print)
 
     chunk = min(cfg.chunk, cfg.episodes)
     fly = _collector(student_cfg, teacher_cfg, flight_env(cfg, student_cfg), chunk, cfg.window, cfg.noise)
-    rng = np.random.default_rng(cfg.seed)
     records, gate_parts = [], []
-    for r in range(first, cfg.rounds):
+    if first:
+        kept = _load_flights(out_dir, first, fly, (t_actor, t_stats), params, key)
+        if kept is None:
+            log(f"resumed from {out_dir} after round {first} with the student only (its flight files are missing)")
+        else:
+            records, gate_parts, opt_state = kept[0], kept[1], _load_opt_state(out_dir, opt_state)
+            log(f"resumed from {out_dir} after round {first}, with its flights and optimiser state")
+    for r in range(first, cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)):
         t0, beta = time.time(), cfg.beta**r
-        oks = []
+        oks, n_before = [], len(records)
         for c in range(-(-cfg.episodes // chunk)):
             rec, gates, ok = fly((t_actor, t_stats), params, jax.random.fold_in(key, 1000 * (r + 1) + c), beta)
             records.append(rec), gate_parts.append(gates), oks.append(ok)
+        this_round = dict(records=_stack(records[n_before:]), gates=_stack(gate_parts[n_before:]))
         data, gates = _stack(records), _stack(gate_parts)
         starts = np.argwhere(np.asarray(data["valid"][:, :: cfg.window]))  # (episode, window) pairs with data
         flown = float(jnp.concatenate(oks).mean())
         log(f"round {r}: {len(oks) * chunk} episodes flown (teacher acts with p = {beta:.3f}), success {flown:.3f}; "
             f"{int(np.asarray(data['valid']).sum())} labelled steps in all ({time.time() - t0:.0f} s)")  # fmt: skip
-        losses, t1 = [], time.time()
+        losses, t1, rng = [], time.time(), np.random.default_rng([cfg.seed, r])
         for i in range(cfg.updates):
             pick = starts[rng.integers(0, starts.shape[0], cfg.batch)]
             params, opt_state, loss = update(params, opt_state, data, gates, jnp.asarray(pick[:, 0]),
@@ -234,8 +244,43 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print)
                             success=res["success"], collision=res["collision"], seconds=round(time.time() - t0, 1)))  # fmt: skip
         log(f"round {r}: the student alone: success {res['success']:.3f}, collision {res['collision']:.3f} "
             f"({cfg.eval_episodes} episodes, physics={student_cfg.env.physics})")  # fmt: skip
+        _save_flights(out_dir, r, this_round, opt_state)  # before distill.json, which marks the round written
         save_run(out_dir, cfg, student_cfg, params, t_stats, t_critic, t_target, history)
     return params, history
+
+
+def _flights_path(out_dir: str, r: int) -> str:
+    return os.path.join(out_dir, "flights", f"round_{r}.msgpack")
+
+
+def _save_flights(out_dir: str, r: int, flights: dict, opt_state):
+    os.makedirs(os.path.join(out_dir, "flights"), exist_ok=True)
+    _atomic_write(_flights_path(out_dir, r), flax.serialization.to_bytes(jax.device_get(flights)))
+    _atomic_write(os.path.join(out_dir, "opt_state.msgpack"), flax.serialization.to_bytes(jax.device_get(opt_state)))
+
+
+def _load_flights(out_dir: str, rounds: int, fly, teacher, params, key):
+    """([records], [gates]) of rounds 0 .. rounds - 1 from ``out_dir``, or None if a round's file or the optimiser
+    state is missing. The template is the collector's output shape (one chunk; a round's file holds all of its)."""
+    paths = [_flights_path(out_dir, r) for r in range(rounds)]
+    if not all(map(os.path.exists, paths)) or not os.path.exists(os.path.join(out_dir, "opt_state.msgpack")):
+        return None
+    rec, gates, _ = jax.eval_shape(fly, teacher, params, key, 1.0)
+    template = dict(records=rec, gates=gates)
+    records, gate_parts = [], []
+    for path in paths:
+        with open(path, "rb") as f:
+            d = flax.serialization.from_state_dict(template, flax.serialization.msgpack_restore(f.read()))
+        (
+            records.append(jax.tree.map(jnp.asarray, d["records"])),
+            gate_parts.append(jax.tree.map(jnp.asarray, d["gates"])),
+        )
+    return records, gate_parts
+
+
+def _load_opt_state(out_dir: str, template):
+    with open(os.path.join(out_dir, "opt_state.msgpack"), "rb") as f:
+        return flax.serialization.from_bytes(template, f.read())
 
 
 def _load_student(out_dir: str, template):
