@@ -4,6 +4,7 @@ iteration compiles once."""
 
 import csv
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -33,12 +34,14 @@ def _rows(path):
 @pytest.fixture(scope="module")
 def cfg(tmp_path_factory):
     path = demo_file(tmp_path_factory.mktemp("demos") / "d.npz", 0.3, 0.5)
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
-    # no periodic evaluation (it would add a compilation); the evaluations and curriculum are train's, per run
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
+    # no periodic evaluation (it would add a compilation); the evaluations and curriculum are train's, per run. The
+    # roll curriculum is on (at 0°, the preset's level gates, until an evaluation widens it) so that the curriculum
+    # test compiles no other trainer.
     return dataclasses.replace(PRESETS["cpu"], env=env, num_envs=2, horizon=2, iterations=3, eval_every=0,
                                checkpoint_every=1, hidden=(8, 8), critic_epochs=1, critic_minibatches=1,
                                tensorboard=False, seed=5, bc_demos=(path,), bc_weight=3.0, bc_batch=16,
-                               bc_decay=4)  # fmt: skip
+                               bc_decay=4, roll_curriculum=True, roll_start_deg=0, roll_step_deg=30)  # fmt: skip
 
 
 def test_bc_term_in_the_iteration_takes_the_feasible_demos_decays_and_pulls_towards_them(cfg):
@@ -94,16 +97,12 @@ def test_cli_seeds_errors():
 def test_each_seed_keeps_its_own_curriculum(tmp_path, cfg, monkeypatch):
     """The curriculum's range is per run: an evaluation that widens seed 3's range leaves seed 5's where it was, in
     the stacked state, in each run's curriculum.csv and in its checkpoint."""
-    import math
-
     import mjx_gap.algos.qpg.train as qt
 
     widen = qt.widen_roll
     monkeypatch.setattr(qt, "widen_roll", lambda c, roll, success: widen(c, roll, 1.0) if c.seed == 3 else roll)
-    env = dataclasses.replace(cfg.env, gate_roll_max=math.pi / 2)
-    cur = dataclasses.replace(cfg, env=env, roll_curriculum=True, roll_start_deg=0, roll_step_deg=30, eval_every=1,
-                              eval_envs=2, iterations=2, bc_demos=(), bc_weight=0.0)  # fmt: skip
-    runs = train_seeds(cur, str(tmp_path / "m"), [3, 5], log=lambda *_: None)
+    cur = dataclasses.replace(cfg, eval_every=1, eval_envs=2)  # the fixture's trainer: evaluation is the host's
+    runs = train_seeds(cur, str(tmp_path / "m"), [3, 5], log=lambda *_: None, stop_at=2)
     assert [math.degrees(float(r.gate_roll_max)) for r in runs] == pytest.approx([60.0, 0.0], abs=1e-4)
     steps = {s: [float(r["next_roll_deg"]) for r in _rows(tmp_path / "m" / f"seed_{s}" / "curriculum.csv")]
              for s in (3, 5)}  # fmt: skip
