@@ -68,6 +68,12 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
     assert float(dt.window_loss(spec, scfg.env.rig, params, same)) < 1e-9
     grads = jax.grad(lambda p: dt.window_loss(spec, scfg.env.rig, p, batch))(params)
     assert all(bool(jnp.isfinite(g).all()) for g in jax.tree.leaves(grads))
+    # the held-out loss over all windows, 4 at a time (the last batch padded): the loop's mean over every valid step
+    zeros = dict(rec, label=jnp.zeros_like(rec["label"]))
+    n_windows = int(np.asarray(rec["valid"][:, ::window]).sum())
+    assert n_windows % 4 != 0  # a padded batch is exercised
+    held = dt.mean_window_loss(lambda b: dt.window_loss(spec, scfg.env.rig, params, b), zeros, gates, window, 4)
+    np.testing.assert_allclose(held, float(np.sum(np.tanh(mus) ** 2, -1)[valid].mean()), rtol=1e-4)
 
 
 def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tmp_path, capsys):
@@ -76,11 +82,12 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
     out = str(tmp_path / "d")
     argv = ["--out", out, "--physics", "jax", "--single-camera", "--set", "env.episode_steps=24",
             "--set", "env.goal_hold_steps=5", "--rounds", "2", "--episodes", "2", "--updates", "2", "--batch", "2",
-            "--window", "8", "--eval-episodes", "2", "--chunk", "2"]  # fmt: skip
+            "--window", "8", "--eval-episodes", "2", "--val-episodes", "2", "--chunk", "2"]  # fmt: skip
     assert distill.main(argv) == 0
+    assert "held-out loss" in capsys.readouterr().out
     hist = json.load(open(f"{out}/distill.json"))["history"]
     assert [h["round"] for h in hist] == [0, 1] and hist[1]["beta"] == 0.5
-    assert all(np.isfinite(h["loss"]) for h in hist)
+    assert all(np.isfinite(h["loss"]) and np.isfinite(h["val_loss"]) for h in hist)
     cfg, actor, stats, critic, target = load_policy(out)
     assert cfg.actor == "visual" and cfg.env.cameras == "forward"
     _, _, t_stats, t_critic, t_target = load_policy(TEACHER)
@@ -112,7 +119,7 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
     with pytest.raises(ValueError, match="other settings"):
         distill.main([*argv[:-2], "--chunk", "1"])
     for bad in (["--teacher", str(tmp_path / "none")], ["--window", "0"], ["--out", str(tmp_path / "no" / "d")],
-                ["--stop-after", "0"]):  # fmt: skip
+                ["--stop-after", "0"], ["--val-episodes", "-1"]):  # fmt: skip
         with pytest.raises(SystemExit):
             distill.main([*argv, *bad])
         assert "error" in capsys.readouterr().err

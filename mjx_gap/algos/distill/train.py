@@ -11,7 +11,10 @@ are not stored: the fit renders them again from the recorded position, attitude 
 (``render.render_masks``, the same function the environment uses), so a round of 256 episodes × 500 steps costs a
 few megabytes.
 
-After each round the student flies ``eval_episodes`` of the train suite alone (deterministic) and the run directory
+After each round the fit is scored on ``val_episodes`` held-out flights of the teacher alone (the same ones every
+round, flown again so that their recorded recurrent states are the current student's): the held-out loss beside the
+fit's loss tells over-fitting (too few flights) from compounding error (the student's own states, which only the
+later rounds' flights cover). Then the student flies ``eval_episodes`` of the train suite alone (deterministic) and the run directory
 is written: policy.msgpack (the student actor; the teacher's critic, target critic and normaliser, so that
 ``train.visual --critic-from TEACHER --set init_from=RUN`` fine-tunes it with QPG and the warm-started critic),
 config.json (the student's QPGConfig and this config), distill.json (per-round history), and for the resume
@@ -72,6 +75,8 @@ class DistillConfig:
     noise: float = 0.05
     """Std of the Gaussian noise added to every executed action (clipped to [-1, 1]); 0: none."""
     eval_episodes: int = 256
+    val_episodes: int = 64
+    """Held-out teacher flights for the per-round held-out loss (0: none)."""
     chunk: int = 256
     """Episodes flown at once."""
     spec_starts: bool = True
@@ -84,6 +89,8 @@ class DistillConfig:
         for name in ("rounds", "episodes", "updates", "batch", "window", "eval_episodes", "chunk"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DistillConfig.{name} must be at least 1, not {getattr(self, name)}")
+        if self.val_episodes < 0:
+            raise ValueError(f"DistillConfig.val_episodes must be at least 0, not {self.val_episodes}")
         if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0 or self.lr <= 0.0:
             raise ValueError(f"DistillConfig: beta in [0, 1], noise >= 0 and lr > 0 (got {self.beta}, {self.noise}, "
                              f"{self.lr})")  # fmt: skip
@@ -159,6 +166,23 @@ def window_loss(spec: ActorSpec, rig, params, batch: dict):
     return jnp.sum(err * valid) / jnp.maximum(jnp.sum(valid), 1.0)
 
 
+def mean_window_loss(loss_fn, data: dict, gates, window: int, batch: int) -> float:
+    """The mean over valid steps of ``loss_fn`` (``window_loss`` of fixed params) over every window of ``data`` with
+    a labelled step, ``batch`` windows at a time (the last batch padded with windows marked invalid: one shape, one
+    compilation), each batch weighted by its valid steps: the loss of one batch holding them all."""
+    starts = np.argwhere(np.asarray(data["valid"][:, ::window]))
+    total, steps = 0.0, 0.0
+    for i in range(0, starts.shape[0], batch):
+        pick = starts[i : i + batch]
+        n = pick.shape[0]
+        pick = np.concatenate([pick, np.repeat(pick[-1:], batch - n, 0)])
+        w = take_windows(data, gates, jnp.asarray(pick[:, 0]), jnp.asarray(pick[:, 1]), window)
+        w["valid"] = w["valid"] & (jnp.arange(batch) < n)[:, None]
+        v = float(jnp.sum(w["valid"]))
+        total, steps = total + float(loss_fn(w)) * v, steps + v
+    return total / max(steps, 1.0)
+
+
 def take_windows(data: dict, gates, episode, start, window: int) -> dict:
     """The windows (episode[i], steps start[i] * window ...) of the stacked records ``data`` (n, T, ...)."""
     steps = start[:, None] * window + jnp.arange(window)[None]  # (B, W)
@@ -207,6 +231,15 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
 
     chunk = min(cfg.chunk, cfg.episodes)
     fly = _collector(student_cfg, teacher_cfg, flight_env(cfg, student_cfg), chunk, cfg.window, cfg.noise)
+    held_out = jax.jit(lambda p, b: window_loss(spec, rig, p, b))
+
+    def val_loss(params):
+        """Held-out loss: the teacher's own flights (beta 1: the same every round), outside every round's keys."""
+        parts = [fly((t_actor, t_stats), params, jax.random.fold_in(key, 10**6 + c), 1.0)
+                 for c in range(-(-cfg.val_episodes // chunk))]  # fmt: skip
+        data, gates = _stack([p[0] for p in parts]), _stack([p[1] for p in parts])
+        return mean_window_loss(functools.partial(held_out, params), data, gates, cfg.window, cfg.batch)
+
     records, gate_parts = [], []
     if first:
         kept = _load_flights(out_dir, first, fly, (t_actor, t_stats), params, key)
@@ -238,9 +271,13 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
                 log(f"  update {i + 1:6d}/{cfg.updates}: loss {np.mean(losses[-50:]):.4f}  ETA {eta:.1f} min")
         if not np.all(np.isfinite(losses)):
             raise FloatingPointError(f"distillation diverged in round {r} (non-finite loss); try a lower lr")
+        val = val_loss(params) if cfg.val_episodes else None
+        if cfg.val_episodes:
+            log(f"round {r}: fit loss {np.mean(losses[-50:]):.4f}, held-out loss {val:.4f} "
+                f"({-(-cfg.val_episodes // chunk) * chunk} teacher flights)")  # fmt: skip
         res = evaluate(student_cfg.env, make_policy(student_cfg, params, t_stats), jax.random.fold_in(key, 7 + r),
                        cfg.eval_episodes, batch=min(cfg.chunk, cfg.eval_episodes))  # fmt: skip
-        history.append(dict(round=r, beta=beta, flights_success=flown, loss=float(np.mean(losses[-50:])),
+        history.append(dict(round=r, beta=beta, flights_success=flown, loss=float(np.mean(losses[-50:])), val_loss=val,
                             success=res["success"], collision=res["collision"], seconds=round(time.time() - t0, 1)))  # fmt: skip
         log(f"round {r}: the student alone: success {res['success']:.3f}, collision {res['collision']:.3f} "
             f"({cfg.eval_episodes} episodes, physics={student_cfg.env.physics})")  # fmt: skip
