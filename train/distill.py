@@ -44,6 +44,8 @@ def main(argv=None):
     parent = os.path.dirname(os.path.abspath(a.out))
     if not os.path.isdir(parent):
         ap.error(f"--out {a.out}: the folder {parent} does not exist")
+    if a.stop_after is not None and a.stop_after < 1:
+        ap.error(f"--stop-after {a.stop_after}: must be at least 1")
     try:
         cfg = DistillConfig(**{f.name: getattr(a, f.name) for f in dataclasses.fields(DistillConfig)})
     except ValueError as e:
@@ -58,8 +60,6 @@ def main(argv=None):
     student = build_config(make_parser().parse_args(vis))
     print(f"distil {a.teacher} into the visual actor (cameras={student.env.cameras}, physics={student.env.physics}): "
           f"{cfg.rounds} rounds x {cfg.episodes} episodes, {cfg.updates} updates each -> {a.out}", flush=True)  # fmt: skip
-    if a.stop_after is not None and a.stop_after < 1:
-        ap.error(f"--stop-after {a.stop_after}: must be at least 1")
     distill(cfg, student, a.out, log=lambda s: print(s, flush=True), stop_after=a.stop_after)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
     return 0

@@ -1,6 +1,6 @@
 source scripts/device_setup.sh || exit 1; unset XLA_PYTHON_CLIENT_MEM_FRACTION; export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # usage: bash runs/s15/job_dist.sh T [distill args...]: distil pretrained/expert_track (resumes runs/s15/dist if carried),
-# (the tarball leaves out the flight files and Adam state: tens of MB) then evaluate the student over EV (default 1,000) MJX episodes of the train and real suites with the time left (DT s, default 150).
+# (the tarball leaves out the flight files: tens of MB) then evaluate the student over EV (default 1,000) MJX episodes of the train and real suites with the time left (DT s, default 150).
 T=${1:-560}; shift; S=$(date +%s); el(){ echo $(( $(date +%s) - S )); }
 mkdir -p runs/s15
 timeout $(( T - ${DT:-150} )) python3 -m train.distill --teacher pretrained/expert_track --out runs/s15/dist "$@" 2>&1 | grep -v warp | tee runs/s15/dist.log
@@ -11,4 +11,4 @@ if [ -f runs/s15/dist/policy.msgpack ] && [ $R -gt 40 ]; then
     timeout $R python3 -m train.evaluate --checkpoint runs/s15/dist --episodes ${EV:-1000} --suite $SU --json runs/s15/dist/eval_${EV:-1000}_$SU.json > runs/s15/dist/ev_$SU.log 2>&1 & done; wait
   for SU in train real; do grep -v warp runs/s15/dist/ev_$SU.log | tail -4; done
 fi
-tar czf $OUT/dist.tgz --exclude=flights --exclude=opt_state.msgpack runs/s15/dist runs/s15/dist.log; ls -la $OUT; echo "end at $(el) s"
+tar czf $OUT/dist.tgz --exclude=flights runs/s15/dist runs/s15/dist.log; ls -la $OUT; echo "end at $(el) s"

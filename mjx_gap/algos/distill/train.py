@@ -18,7 +18,7 @@ later rounds' flights cover). Then the student flies ``eval_episodes`` of the tr
 is written: policy.msgpack (the student actor; the teacher's critic, target critic and normaliser, so that
 ``train.visual --critic-from TEACHER --set init_from=RUN`` fine-tunes it with QPG and the warm-started critic),
 config.json (the student's QPGConfig and this config), distill.json (per-round history), and for the resume
-flights/round_R.msgpack (that round's records) and opt_state.msgpack (Adam's state). A run that stops between
+flights/round_R.msgpack (that round's records and Adam's state after its fit, in one file written after the others). A run that stops between
 rounds resumes after the last round written and continues exactly as the uninterrupted run would (each round draws
 its windows from its own generator); if the flight files are missing (a run directory brought back without them),
 it resumes with the student alone and says so.
@@ -242,11 +242,11 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
 
     records, gate_parts = [], []
     if first:
-        kept = _load_flights(out_dir, first, fly, (t_actor, t_stats), params, key)
+        kept = _load_flights(out_dir, first, fly, (t_actor, t_stats), params, key, opt_state)
         if kept is None:
             log(f"resumed from {out_dir} after round {first} with the student only (its flight files are missing)")
         else:
-            records, gate_parts, opt_state = kept[0], kept[1], _load_opt_state(out_dir, opt_state)
+            records, gate_parts, opt_state = kept
             log(f"resumed from {out_dir} after round {first}, with its flights and optimiser state")
     for r in range(first, cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)):
         t0, beta = time.time(), cfg.beta**r
@@ -281,8 +281,8 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
                             success=res["success"], collision=res["collision"], seconds=round(time.time() - t0, 1)))  # fmt: skip
         log(f"round {r}: the student alone: success {res['success']:.3f}, collision {res['collision']:.3f} "
             f"({cfg.eval_episodes} episodes, physics={student_cfg.env.physics})")  # fmt: skip
-        _save_flights(out_dir, r, this_round, opt_state)  # before distill.json, which marks the round written
         save_run(out_dir, cfg, student_cfg, params, t_stats, t_critic, t_target, history)
+        _save_flights(out_dir, r, dict(this_round, opt_state=opt_state))  # last: a round without it resumes lossy
     return params, history
 
 
@@ -290,34 +290,27 @@ def _flights_path(out_dir: str, r: int) -> str:
     return os.path.join(out_dir, "flights", f"round_{r}.msgpack")
 
 
-def _save_flights(out_dir: str, r: int, flights: dict, opt_state):
+def _save_flights(out_dir: str, r: int, flights: dict):
     os.makedirs(os.path.join(out_dir, "flights"), exist_ok=True)
     _atomic_write(_flights_path(out_dir, r), flax.serialization.to_bytes(jax.device_get(flights)))
-    _atomic_write(os.path.join(out_dir, "opt_state.msgpack"), flax.serialization.to_bytes(jax.device_get(opt_state)))
 
 
-def _load_flights(out_dir: str, rounds: int, fly, teacher, params, key):
-    """([records], [gates]) of rounds 0 .. rounds - 1 from ``out_dir``, or None if a round's file or the optimiser
-    state is missing. The template is the collector's output shape (one chunk; a round's file holds all of its)."""
+def _load_flights(out_dir: str, rounds: int, fly, teacher, params, key, opt_state):
+    """([records], [gates], Adam's state after the last of them) of rounds 0 .. rounds - 1 from ``out_dir``, or
+    None if a round's file is missing. Templates: the collector's output shapes (one chunk; a round's file holds all
+    of its chunks) and ``opt_state``."""
     paths = [_flights_path(out_dir, r) for r in range(rounds)]
-    if not all(map(os.path.exists, paths)) or not os.path.exists(os.path.join(out_dir, "opt_state.msgpack")):
+    if not all(map(os.path.exists, paths)):
         return None
     rec, gates, _ = jax.eval_shape(fly, teacher, params, key, 1.0)
-    template = dict(records=rec, gates=gates)
+    template = dict(records=rec, gates=gates, opt_state=opt_state)
     records, gate_parts = [], []
     for path in paths:
         with open(path, "rb") as f:
             d = flax.serialization.from_state_dict(template, flax.serialization.msgpack_restore(f.read()))
-        (
-            records.append(jax.tree.map(jnp.asarray, d["records"])),
-            gate_parts.append(jax.tree.map(jnp.asarray, d["gates"])),
-        )
-    return records, gate_parts
-
-
-def _load_opt_state(out_dir: str, template):
-    with open(os.path.join(out_dir, "opt_state.msgpack"), "rb") as f:
-        return flax.serialization.from_bytes(template, f.read())
+        records.append(jax.tree.map(jnp.asarray, d["records"]))
+        gate_parts.append(jax.tree.map(jnp.asarray, d["gates"]))
+    return records, gate_parts, jax.tree.map(jnp.asarray, d["opt_state"])
 
 
 def _load_student(out_dir: str, template):
