@@ -16,7 +16,7 @@ demo: $(BIN)/python
 
 # the suite is dominated by XLA compilation, one test file per worker (pytest-xdist; -n auto = one per CPU core)
 test: $(BIN)/python
-	$(BIN)/python -m pytest -n auto --dist loadfile tests
+	$(BIN)/python -m pytest -n auto --dist loadfile --durations=20 tests
 
 lint: $(BIN)/python
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
