@@ -5,6 +5,7 @@ environment with its action noise, under keys no round uses; every step labelled
 success and the student's mean loss over all their windows (``mean_window_loss``). ``train.distill`` now reports the
 first of these every round (``val_episodes``); the second is the loss on the student's own states."""
 
+import dataclasses
 import json
 import sys
 
@@ -14,9 +15,9 @@ from mjx_gap.algos.distill import train as dt
 from mjx_gap.algos.qpg.train import ActorSpec, load_policy
 
 run, n, seed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-saved = json.load(open(f"{run}/distill.json"))["config"]
+saved = json.load(open(f"{run}/distill.json"))["config"]  # fields added since the run take their defaults
 cfg = dt.DistillConfig(
-    **{k: v for k, v in saved.items() if k in {f.name for f in dt.dataclasses.fields(dt.DistillConfig)}}
+    **{k: v for k, v in saved.items() if k in {f.name for f in dataclasses.fields(dt.DistillConfig)}}
 )
 scfg, s_actor, *_ = load_policy(run)
 tcfg, t_actor, t_stats, *_ = load_policy(cfg.teacher)
