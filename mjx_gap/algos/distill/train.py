@@ -230,13 +230,14 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         return optax.apply_updates(params, upd), opt_state, loss
 
     chunk = min(cfg.chunk, cfg.episodes)
+    n_chunks = lambda episodes: -(-episodes // chunk)  # noqa: E731  (chunks of ``chunk`` that fly ``episodes``)
     fly = _collector(student_cfg, teacher_cfg, flight_env(cfg, student_cfg), chunk, cfg.window, cfg.noise)
     held_out = jax.jit(lambda p, b: window_loss(spec, rig, p, b))
 
     def val_loss(params):
         """Held-out loss: the teacher's own flights (beta 1: the same every round), outside every round's keys."""
         parts = [fly((t_actor, t_stats), params, jax.random.fold_in(key, 10**6 + c), 1.0)
-                 for c in range(-(-cfg.val_episodes // chunk))]  # fmt: skip
+                 for c in range(n_chunks(cfg.val_episodes))]  # fmt: skip
         data, gates = _stack([p[0] for p in parts]), _stack([p[1] for p in parts])
         return mean_window_loss(functools.partial(held_out, params), data, gates, cfg.window, cfg.batch)
 
@@ -251,7 +252,7 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
     for r in range(first, cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)):
         t0, beta = time.time(), cfg.beta**r
         oks, n_before = [], len(records)
-        for c in range(-(-cfg.episodes // chunk)):
+        for c in range(n_chunks(cfg.episodes)):
             rec, gates, ok = fly((t_actor, t_stats), params, jax.random.fold_in(key, 1000 * (r + 1) + c), beta)
             records.append(rec), gate_parts.append(gates), oks.append(ok)
         this_round = dict(records=_stack(records[n_before:]), gates=_stack(gate_parts[n_before:]))
@@ -271,13 +272,14 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
                 log(f"  update {i + 1:6d}/{cfg.updates}: loss {np.mean(losses[-50:]):.4f}  ETA {eta:.1f} min")
         if not np.all(np.isfinite(losses)):
             raise FloatingPointError(f"distillation diverged in round {r} (non-finite loss); try a lower lr")
+        fit = float(np.mean(losses[-50:]))
         val = val_loss(params) if cfg.val_episodes else None
         if cfg.val_episodes:
-            log(f"round {r}: fit loss {np.mean(losses[-50:]):.4f}, held-out loss {val:.4f} "
-                f"({-(-cfg.val_episodes // chunk) * chunk} teacher flights)")  # fmt: skip
+            log(f"round {r}: fit loss {fit:.4f}, held-out loss {val:.4f} ({n_chunks(cfg.val_episodes) * chunk} "
+                "teacher flights)")  # fmt: skip
         res = evaluate(student_cfg.env, make_policy(student_cfg, params, t_stats), jax.random.fold_in(key, 7 + r),
                        cfg.eval_episodes, batch=min(cfg.chunk, cfg.eval_episodes))  # fmt: skip
-        history.append(dict(round=r, beta=beta, flights_success=flown, loss=float(np.mean(losses[-50:])), val_loss=val,
+        history.append(dict(round=r, beta=beta, flights_success=flown, loss=fit, val_loss=val,
                             success=res["success"], collision=res["collision"], seconds=round(time.time() - t0, 1)))  # fmt: skip
         log(f"round {r}: the student alone: success {res['success']:.3f}, collision {res['collision']:.3f} "
             f"({cfg.eval_episodes} episodes, physics={student_cfg.env.physics})")  # fmt: skip
