@@ -33,12 +33,29 @@ def test_visual_needs_visual_env():
         QPGConfig(actor="visual")
 
 
-def test_recurrent_state_resets_and_is_detached():
-    # episodes of exactly two horizons, all worlds starting together (desync off), one compiled trainer: the GRU
-    # state is live after the first horizon and zero after the second, whose last step resets every world
-    cfg = tiny_stage1()
-    env = dataclasses.replace(cfg.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
-    vcfg = dataclasses.replace(cfg, actor="visual", env=env, desync=False)
+@pytest.fixture(scope="module")
+def warm_visual(tmp_path_factory):
+    """A stage-1 run directory written directly (a trained one costs a compile and shows nothing more): critic,
+    target critic and normaliser unlike anything the visual run would draw for itself; and the frozen-critic visual
+    config warm-started from it. Both tests below use this one config, so they share one compiled trainer
+    (``make_trainer`` is cached per config)."""
+    root = tmp_path_factory.mktemp("warm")
+    s1 = tiny_stage1()
+    actor, critic = _networks(s1)
+    cp1 = critic.init(jax.random.PRNGKey(11), jnp.zeros((PRIVILEGED_DIM,)))
+    tp1 = critic.init(jax.random.PRNGKey(12), jnp.zeros((PRIVILEGED_DIM,)))
+    stats1 = RunningStats.create(PRIVILEGED_DIM).update(jax.random.normal(jax.random.PRNGKey(13), (8, PRIVILEGED_DIM)))
+    save_policy_run(str(root / "s1"), s1, actor.init(jax.random.PRNGKey(10)), stats1, cp1, tp1)
+    # episodes of exactly two horizons, all worlds starting together (desync off)
+    env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
+    vcfg = dataclasses.replace(s1, actor="visual", env=env, desync=False, critic_from=str(root / "s1"),
+                               train_critic=False, iterations=2)  # fmt: skip
+    return root, vcfg, (cp1, tp1, stats1)
+
+
+def test_recurrent_state_resets_and_is_detached(warm_visual):
+    # the GRU state is live after the first horizon and zero after the second, whose last step resets every world
+    _, vcfg, _ = warm_visual
     init, it = make_trainer(vcfg)
     ts = init(jax.random.PRNGKey(0))
     assert ts.actor_carry.shape == (4, 256)
@@ -50,30 +67,21 @@ def test_recurrent_state_resets_and_is_detached():
 
 
 @pytest.mark.slow
-def test_warm_start_copies_critic_and_visual_policy_evaluates(tmp_path):
-    # a stage-1 run directory written directly (a trained one costs a compile and shows nothing more): critic,
-    # target critic and normaliser unlike anything the visual run would draw for itself
-    s1 = tiny_stage1()
-    actor, critic = _networks(s1)
-    cp1 = critic.init(jax.random.PRNGKey(11), jnp.zeros((PRIVILEGED_DIM,)))
-    tp1 = critic.init(jax.random.PRNGKey(12), jnp.zeros((PRIVILEGED_DIM,)))
-    stats1 = RunningStats.create(PRIVILEGED_DIM).update(jax.random.normal(jax.random.PRNGKey(13), (8, PRIVILEGED_DIM)))
-    save_policy_run(str(tmp_path / "s1"), s1, actor.init(jax.random.PRNGKey(10)), stats1, cp1, tp1)
-    env = dataclasses.replace(s1.env, visual=True, cameras="forward")
-    vcfg = dataclasses.replace(s1, actor="visual", env=env, critic_from=str(tmp_path / "s1"), train_critic=False,
-                               iterations=1)  # fmt: skip
-    ts = train(vcfg, str(tmp_path / "s2"), log=lambda *_: None)
+def test_warm_start_copies_critic_and_visual_policy_evaluates(warm_visual):
+    root, vcfg, (cp1, tp1, stats1) = warm_visual
+    ts = train(vcfg, str(root / "s2"), log=lambda *_: None)
+    assert int(ts.iteration) == 2
     for want, got in ((cp1, ts.critic_params), (tp1, ts.target_params)):
         for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # frozen: still the stage-1 critic
     np.testing.assert_array_equal(np.asarray(stats1.mean), np.asarray(ts.obs_stats.mean))
-    cfg2, ap, st, _, _ = load_policy(str(tmp_path / "s2"))
+    cfg2, ap, st, _, _ = load_policy(str(root / "s2"))
     assert cfg2.actor == "visual"
     ev = evaluate(cfg2.env, make_policy(cfg2, ap, st), jax.random.PRNGKey(0), 2, batch=2)
     assert ev["episodes"] == 2
-    bad = dataclasses.replace(vcfg, hidden=(8,), critic_from=str(tmp_path / "s1"), train_critic=True)
+    bad = dataclasses.replace(vcfg, hidden=(8,), train_critic=True)
     with pytest.raises(ValueError, match="layer sizes"):
-        train(bad, str(tmp_path / "s3"), log=lambda *_: None)
+        train(bad, str(root / "s3"), log=lambda *_: None)
 
 
 def test_visual_actor_feature_projection_sizes():
