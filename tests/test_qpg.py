@@ -91,29 +91,42 @@ def test_learning_rates_decay_over_the_whole_run():
     assert float(critic(999 * 32)) > 0.0
 
 
-@pytest.mark.slow
-def test_trainer_runs_resumes_exactly_and_evaluates(tmp_path):
-    from mjx_gap.algos.qpg.train import PRESETS, evaluate, load_policy, make_policy, train
+@pytest.fixture(scope="module")
+def curriculum_run(tmp_path_factory):
+    """One 4-iteration run with the roll curriculum (threshold 0: every evaluation widens the range by 30 degrees),
+    shared by the resume and curriculum tests below (one compiled trainer and evaluation for both)."""
+    import math
 
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, iterations=4, eval_every=2, eval_envs=8,
-                              checkpoint_every=2, hidden=(32, 32), critic_epochs=1)  # fmt: skip
-    quiet = lambda *_: None  # noqa: E731
-    full = train(cfg, str(tmp_path / "a"), log=quiet)
-    half = train(cfg, str(tmp_path / "b"), log=quiet, stop_at=2)
-    assert int(half.iteration) == 2
-    with pytest.raises(ValueError, match="different config"):
-        train(dataclasses.replace(cfg, seed=1), str(tmp_path / "b"), log=quiet)
-    res = train(cfg, str(tmp_path / "b"), log=quiet)  # resumes from iteration 2
-    assert int(res.iteration) == 4
-    for a_, b_ in zip(jax.tree.leaves(full.actor_params), jax.tree.leaves(res.actor_params)):
-        np.testing.assert_allclose(a_, b_, rtol=1e-5, atol=1e-6)
+    from mjx_gap.algos.qpg.train import PRESETS, train
+
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, iterations=4, eval_every=1, eval_envs=8,
+                              checkpoint_every=2, hidden=(32, 32), critic_epochs=1, roll_curriculum=True,
+                              roll_start_deg=0, roll_step_deg=30, roll_threshold=0.0)  # fmt: skip
+    root = tmp_path_factory.mktemp("qpg")
+    return cfg, root, train(cfg, str(root / "a"), log=lambda *_: None)
+
+
+@pytest.mark.slow
+def test_trainer_runs_resumes_exactly_and_evaluates(curriculum_run):
     import os
 
-    assert os.path.exists(tmp_path / "a" / "eval.csv") and os.path.exists(tmp_path / "a" / "metrics.csv")
-    events = [f for f in os.listdir(tmp_path / "a" / "tb") if f.startswith("events.out.tfevents")]
-    assert events and os.path.getsize(tmp_path / "a" / "tb" / events[0]) > 100
-    cfg2, ap, stats, _, _ = load_policy(str(tmp_path / "a"))
+    from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy, train
+
+    cfg, root, full = curriculum_run
+    quiet = lambda *_: None  # noqa: E731
+    half = train(cfg, str(root / "b"), log=quiet, stop_at=2)
+    assert int(half.iteration) == 2
+    with pytest.raises(ValueError, match="different config"):
+        train(dataclasses.replace(cfg, seed=1), str(root / "b"), log=quiet)
+    res = train(cfg, str(root / "b"), log=quiet)  # resumes from iteration 2, the curriculum's range with it
+    assert int(res.iteration) == 4 and float(res.gate_roll_max) == float(full.gate_roll_max)
+    for a_, b_ in zip(jax.tree.leaves(full.actor_params), jax.tree.leaves(res.actor_params)):
+        np.testing.assert_allclose(a_, b_, rtol=1e-5, atol=1e-6)
+    assert os.path.exists(root / "a" / "eval.csv") and os.path.exists(root / "a" / "metrics.csv")
+    events = [f for f in os.listdir(root / "a" / "tb") if f.startswith("events.out.tfevents")]
+    assert events and os.path.getsize(root / "a" / "tb" / events[0]) > 100
+    cfg2, ap, stats, _, _ = load_policy(str(root / "a"))
     assert cfg2 == cfg
     ev = evaluate(cfg.env, make_policy(cfg, ap, stats), jax.random.PRNGKey(0), 4, batch=4)
     assert 0.0 <= ev["success"] <= 1.0 and ev["episodes"] == 4
@@ -201,27 +214,22 @@ def test_reset_takes_a_traced_roll_range():
     assert big.max() <= np.pi / 2 + 1e-5 and big.max() > 1.4  # capped at the config's ±90°
 
 
-def test_curriculum_run_records_its_range_and_init_from_copies(tmp_path):
+def test_curriculum_run_records_its_range_and_init_from_copies(curriculum_run):
     import math
     import os
 
-    from mjx_gap.algos.qpg.train import PRESETS, load_policy, make_trainer, train
+    from mjx_gap.algos.qpg.train import load_policy, make_trainer, train
 
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
-    # threshold 0: every evaluation widens the range by 30 degrees
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, iterations=4, eval_every=1, eval_envs=8,
-                              checkpoint_every=2, hidden=(32, 32), critic_epochs=1, roll_curriculum=True,
-                              roll_start_deg=0, roll_step_deg=30, roll_threshold=0.0)  # fmt: skip
-    ts = train(cfg, str(tmp_path / "a"), log=lambda *_: None)
+    cfg, root, ts = curriculum_run
     assert float(ts.gate_roll_max) == pytest.approx(math.radians(90), abs=1e-6)
-    with open(tmp_path / "a" / "curriculum.csv") as f:
+    with open(root / "a" / "curriculum.csv") as f:
         rows = f.read().splitlines()
     assert [float(r.split(",")[2]) for r in rows[1:]] == pytest.approx([0, 30, 60])
-    assert os.path.exists(tmp_path / "a" / "metrics.csv")
+    assert os.path.exists(root / "a" / "metrics.csv")
     # fine-tuning starts from the run's networks (the same trainer otherwise: its compilation is cached)
-    ft = dataclasses.replace(cfg, init_from=str(tmp_path / "a"), seed=5)
-    _, ap, stats, _, _ = load_policy(str(tmp_path / "a"))
-    ts2 = train(ft, str(tmp_path / "b"), log=lambda *_: None, stop_at=0)
+    ft = dataclasses.replace(cfg, init_from=str(root / "a"), seed=5)
+    _, ap, stats, _, _ = load_policy(str(root / "a"))
+    ts2 = train(ft, str(root / "ft"), log=lambda *_: None, stop_at=0)
     init, _ = make_trainer(ft)
     fresh = init(jax.random.PRNGKey(ft.seed))
     moved = [float(np.abs(a - b).max()) for a, b in zip(jax.tree.leaves(ts2.actor_params), jax.tree.leaves(ap))]
