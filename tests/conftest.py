@@ -3,8 +3,15 @@ import os
 # Offscreen rendering backend, chosen before anything imports mujoco (tests only; CLIs pick it themselves).
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+# Test-only: the suite's programs are tiny, so on CPU its time is mostly XLA compilation; the backend's optimisation
+# level 0 without LLVM's expensive passes compiles about a third faster (tests/test_qpg.py cold: 270 s -> 189 s,
+# docs/RESULTS.md "CPU test suite"). Training and benchmarks keep XLA's defaults. An explicit level in XLA_FLAGS wins.
+_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
+
 import jax  # noqa: E402
-import pytest
+import pytest  # noqa: E402
 
 # Test-only settings: a persistent compilation cache speeds repeated CI runs.
 jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
