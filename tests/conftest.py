@@ -1,4 +1,6 @@
 import os
+import subprocess
+import sys
 
 # Offscreen rendering backend, chosen before anything imports mujoco (tests only; CLIs pick it themselves).
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -6,9 +8,21 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # Test-only: the suite's programs are tiny, so on CPU its time is mostly XLA compilation; the backend's optimisation
 # level 0 without LLVM's expensive passes compiles about a third faster (tests/test_qpg.py cold: 270 s -> 189 s,
 # docs/RESULTS.md "CPU test suite"). Training and benchmarks keep XLA's defaults. An explicit level in XLA_FLAGS wins.
+# XLA aborts on a flag it does not know, so a jaxlib without these flags is probed for once (the pytest-xdist workers
+# inherit the result through XLA_FLAGS) and then runs with its defaults.
 _FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}".strip()
+
+
+def _with_fast_compile(flags: str) -> str:
+    if "xla_backend_optimization_level" in flags:
+        return flags
+    fast = f"{flags} {_FAST_COMPILE}".strip()
+    probe = subprocess.run([sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
+                           env=dict(os.environ, XLA_FLAGS=fast, JAX_PLATFORMS="cpu"), capture_output=True, timeout=300)  # fmt: skip
+    return fast if probe.returncode == 0 else flags
+
+
+os.environ["XLA_FLAGS"] = _with_fast_compile(os.environ.get("XLA_FLAGS", ""))
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
