@@ -17,8 +17,11 @@ def _with_fast_compile(flags: str) -> str:
     if "xla_backend_optimization_level" in flags:
         return flags
     fast = f"{flags} {_FAST_COMPILE}".strip()
-    probe = subprocess.run([sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
-                           env=dict(os.environ, XLA_FLAGS=fast, JAX_PLATFORMS="cpu"), capture_output=True, timeout=300)  # fmt: skip
+    try:
+        probe = subprocess.run([sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
+                               env=dict(os.environ, XLA_FLAGS=fast, JAX_PLATFORMS="cpu"), capture_output=True, timeout=300)  # fmt: skip
+    except subprocess.TimeoutExpired:  # a probe that hangs is treated as a refusal: XLA's defaults
+        return flags
     return fast if probe.returncode == 0 else flags
 
 
