@@ -166,10 +166,20 @@ def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
     assert cfg("--single-camera").env.cameras == "forward"
 
 
-def test_visual_cli_rejects_missing_critic(capsys):
+def test_visual_cli_rejects_missing_critic(capsys, tmp_path):
+    import json
+
+    from mjx_gap.algos.qpg.train import config_to_dict
     from train.visual import main
 
     with pytest.raises(SystemExit):
         main([])
     assert "--critic-from" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--critic-from", "/nonexistent/stage1"])
+    assert "no config.json" in capsys.readouterr().err
+    (tmp_path / "config.json").write_text(json.dumps({"config": config_to_dict(tiny_stage1())}))
+    with pytest.raises(SystemExit):
+        main(["--critic-from", str(tmp_path), "--set", "init_from=/nonexistent/run", "--out", str(tmp_path / "v")])
+    assert "no policy.msgpack" in capsys.readouterr().err and not (tmp_path / "v").exists()
     assert EnvConfig(visual=True).rig.shape == (84, 300)

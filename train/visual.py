@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
 
 from mjx_gap.algos.qpg.train import QPGConfig, load_config, train
@@ -78,7 +79,11 @@ def main(argv=None):
         ap.error("give --critic-from STAGE1_RUN (the method), or --cold-start / --bptt for the ablations")
     if a.frozen_critic and (not a.critic_from or a.cold_start):
         ap.error("--frozen-critic needs a warm-started critic (--critic-from without --cold-start)")
+    if a.critic_from and not os.path.exists(os.path.join(a.critic_from, "config.json")):
+        ap.error(f"--critic-from {a.critic_from}: no config.json there (not a stage-1 run directory)")
     cfg = build_config(a)
+    if cfg.init_from and not os.path.exists(os.path.join(cfg.init_from, "policy.msgpack")):
+        ap.error(f"init_from={cfg.init_from}: no policy.msgpack there (not a run directory)")
     print(f"stage 2 (visual, {'warm' if cfg.critic_from else 'cold'} critic{', frozen' if not cfg.train_critic else ''}, "
           f"cameras={cfg.env.cameras}) physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {a.out}")  # fmt: skip
     train(cfg, a.out, resume=not a.no_resume)
