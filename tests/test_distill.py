@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 import shutil
 
 import jax
@@ -84,7 +85,9 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
             "--set", "env.goal_hold_steps=5", "--rounds", "2", "--episodes", "2", "--updates", "2", "--batch", "2",
             "--window", "8", "--eval-episodes", "2", "--val-episodes", "2", "--chunk", "2"]  # fmt: skip
     assert distill.main(argv) == 0
-    assert "held-out loss" in capsys.readouterr().out
+    log = capsys.readouterr().out
+    assert "held-out loss" in log
+    steps_in_all = re.findall(r"(\d+) labelled steps in all", log)  # after each round
     hist = json.load(open(f"{out}/distill.json"))["history"]
     assert [h["round"] for h in hist] == [0, 1] and hist[1]["beta"] == 0.5
     assert all(np.isfinite(h["loss"]) and np.isfinite(h["val_loss"]) for h in hist)
@@ -108,13 +111,16 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
     assert "with its flights and optimiser state" in capsys.readouterr().out
     for a, b in zip(jax.tree.leaves(load_policy(part)[1]), jax.tree.leaves(actor), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    # brought back without its flight files: resumes with the student alone, and says so
+    # brought back without its flight files: flies round 0 again (the teacher's alone: the same steps), says so,
+    # and fits round 1 on as many labelled steps as the uninterrupted run (its round-1 student being the same)
     lost = str(tmp_path / "f")
     assert distill.main([*argv, "--out", lost, "--stop-after", "1"]) == 0
     shutil.rmtree(f"{lost}/flights")
     capsys.readouterr()
     assert distill.main([*argv, "--out", lost]) == 0
-    assert "student only" in capsys.readouterr().out
+    log = capsys.readouterr().out
+    assert "without its flight files: rounds 0-0 flown again" in log
+    assert re.findall(r"(\d+) labelled steps in all", log) == steps_in_all[1:]
     assert len(json.load(open(f"{lost}/distill.json"))["history"]) == 2
     with pytest.raises(ValueError, match="other settings"):
         distill.main([*argv[:-2], "--chunk", "1"])

@@ -21,7 +21,9 @@ config.json (the student's QPGConfig and this config), distill.json (per-round h
 flights/round_R.msgpack (that round's records and Adam's state after its fit, in one file written after the others). A run that stops between
 rounds resumes after the last round written and continues exactly as the uninterrupted run would (each round draws
 its windows from its own generator); if the flight files are missing (a run directory brought back without them),
-it resumes with the student alone and says so.
+it flies the earlier rounds again under their keys with the current student (round 0, the teacher's alone, gives
+the same steps; the recurrent states, and the student's steps of later rounds, are new) and Adam starts afresh, and
+says so: the data keeps its size, the run is no longer bit-identical to an uninterrupted one.
 
 Shapes: n episodes per round, T = episode_steps padded up to a multiple of W = window, B windows per update.
 """
@@ -241,20 +243,33 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         data, gates = _stack([p[0] for p in parts]), _stack([p[1] for p in parts])
         return mean_window_loss(functools.partial(held_out, params), data, gates, cfg.window, cfg.batch)
 
+    def fly_round(r, params):
+        """Round r's flights, chunk by chunk: ([records], [gates], [success]) under the round's own keys."""
+        out = [fly((t_actor, t_stats), params, jax.random.fold_in(key, 1000 * (r + 1) + c), cfg.beta**r)
+               for c in range(n_chunks(cfg.episodes))]  # fmt: skip
+        return tuple(list(x) for x in zip(*out))
+
     records, gate_parts = [], []
     if first:
         kept = _load_flights(out_dir, first, fly, (t_actor, t_stats), params, key, opt_state)
         if kept is None:
-            log(f"resumed from {out_dir} after round {first} with the student only (its flight files are missing)")
+            t0 = time.time()
+            for r in range(first):
+                rec, gates, _ = fly_round(r, params)
+                records += rec
+                gate_parts += gates
+            log(f"resumed from {out_dir} after round {first} without its flight files: rounds 0-{first - 1} flown "
+                f"again under their keys with the current student ({time.time() - t0:.0f} s; round 0's steps as before, "
+                "the recurrent states and the later rounds' steps new), Adam's state afresh")  # fmt: skip
         else:
             records, gate_parts, opt_state = kept
             log(f"resumed from {out_dir} after round {first}, with its flights and optimiser state")
     for r in range(first, cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)):
         t0, beta = time.time(), cfg.beta**r
-        oks, n_before = [], len(records)
-        for c in range(n_chunks(cfg.episodes)):
-            rec, gates, ok = fly((t_actor, t_stats), params, jax.random.fold_in(key, 1000 * (r + 1) + c), beta)
-            records.append(rec), gate_parts.append(gates), oks.append(ok)
+        n_before = len(records)
+        rec, gates, oks = fly_round(r, params)
+        records += rec
+        gate_parts += gates
         this_round = dict(records=_stack(records[n_before:]), gates=_stack(gate_parts[n_before:]))
         data, gates = _stack(records), _stack(gate_parts)
         starts = np.argwhere(np.asarray(data["valid"][:, :: cfg.window]))  # (episode, window) pairs with data
