@@ -100,7 +100,7 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
     assert 0.0 <= res["success"] <= 1.0
     capsys.readouterr()
     assert distill.main(argv) == 0  # same command again: resumes after round 1, nothing left to do
-    assert "resumed" in capsys.readouterr().out
+    assert "no round left to fly" in capsys.readouterr().out
     assert len(json.load(open(f"{out}/distill.json"))["history"]) == 2
     # interrupted after round 0 and resumed: the student of the uninterrupted run, bit for bit
     part = str(tmp_path / "e")

@@ -250,7 +250,8 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         return tuple(list(x) for x in zip(*out))
 
     records, gate_parts = [], []
-    if first:
+    last = cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)
+    if first and first < last:  # (with no round left to fly, nothing is loaded or flown again)
         kept = _load_flights(out_dir, first, fly, (t_actor, t_stats), params, key, opt_state)
         if kept is None:
             t0 = time.time()
@@ -264,7 +265,9 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         else:
             records, gate_parts, opt_state = kept
             log(f"resumed from {out_dir} after round {first}, with its flights and optimiser state")
-    for r in range(first, cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)):
+    elif first:
+        log(f"resumed from {out_dir} after round {first}: no round left to fly")
+    for r in range(first, last):
         t0, beta = time.time(), cfg.beta**r
         n_before = len(records)
         rec, gates, oks = fly_round(r, params)
