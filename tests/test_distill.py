@@ -75,6 +75,14 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
     assert n_windows % 4 != 0  # a padded batch is exercised
     held = dt.mean_window_loss(lambda b: dt.window_loss(spec, scfg.env.rig, params, b), zeros, gates, window, 4)
     np.testing.assert_allclose(held, float(np.sum(np.tanh(mus) ** 2, -1)[valid].mean()), rtol=1e-4)
+    # the windows' starting states recomputed over the recorded episodes: the flight's own with the params that flew
+    # them, other states with other params (what the fit's refresh replaces them by)
+    again = dt.window_carries(spec, scfg.env.rig, params, rec, gates, window)
+    assert again.shape == rec["carry"].shape
+    np.testing.assert_allclose(np.asarray(again), np.asarray(rec["carry"]), atol=1e-5)
+    other = dt.window_carries(spec, scfg.env.rig, spec.init(jax.random.PRNGKey(4)), rec, gates, window)
+    assert float(jnp.abs(other[:, 1:] - rec["carry"][:, 1:]).max()) > 1e-2
+    np.testing.assert_array_equal(np.asarray(other[:, 0]), 0.0)  # every episode starts from the zero state
 
 
 def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tmp_path, capsys):

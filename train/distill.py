@@ -27,7 +27,8 @@ def main(argv=None):
     d = DistillConfig()
     ap.add_argument("--teacher", default=d.teacher, help="stage-1 run directory (privileged actor) that labels")
     ap.add_argument("--out", required=True, help="run directory to write (policy.msgpack, config.json, distill.json)")
-    for name in ("rounds", "episodes", "updates", "batch", "window", "eval_episodes", "val_episodes", "chunk", "seed"):
+    ints = ("rounds", "episodes", "updates", "batch", "window", "eval_episodes", "val_episodes", "chunk", "seed")
+    for name in (*ints, "refresh_every"):
         ap.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
     for name in ("lr", "grad_clip", "beta", "noise"):
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))

@@ -85,14 +85,21 @@ class DistillConfig:
     """Fly from SPEC §5's reset distribution (``full_distribution``), where the student is evaluated, rather than
     from the training config's curriculum starts (near-gate / past-gate states for QPG), which the teacher, a clone
     fitted from SPEC's starts, flies less well."""
+    refresh_every: int = 100
+    """Recompute every recorded window's starting recurrent state with the current student before the first update
+    of each round and every ``refresh_every`` updates after (0: never, the states stay those of the student that
+    flew). Without it the fit learns from the states of earlier students (round 0's: the untrained one) and the
+    trained student, which flies from its own, does far worse than its fit loss says (DESIGN, "Stage 2 by
+    distillation")."""
     seed: int = 0
 
     def __post_init__(self):
         for name in ("rounds", "episodes", "updates", "batch", "window", "eval_episodes", "chunk"):
             if getattr(self, name) < 1:
                 raise ValueError(f"DistillConfig.{name} must be at least 1, not {getattr(self, name)}")
-        if self.val_episodes < 0:
-            raise ValueError(f"DistillConfig.val_episodes must be at least 0, not {self.val_episodes}")
+        for name in ("val_episodes", "refresh_every"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"DistillConfig.{name} must be at least 0, not {getattr(self, name)}")
         if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0 or self.lr <= 0.0:
             raise ValueError(f"DistillConfig: beta in [0, 1], noise >= 0 and lr > 0 (got {self.beta}, {self.noise}, "
                              f"{self.lr})")  # fmt: skip
@@ -168,6 +175,23 @@ def window_loss(spec: ActorSpec, rig, params, batch: dict):
     return jnp.sum(err * valid) / jnp.maximum(jnp.sum(valid), 1.0)
 
 
+def window_carries(spec: ActorSpec, rig, params, records: dict, gates, window: int):
+    """The student's recurrent state at the first step of every window, (n, T / window, 256), of the recorded
+    episodes ``records`` (pos, quat, lowdim: (n, T, ...)) in front of ``gates``: the student (``params``) run over
+    each whole episode from the zero state, its masks rendered again from the recorded poses. With the params that
+    flew them, the recorded ``carry``."""
+
+    def step(h, x):
+        pos, quat, low = x  # (n, 3), (n, 4), (n, 12)
+        masks = jax.vmap(lambda g, p, q: render_masks(p, q, g, rig))(gates, pos, quat)
+        _, _, h_next = spec.net.apply(params, None, low, h, features=encode_masks(spec.net, params, masks))
+        return h_next, h
+
+    xs = tuple(jnp.swapaxes(records[k], 0, 1) for k in ("pos", "quat", "lowdim"))
+    _, hs = jax.lax.scan(step, jnp.zeros((records["pos"].shape[0], spec.carry_dim)), xs)
+    return jnp.swapaxes(hs, 0, 1)[:, ::window]
+
+
 def mean_window_loss(loss_fn, data: dict, gates, window: int, batch: int) -> float:
     """The mean over valid steps of ``loss_fn`` (``window_loss`` of fixed params) over every window of ``data`` with
     a labelled step, ``batch`` windows at a time (the last batch padded with windows marked invalid: one shape, one
@@ -232,6 +256,14 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         return optax.apply_updates(params, upd), opt_state, loss
 
     chunk = min(cfg.chunk, cfg.episodes)
+    carries = jax.jit(lambda p, rec, g: window_carries(spec, rig, p, rec, g, cfg.window))
+
+    def refreshed(params, data, gates):
+        """``data`` with every window's starting state recomputed by ``params``, ``chunk`` episodes at a time."""
+        part = lambda tree, i: jax.tree.map(lambda x: x[i : i + chunk], tree)  # noqa: E731
+        carry = [carries(params, part(data, i), part(gates, i)) for i in range(0, data["pos"].shape[0], chunk)]
+        return dict(data, carry=jnp.concatenate(carry))
+
     n_chunks = lambda episodes: -(-episodes // chunk)  # noqa: E731  (chunks of ``chunk`` that fly ``episodes``)
     fly = _collector(student_cfg, teacher_cfg, flight_env(cfg, student_cfg), chunk, cfg.window, cfg.noise)
     held_out = jax.jit(lambda p, b: window_loss(spec, rig, p, b))
@@ -281,6 +313,8 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
             f"{int(np.asarray(data['valid']).sum())} labelled steps in all ({time.time() - t0:.0f} s)")  # fmt: skip
         losses, t1, rng = [], time.time(), np.random.default_rng([cfg.seed, r])
         for i in range(cfg.updates):
+            if cfg.refresh_every and i % cfg.refresh_every == 0:
+                data = refreshed(params, data, gates)
             pick = starts[rng.integers(0, starts.shape[0], cfg.batch)]
             params, opt_state, loss = update(params, opt_state, data, gates, jnp.asarray(pick[:, 0]),
                                              jnp.asarray(pick[:, 1]))  # fmt: skip
