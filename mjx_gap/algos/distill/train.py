@@ -6,7 +6,8 @@ episodes in ``GapEnv`` with the visual observation, from SPEC's resets (``flight
 action is the teacher's (probability ``beta ** round``: round 0 is the teacher alone) or the student's, plus
 Gaussian noise ``noise``, and the label is the teacher's deterministic action on the privileged observation. The
 fit sees windows of ``window`` steps, starting at multiples of ``window``, unrolled from the student's recurrent
-state recorded at the window's first step: loss = mean over valid steps of ‖tanh μ_student − a_teacher‖². Masks
+state at the window's first step (recorded in flight, then recomputed with the current student every
+``refresh_every`` updates: ``window_carries``): loss = mean over valid steps of ‖tanh μ_student − a_teacher‖². Masks
 are not stored: the fit renders them again from the recorded position, attitude and gate
 (``render.render_masks``, the same function the environment uses), so a round of 256 episodes × 500 steps costs a
 few megabytes.
