@@ -259,11 +259,12 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
     chunk = min(cfg.chunk, cfg.episodes)
     carries = jax.jit(lambda p, rec, g: window_carries(spec, rig, p, rec, g, cfg.window))
 
-    def refreshed(params, data, gates):
-        """``data`` with every window's starting state recomputed by ``params``, ``chunk`` episodes at a time."""
+    def refreshed(params, data, gates, upto: int):
+        """``data`` with the windows' starting states of its first ``upto`` episodes recomputed by ``params``,
+        ``chunk`` episodes at a time."""
         part = lambda tree, i: jax.tree.map(lambda x: x[i : i + chunk], tree)  # noqa: E731
-        carry = [carries(params, part(data, i), part(gates, i)) for i in range(0, data["pos"].shape[0], chunk)]
-        return dict(data, carry=jnp.concatenate(carry))
+        carry = [carries(params, part(data, i), part(gates, i)) for i in range(0, upto, chunk)]
+        return dict(data, carry=jnp.concatenate([*carry, data["carry"][upto:]]))
 
     n_chunks = lambda episodes: -(-episodes // chunk)  # noqa: E731  (chunks of ``chunk`` that fly ``episodes``)
     fly = _collector(student_cfg, teacher_cfg, flight_env(cfg, student_cfg), chunk, cfg.window, cfg.noise)
@@ -314,8 +315,8 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
             f"{int(np.asarray(data['valid']).sum())} labelled steps in all ({time.time() - t0:.0f} s)")  # fmt: skip
         losses, t1, rng = [], time.time(), np.random.default_rng([cfg.seed, r])
         for i in range(cfg.updates):
-            if cfg.refresh_every and i % cfg.refresh_every == 0:
-                data = refreshed(params, data, gates)
+            if cfg.refresh_every and i % cfg.refresh_every == 0:  # (at i = 0 this round's own are already fresh)
+                data = refreshed(params, data, gates, n_before * chunk if i == 0 else data["pos"].shape[0])
             pick = starts[rng.integers(0, starts.shape[0], cfg.batch)]
             params, opt_state, loss = update(params, opt_state, data, gates, jnp.asarray(pick[:, 0]),
                                              jnp.asarray(pick[:, 1]))  # fmt: skip
