@@ -119,17 +119,20 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
     assert "with its flights and optimiser state" in capsys.readouterr().out
     for a, b in zip(jax.tree.leaves(load_policy(part)[1]), jax.tree.leaves(actor), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    # brought back without its flight files: flies round 0 again (the teacher's alone: the same steps), says so,
-    # and fits round 1 on as many labelled steps as the uninterrupted run (its round-1 student being the same)
+    # a finished one-round run extended to two rounds, brought back without its flight files: flies round 0 again
+    # (the teacher's alone: the same steps), says so, and fits round 1 on as many labelled steps as the
+    # uninterrupted run (its round-1 student being the same); the config written now asks for two rounds
     lost = str(tmp_path / "f")
-    assert distill.main([*argv, "--out", lost, "--stop-after", "1"]) == 0
+    rounds_at = argv.index("--rounds") + 1
+    assert distill.main([*argv[:rounds_at], "1", *argv[rounds_at + 1 :], "--out", lost]) == 0
     shutil.rmtree(f"{lost}/flights")
     capsys.readouterr()
     assert distill.main([*argv, "--out", lost]) == 0
     log = capsys.readouterr().out
     assert "without its flight files: rounds 0-0 flown again" in log
     assert re.findall(r"(\d+) labelled steps in all", log) == steps_in_all[1:]
-    assert len(json.load(open(f"{lost}/distill.json"))["history"]) == 2
+    saved = json.load(open(f"{lost}/distill.json"))
+    assert len(saved["history"]) == 2 and saved["config"]["rounds"] == 2
     with pytest.raises(ValueError, match="other settings"):
         distill.main([*argv[:-2], "--chunk", "1"])
     for bad in (["--teacher", str(tmp_path / "none")], ["--window", "0"], ["--out", str(tmp_path / "no" / "d")],

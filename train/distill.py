@@ -9,7 +9,8 @@
 DAgger (``mjx_gap.algos.distill.train``): round r flies ``--episodes`` episodes in which the teacher acts with
 probability beta ** r and the student otherwise; the teacher labels every step; the student is fitted to all
 rounds' labels. The output is a stage-2 run directory whose critic is the teacher's. Re-running the same command
-with the same --out resumes after the last round written, exactly (the run directory keeps each round's flights).
+with the same --out resumes after the last round written, exactly (the run directory keeps each round's flights);
+with a larger --rounds and otherwise the same options it extends a finished run.
 """
 
 from __future__ import annotations

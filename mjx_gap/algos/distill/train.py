@@ -20,7 +20,7 @@ is written: policy.msgpack (the student actor; the teacher's critic, target crit
 ``train.visual --critic-from TEACHER --set init_from=RUN`` fine-tunes it with QPG and the warm-started critic),
 config.json (the student's QPGConfig and this config), distill.json (per-round history), and for the resume
 flights/round_R.msgpack (that round's records and Adam's state after its fit, in one file written after the others). A run that stops between
-rounds resumes after the last round written and continues exactly as the uninterrupted run would (each round draws
+rounds (or is asked for more ``rounds`` than it has) resumes after the last round written and continues exactly as the uninterrupted run would (each round draws
 its windows from its own generator); if the flight files are missing (a run directory brought back without them),
 it flies the earlier rounds again under their keys with the current student (round 0, the teacher's alone, gives
 the same steps; the recurrent states, and the student's steps of later rounds, are new) and Adam starts afresh, and
@@ -244,7 +244,9 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         with open(meta_path) as f:
             saved = json.load(f)
         same = lambda d: json.loads(json.dumps(d))  # noqa: E731  (tuples read back as lists)
-        if saved["config"] != same(dataclasses.asdict(cfg)) or saved["student"] != same(config_to_dict(student_cfg)):
+        if not _resumable(saved["config"], same(dataclasses.asdict(cfg))) or saved["student"] != same(
+            config_to_dict(student_cfg)
+        ):
             raise ValueError(f"{out_dir} holds a distillation with other settings; use another --out")
         params = _load_student(out_dir, params)
         history, first = saved["history"], len(saved["history"])
@@ -340,6 +342,13 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         save_run(out_dir, cfg, student_cfg, params, t_stats, t_critic, t_target, history)
         _save_flights(out_dir, r, dict(this_round, opt_state=opt_state))  # last: a round without it resumes lossy
     return params, history
+
+
+def _resumable(saved: dict, cfg: dict) -> bool:
+    """Whether a run written with DistillConfig ``saved`` continues under ``cfg`` (both as dicts): every setting but
+    ``rounds`` the same. ``rounds`` only says where to stop (a round's keys, window draws and mixing depend on its
+    index alone), so a larger one extends a finished run exactly as if it had been asked for from the start."""
+    return {k: v for k, v in saved.items() if k != "rounds"} == {k: v for k, v in cfg.items() if k != "rounds"}
 
 
 def _flights_path(out_dir: str, r: int) -> str:
