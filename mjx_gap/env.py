@@ -126,6 +126,9 @@ class EnvConfig:
     """Also compute the visual observation (mask + low-dim values)."""
     cameras: str = "two"
     """Visual rig: "two" (SPEC §8) or "forward" (single-camera ablation)."""
+    lowdim_prev_action: bool = True
+    """The visual observation's low-dim values include the previous action (SPEC §10). False: those four values are
+    zero (the shape kept), an ablation against imitation's copy-the-last-action shortcut (docs/DEVIATIONS.md)."""
     # batched stepping (VecEnv)
     collision_capacity: float = 0.25
     """Fraction of a batch (VecEnv, evaluation) whose contacts are computed per step: worlds whose drone cannot reach
@@ -305,7 +308,8 @@ class GapEnv:
         obs = {"privileged": priv}
         if c.visual:
             roll, pitch = qm.roll_pitch(q.quat)
-            low = jnp.concatenate([jnp.stack([roll, pitch]), acc_b, goal_b, state.prev_action]) * LOWDIM_GAIN
+            prev = state.prev_action if c.lowdim_prev_action else jnp.zeros_like(state.prev_action)
+            low = jnp.concatenate([jnp.stack([roll, pitch]), acc_b, goal_b, prev]) * LOWDIM_GAIN
             obs["lowdim"] = low
             obs["mask"] = render_masks(jax.lax.stop_gradient(q.pos), jax.lax.stop_gradient(q.quat), state.gate, c.rig)
         return obs
