@@ -22,6 +22,8 @@ def losses(rec: dict) -> str:
     valid = np.asarray(rec["valid"], bool)  # (n, T)
     label = np.asarray(rec["label"])  # (n, T, 4)
     prev = np.asarray(rec["lowdim"])[..., 8:12] / GAIN  # the previous executed action (hover at the first step)
+    if not np.any(prev[valid]):
+        return "the low-dim input holds no previous action (env.lowdim_prev_action = False): nothing to copy"
     sq = (prev - label) ** 2
     later = valid.copy()
     later[:, 0] = False
