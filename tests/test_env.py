@@ -263,15 +263,14 @@ def test_success_bookkeeping_and_truncation():
 def test_lowdim_holds_the_previous_action_unless_ablated():
     cfg = EnvConfig(physics="jax", visual=True)
     a = jnp.array([0.1, -0.3, 0.2, 0.05])
+    low = {}
     for keep in (True, False):
         env = GapEnv(dataclasses.replace(cfg, lowdim_prev_action=keep))
-        s = env.step(env.reset(jax.random.PRNGKey(3)), a)
-        low = np.asarray(s.obs["lowdim"])
-        assert low.shape == (12,)
-        np.testing.assert_allclose(low[8:12], np.asarray(a) * 10.0 if keep else 0.0, atol=1e-6)
-    ref = GapEnv(cfg).step(GapEnv(cfg).reset(jax.random.PRNGKey(3)), a)  # the rest (roll, pitch, acc, goal) unchanged
-    np.testing.assert_allclose(low[:8], np.asarray(ref.obs["lowdim"])[:8], atol=1e-6)
-    assert np.abs(low[:8]).max() > 0
+        low[keep] = np.asarray(env.step(env.reset(jax.random.PRNGKey(3)), a).obs["lowdim"])
+        assert low[keep].shape == (12,)
+        np.testing.assert_allclose(low[keep][8:12], np.asarray(a) * 10.0 if keep else 0.0, atol=1e-6)
+    np.testing.assert_allclose(low[False][:8], low[True][:8], atol=1e-6)  # the rest (roll, pitch, acc, goal) kept
+    assert np.abs(low[False][:8]).max() > 0
 
 
 def test_vecenv_autoreset_and_shapes():

@@ -21,8 +21,8 @@ is written: policy.msgpack (the student actor; the teacher's critic, target crit
 config.json (the student's QPGConfig and this config), distill.json (per-round history), and for the resume
 flights/round_R.msgpack (that round's records and Adam's state after its fit, in one file written after the
 others). A run that stops between rounds (or is asked for more ``rounds`` than it has) resumes after the last round
-written and continues exactly as the uninterrupted run would (each round draws its windows from its own generator); if the flight files are missing (a run directory brought back without them),
-it flies the earlier rounds again under their keys with the current student (round 0, the teacher's alone, gives
+written and continues exactly as the uninterrupted run would (each round draws its windows from its own generator);
+if the flight files are missing (a run directory brought back without them), it flies the earlier rounds again under their keys with the current student (round 0, the teacher's alone, gives
 the same steps; the recurrent states, and the student's steps of later rounds, are new) and Adam starts afresh, and
 says so: the data keeps its size, the run is no longer bit-identical to an uninterrupted one.
 

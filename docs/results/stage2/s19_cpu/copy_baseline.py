@@ -15,13 +15,13 @@ import sys
 import flax.serialization
 import numpy as np
 
-GAIN = 10.0  # mjx_gap.env.LOWDIM_GAIN
+from mjx_gap.env import LOWDIM_GAIN
 
 
 def losses(rec: dict) -> str:
     valid = np.asarray(rec["valid"], bool)  # (n, T)
     label = np.asarray(rec["label"])  # (n, T, 4)
-    prev = np.asarray(rec["lowdim"])[..., 8:12] / GAIN  # the previous executed action (hover at the first step)
+    prev = np.asarray(rec["lowdim"])[..., 8:12] / LOWDIM_GAIN  # the previous executed action (hover at the first step)
     if not np.any(prev[valid]):
         return "the low-dim input holds no previous action (env.lowdim_prev_action = False): nothing to copy"
     sq = (prev - label) ** 2
