@@ -33,10 +33,11 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
     # the rounds fly from SPEC's starts, not the training curriculum's
     assert scfg.env.start_near_gate > 0 and env_cfg == full_distribution(scfg.env)
     assert dt.flight_env(dt.DistillConfig(spec_starts=False), scfg) == scfg.env
-    fly = dt._collector(scfg, tcfg, env_cfg, n, window, 0.0)
+    fly = dt._collector(scfg, tcfg, env_cfg, n, window, 0.0, privileged=True)
     key = jax.random.PRNGKey(5)
     rec, gates, _ = fly((t_actor, t_stats), params, key, 1.0)  # the teacher alone, no noise
     assert rec["pos"].shape == (n, 24, 3) and rec["carry"].shape == (n, 3, 256) and rec["valid"].dtype == bool
+    assert rec["privileged"].shape == (n, 24, 29)
     # plain loop: the same resets, one world at a time, the teacher acting, the student's GRU run alongside
     env, teacher = GapEnv(env_cfg), make_policy(tcfg, t_actor, t_stats)
     step, student = jax.jit(env.step), jax.jit(lambda o, h: spec.apply(params, o, None, h))
@@ -47,6 +48,7 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
             if t % window == 0:
                 np.testing.assert_allclose(rec["carry"][i, t // window], h, atol=1e-5)
             np.testing.assert_allclose(rec["pos"][i, t], s.quad.pos, atol=1e-5)
+            np.testing.assert_allclose(rec["privileged"][i, t], s.obs["privileged"], atol=1e-4)
             a, _ = teacher.step(s.obs, jnp.zeros(0))
             np.testing.assert_allclose(rec["label"][i, t], a, atol=1e-5)  # batched vs one-world float32 sums
             mu, _, h = student(s.obs, h)
@@ -69,6 +71,25 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
     assert float(dt.window_loss(spec, scfg.env.rig, params, same)) < 1e-9
     grads = jax.grad(lambda p: dt.window_loss(spec, scfg.env.rig, p, batch))(params)
     assert all(bool(jnp.isfinite(g).all()) for g in jax.tree.leaves(grads))
+    # the auxiliary loss: a readout w = 0, b = c predicts c everywhere, so it is the mean over valid steps and the 29
+    # values of (c - normalised privileged)^2, added with its weight to the imitation loss (window_loss's)
+    readout = dt.aux_readout_init(29, 256)
+    assert readout["w"].shape == (256, 29) and not np.any(np.asarray(readout["w"]))
+    c = jnp.linspace(-1.0, 1.0, 29)
+    z = np.asarray(t_stats.normalize(batch["privileged"]))
+    want_aux = float(np.sum(np.mean((np.asarray(c) - z) ** 2, -1) * v) / v.sum())
+    total, (imitation, aux) = dt.fit_loss(spec, scfg.env.rig, dict(actor=params, aux=dict(readout, b=c)), zero,
+                                          t_stats, 0.5)  # fmt: skip
+    np.testing.assert_allclose(float(imitation), want, rtol=1e-4)
+    np.testing.assert_allclose(float(aux), want_aux, rtol=1e-4)
+    np.testing.assert_allclose(float(total), want + 0.5 * want_aux, rtol=1e-4)
+    # with a non-zero readout its gradient reaches the student through the recurrent state (imitation matched)
+    w = 0.01 * jax.random.normal(jax.random.PRNGKey(6), (256, 29))
+    g = jax.grad(lambda p: dt.fit_loss(spec, scfg.env.rig, p, same, t_stats, 1.0)[1][1])(
+        dict(actor=params, aux=dict(w=w, b=c))
+    )
+    assert all(bool(jnp.isfinite(x).all()) for x in jax.tree.leaves(g))
+    assert float(jnp.abs(g["actor"]["params"]["encoder"]["Dense_0"]["kernel"]).max()) > 0
     # the held-out loss over all windows, 4 at a time (the last batch padded): the loop's mean over every valid step
     zeros = dict(rec, label=jnp.zeros_like(rec["label"]))
     n_windows = int(np.asarray(rec["valid"][:, ::window]).sum())
@@ -133,10 +154,24 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
     assert re.findall(r"(\d+) labelled steps in all", log) == steps_in_all[1:]
     saved = json.load(open(f"{lost}/distill.json"))
     assert len(saved["history"]) == 2 and saved["config"]["rounds"] == 2
+    # with the auxiliary loss: logged beside the imitation loss, its readout kept in the flight files, so that an
+    # interrupted run resumes to the uninterrupted one's student bit for bit
+    aux = [*argv, "--aux-weight", "0.5"]
+    assert distill.main([*aux, "--out", str(tmp_path / "a")]) == 0
+    assert "auxiliary" in capsys.readouterr().out
+    hist = json.load(open(tmp_path / "a" / "distill.json"))["history"]
+    assert all(np.isfinite(h["aux_loss"]) for h in hist)
+    assert distill.main([*aux, "--out", str(tmp_path / "b"), "--stop-after", "1"]) == 0
+    capsys.readouterr()
+    assert distill.main([*aux, "--out", str(tmp_path / "b")]) == 0
+    assert "with its flights and optimiser state" in capsys.readouterr().out
+    for a, b in zip(jax.tree.leaves(load_policy(str(tmp_path / "b"))[1]),
+                    jax.tree.leaves(load_policy(str(tmp_path / "a"))[1]), strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(ValueError, match="other settings"):
         distill.main([*argv[:-2], "--chunk", "1"])
     for bad in (["--teacher", str(tmp_path / "none")], ["--window", "0"], ["--out", str(tmp_path / "no" / "d")],
-                ["--stop-after", "0"], ["--val-episodes", "-1"]):  # fmt: skip
+                ["--stop-after", "0"], ["--val-episodes", "-1"], ["--aux-weight", "-1"]):  # fmt: skip
         with pytest.raises(SystemExit):
             distill.main([*argv, *bad])
         assert "error" in capsys.readouterr().err

@@ -31,7 +31,7 @@ def main(argv=None):
     ints = ("rounds", "episodes", "updates", "batch", "window", "eval_episodes", "val_episodes", "chunk", "seed")
     for name in (*ints, "refresh_every"):
         ap.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
-    for name in ("lr", "grad_clip", "beta", "noise"):
+    for name in ("lr", "grad_clip", "beta", "noise", "aux_weight"):
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
     ap.add_argument("--curriculum-starts", dest="spec_starts", action="store_false",
                     help="fly from the training config's curriculum starts instead of SPEC's resets")  # fmt: skip

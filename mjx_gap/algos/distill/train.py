@@ -26,6 +26,11 @@ if the flight files are missing (a run directory brought back without them), it 
 the same steps; the recurrent states, and the student's steps of later rounds, are new) and Adam starts afresh, and
 says so: the data keeps its size, the run is no longer bit-identical to an uninterrupted one.
 
+With ``aux_weight`` the fit also asks a linear readout of the student's recurrent state to predict the teacher's
+normalised privileged observation at every step (``fit_loss``): a target for the masks' encoder and the memory that
+holds the gate and the velocity, which the imitation loss alone may skip when the previous action in the input
+predicts the label (docs/results/stage2, nineteenth session).
+
 Shapes: n episodes per round, T = episode_steps padded up to a multiple of W = window, B windows per update.
 """
 
@@ -92,6 +97,12 @@ class DistillConfig:
     flew). Without it the fit learns from the states of earlier students (round 0's: the untrained one) and the
     trained student, which flies from its own, does far worse than its fit loss says (DESIGN, "Stage 2 by
     distillation")."""
+    aux_weight: float = 0.0
+    """Weight of an auxiliary loss beside the imitation loss: a linear readout of the student's recurrent state
+    predicts, at every step, the teacher's normalised privileged observation (velocity, attitude, gate corners and
+    goal in the body frame, previous action: what the teacher acts on, and what the student's own inputs give only
+    through the masks and their sequence). The readout is fitted with the student and is not part of its policy;
+    the logged and held-out losses stay the imitation loss. 0: none (the fit of earlier sessions)."""
     seed: int = 0
 
     def __post_init__(self):
@@ -101,9 +112,9 @@ class DistillConfig:
         for name in ("val_episodes", "refresh_every"):
             if getattr(self, name) < 0:
                 raise ValueError(f"DistillConfig.{name} must be at least 0, not {getattr(self, name)}")
-        if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0 or self.lr <= 0.0:
-            raise ValueError(f"DistillConfig: beta in [0, 1], noise >= 0 and lr > 0 (got {self.beta}, {self.noise}, "
-                             f"{self.lr})")  # fmt: skip
+        if not 0.0 <= self.beta <= 1.0 or self.noise < 0.0 or self.lr <= 0.0 or self.aux_weight < 0.0:
+            raise ValueError(f"DistillConfig: beta in [0, 1], noise >= 0, lr > 0 and aux_weight >= 0 (got {self.beta}, "
+                             f"{self.noise}, {self.lr}, {self.aux_weight})")  # fmt: skip
 
 
 def padded_steps(episode_steps: int, window: int) -> int:
@@ -118,10 +129,11 @@ def flight_env(cfg: DistillConfig, student_cfg: QPGConfig) -> EnvConfig:
 
 @functools.lru_cache(maxsize=8)
 def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, env_cfg: EnvConfig, n: int, window: int,
-               noise: float):  # fmt: skip
+               noise: float, privileged: bool = False):  # fmt: skip
     """Jitted ``fly(teacher_params, student_params, key, beta)`` of n whole episodes in ``env_cfg`` (``flight_env``):
-    (records, gates, success). Records are (n, T, ...): pos (3), quat (4), lowdim (12), label (4), valid; carry
-    (n, T / window, 256), the student's recurrent state at each window's first step."""
+    (records, gates, success). Records are (n, T, ...): pos (3), quat (4), lowdim (12), label (4), valid, and with
+    ``privileged`` the privileged observation (29, raw) for ``aux_weight``; carry (n, T / window, 256), the
+    student's recurrent state at each window's first step."""
     env = GapEnv(env_cfg)
     steps, t_pad = student_cfg.env.episode_steps, padded_steps(student_cfg.env.episode_steps, window)
     teacher_apply = make_policy(teacher_cfg, None, None).apply
@@ -141,6 +153,8 @@ def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, env_cfg: EnvConfi
             a = jnp.where(teach, label, jnp.tanh(mu)) + noise * jax.random.normal(k_eps, (n, 4))
             nxt = step_batch(env, s, jnp.clip(a, -1.0, 1.0), active=~fin)
             rec = dict(pos=s.quad.pos, quat=s.quad.quat, lowdim=s.obs["lowdim"], label=label, valid=~fin, carry=h)
+            if privileged:
+                rec["privileged"] = s.obs["privileged"]
             ok = ok | (nxt.done & ~fin & nxt.metrics["success"])
             frozen = lambda a_, b_: jnp.where(fin.reshape(fin.shape + (1,) * (a_.ndim - 1)), a_, b_)  # noqa: E731
             return (jax.tree.map(frozen, s, nxt), fin | nxt.done, h_next, ok), rec
@@ -156,10 +170,10 @@ def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, env_cfg: EnvConfi
     return fly
 
 
-def window_loss(spec: ActorSpec, rig, params, batch: dict):
-    """Mean over valid steps of ‖tanh μ − label‖² over B windows: batch holds pos (B, W, 3), quat (B, W, 4), lowdim
-    (B, W, 12), label (B, W, 4), valid (B, W), carry (B, 256) and gate (a Gate stacked over B). The masks are
-    rendered from pos, quat and gate; the GRU runs over the W steps from carry."""
+def window_outputs(spec: ActorSpec, rig, params, batch: dict):
+    """The student over B windows: μ (B, W, 4) and its recurrent state after each step (B, W, 256). batch holds pos
+    (B, W, 3), quat (B, W, 4), lowdim (B, W, 12) and carry (B, 256) and gate (a Gate stacked over B); the masks are
+    rendered from pos, quat and gate, and the GRU runs over the W steps from carry."""
     masks = jax.vmap(lambda g, p, q: jax.vmap(lambda pp, qq: render_masks(pp, qq, g, rig))(p, q))(
         batch["gate"], batch["pos"], batch["quat"]
     )  # (B, W, 84, width)
@@ -168,12 +182,42 @@ def window_loss(spec: ActorSpec, rig, params, batch: dict):
     def step(h, x):
         f, low = x
         mu, _, h = spec.net.apply(params, None, low, h, features=f)
-        return h, mu
+        return h, (mu, h)
 
-    _, mu = jax.lax.scan(step, batch["carry"], (jnp.swapaxes(feats, 0, 1), jnp.swapaxes(batch["lowdim"], 0, 1)))
-    err = jnp.sum((jnp.tanh(jnp.swapaxes(mu, 0, 1)) - batch["label"]) ** 2, -1)  # (B, W)
-    valid = batch["valid"].astype(jnp.float32)
+    _, out = jax.lax.scan(step, batch["carry"], (jnp.swapaxes(feats, 0, 1), jnp.swapaxes(batch["lowdim"], 0, 1)))
+    return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), out)
+
+
+def _valid_mean(err, valid):
+    """Mean of err (B, W) over the steps where valid (B, W)."""
+    valid = valid.astype(jnp.float32)
     return jnp.sum(err * valid) / jnp.maximum(jnp.sum(valid), 1.0)
+
+
+def window_loss(spec: ActorSpec, rig, params, batch: dict):
+    """Mean over valid steps of ‖tanh μ − label‖² over B windows (``window_outputs``; batch also holds label
+    (B, W, 4) and valid (B, W))."""
+    return _imitation(window_outputs(spec, rig, params, batch)[0], batch)
+
+
+def _imitation(mu, batch: dict):
+    return _valid_mean(jnp.sum((jnp.tanh(mu) - batch["label"]) ** 2, -1), batch["valid"])
+
+
+def aux_readout_init(dim: int, carry_dim: int) -> dict:
+    """The auxiliary readout (``DistillConfig.aux_weight``): a linear map from the recurrent state, zero at start."""
+    return dict(w=jnp.zeros((carry_dim, dim)), b=jnp.zeros(dim))
+
+
+def fit_loss(spec: ActorSpec, rig, fit_params: dict, batch: dict, stats, aux_weight: float):
+    """The fit's objective over B windows and its parts: imitation (``window_loss``) + aux_weight × auxiliary, the
+    latter the mean over valid steps and the 29 values of (readout(h) − normalised privileged observation)²
+    (``stats``: the teacher's normaliser; batch["privileged"] (B, W, 29)). fit_params: dict(actor=..., aux=...)."""
+    mu, h = window_outputs(spec, rig, fit_params["actor"], batch)
+    imitation = _imitation(mu, batch)
+    pred = h @ fit_params["aux"]["w"] + fit_params["aux"]["b"]  # (B, W, 29)
+    aux = _valid_mean(jnp.mean((pred - stats.normalize(batch["privileged"])) ** 2, -1), batch["valid"])
+    return imitation + aux_weight * aux, (imitation, aux)
 
 
 def window_carries(spec: ActorSpec, rig, params, records: dict, gates, window: int):
@@ -213,7 +257,8 @@ def mean_window_loss(loss_fn, data: dict, gates, window: int, batch: int) -> flo
 def take_windows(data: dict, gates, episode, start, window: int) -> dict:
     """The windows (episode[i], steps start[i] * window ...) of the stacked records ``data`` (n, T, ...)."""
     steps = start[:, None] * window + jnp.arange(window)[None]  # (B, W)
-    out = {k: data[k][episode[:, None], steps] for k in ("pos", "quat", "lowdim", "label", "valid")}
+    keys = ("pos", "quat", "lowdim", "label", "valid") + (("privileged",) if "privileged" in data else ())
+    out = {k: data[k][episode[:, None], steps] for k in keys}
     out["carry"] = data["carry"][episode, start]
     out["gate"] = jax.tree.map(lambda x: x[episode], gates)
     return out
@@ -236,8 +281,12 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
     spec, rig = ActorSpec(student_cfg), student_cfg.env.rig
     key = jax.random.PRNGKey(cfg.seed)
     params = spec.init(jax.random.fold_in(key, 0))
+    use_aux = cfg.aux_weight > 0
+    # what the fit optimises: the student, and with aux_weight its readout (kept in the flight files, not the policy)
+    fit_of = lambda p, readout: dict(actor=p, aux=readout) if use_aux else p  # noqa: E731
+    readout = aux_readout_init(t_stats.mean.shape[-1], spec.carry_dim) if use_aux else None
     opt = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
-    opt_state = opt.init(params)
+    opt_state = opt.init(fit_of(params, readout))
     history, first = [], 0
     meta_path = os.path.join(out_dir, "distill.json")
     if os.path.exists(meta_path):
@@ -252,11 +301,16 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         history, first = saved["history"], len(saved["history"])
 
     @jax.jit
-    def update(params, opt_state, data, gates, episode, start):
+    def update(fit_params, opt_state, data, gates, episode, start):
         batch = take_windows(data, gates, episode, start, cfg.window)
-        loss, grads = jax.value_and_grad(lambda p: window_loss(spec, rig, p, batch))(params)
-        upd, opt_state = opt.update(grads, opt_state, params)
-        return optax.apply_updates(params, upd), opt_state, loss
+        if use_aux:
+            objective = lambda p: fit_loss(spec, rig, p, batch, t_stats, cfg.aux_weight)  # noqa: E731
+            (_, (loss, aux)), grads = jax.value_and_grad(objective, has_aux=True)(fit_params)
+        else:
+            loss, grads = jax.value_and_grad(lambda p: window_loss(spec, rig, p, batch))(fit_params)
+            aux = jnp.zeros(())
+        upd, opt_state = opt.update(grads, opt_state, fit_params)
+        return optax.apply_updates(fit_params, upd), opt_state, loss, aux
 
     chunk = min(cfg.chunk, cfg.episodes)
     carries = jax.jit(lambda p, rec, g: window_carries(spec, rig, p, rec, g, cfg.window))
@@ -269,7 +323,7 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         return dict(data, carry=jnp.concatenate([*carry, data["carry"][upto:]]))
 
     n_chunks = lambda episodes: -(-episodes // chunk)  # noqa: E731  (chunks of ``chunk`` that fly ``episodes``)
-    fly = _collector(student_cfg, teacher_cfg, flight_env(cfg, student_cfg), chunk, cfg.window, cfg.noise)
+    fly = _collector(student_cfg, teacher_cfg, flight_env(cfg, student_cfg), chunk, cfg.window, cfg.noise, use_aux)
     held_out = jax.jit(lambda p, b: window_loss(spec, rig, p, b))
 
     def val_loss(params):
@@ -288,7 +342,7 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
     records, gate_parts = [], []
     last = cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)
     if first and first < last:  # (with no round left to fly, nothing is loaded or flown again)
-        kept = _load_flights(out_dir, first, fly, (t_actor, t_stats), params, key, opt_state)
+        kept = _load_flights(out_dir, first, fly, (t_actor, t_stats), params, key, _fit_state(opt_state, readout))
         if kept is None:
             t0 = time.time()
             for r in range(first):
@@ -297,9 +351,11 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
                 gate_parts += gates
             log(f"resumed from {out_dir} after round {first} without its flight files: rounds 0-{first - 1} flown "
                 f"again under their keys with the current student ({time.time() - t0:.0f} s; round 0's steps as before, "
-                "the recurrent states and the later rounds' steps new), Adam's state afresh")  # fmt: skip
+                "the recurrent states and the later rounds' steps new), Adam's state afresh"
+                + (", the auxiliary readout afresh" if use_aux else ""))  # fmt: skip
         else:
-            records, gate_parts, opt_state = kept
+            records, gate_parts, state = kept
+            opt_state, readout = state["opt_state"], state.get("aux")
             log(f"resumed from {out_dir} after round {first}, with its flights and optimiser state")
     elif first:
         log(f"resumed from {out_dir} after round {first}: no round left to fly")
@@ -315,18 +371,22 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         flown = float(jnp.concatenate(oks).mean())
         log(f"round {r}: {len(oks) * chunk} episodes flown (teacher acts with p = {beta:.3f}), success {flown:.3f}; "
             f"{int(np.asarray(data['valid']).sum())} labelled steps in all ({time.time() - t0:.0f} s)")  # fmt: skip
-        losses, t1, rng = [], time.time(), np.random.default_rng([cfg.seed, r])
+        losses, aux_losses, t1, rng = [], [], time.time(), np.random.default_rng([cfg.seed, r])
+        fit_params = fit_of(params, readout)
         for i in range(cfg.updates):
             if cfg.refresh_every and i % cfg.refresh_every == 0:  # (at i = 0 this round's own are already fresh)
                 data = refreshed(params, data, gates, n_before * chunk if i == 0 else data["pos"].shape[0])
             pick = starts[rng.integers(0, starts.shape[0], cfg.batch)]
-            params, opt_state, loss = update(params, opt_state, data, gates, jnp.asarray(pick[:, 0]),
-                                             jnp.asarray(pick[:, 1]))  # fmt: skip
+            fit_params, opt_state, loss, aux = update(fit_params, opt_state, data, gates, jnp.asarray(pick[:, 0]),
+                                                      jnp.asarray(pick[:, 1]))  # fmt: skip
+            params, readout = (fit_params["actor"], fit_params["aux"]) if use_aux else (fit_params, None)
             losses.append(float(loss))
+            aux_losses.append(float(aux))
             if (i + 1) % max(1, cfg.updates // 5) == 0 or i + 1 == cfg.updates:
                 eta = (time.time() - t1) / (i + 1) * (cfg.updates - i - 1) / 60
-                log(f"  update {i + 1:6d}/{cfg.updates}: loss {np.mean(losses[-50:]):.4f}  ETA {eta:.1f} min")
-        if not np.all(np.isfinite(losses)):
+                extra = f", auxiliary {np.mean(aux_losses[-50:]):.4f}" if use_aux else ""
+                log(f"  update {i + 1:6d}/{cfg.updates}: loss {np.mean(losses[-50:]):.4f}{extra}  ETA {eta:.1f} min")
+        if not np.all(np.isfinite(losses + aux_losses)):
             raise FloatingPointError(f"distillation diverged in round {r} (non-finite loss); try a lower lr")
         fit = float(np.mean(losses[-50:]))
         val = val_loss(params) if cfg.val_episodes else None
@@ -337,18 +397,27 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
                        cfg.eval_episodes, batch=min(cfg.chunk, cfg.eval_episodes))  # fmt: skip
         history.append(dict(round=r, beta=beta, flights_success=flown, loss=fit, val_loss=val,
                             success=res["success"], collision=res["collision"], seconds=round(time.time() - t0, 1)))  # fmt: skip
+        if use_aux:
+            history[-1]["aux_loss"] = float(np.mean(aux_losses[-50:]))
         log(f"round {r}: the student alone: success {res['success']:.3f}, collision {res['collision']:.3f} "
             f"({cfg.eval_episodes} episodes, physics={student_cfg.env.physics})")  # fmt: skip
         save_run(out_dir, cfg, student_cfg, params, t_stats, t_critic, t_target, history)
-        _save_flights(out_dir, r, dict(this_round, opt_state=opt_state))  # last: a round without it resumes lossy
+        _save_flights(out_dir, r, dict(this_round, **_fit_state(opt_state, readout)))  # last: without it, lossy
     return params, history
 
 
 def _resumable(saved: dict, cfg: dict) -> bool:
     """Whether a run written with DistillConfig ``saved`` continues under ``cfg`` (both as dicts): every setting but
     ``rounds`` the same. ``rounds`` only says where to stop (a round's keys, window draws and mixing depend on its
-    index alone), so a larger one extends a finished run exactly as if it had been asked for from the start."""
+    index alone), so a larger one extends a finished run exactly as if it had been asked for from the start. A
+    setting that ``saved`` lacks (written before it existed) counts as its default."""
+    saved = {**dataclasses.asdict(DistillConfig()), **saved}
     return {k: v for k, v in saved.items() if k != "rounds"} == {k: v for k, v in cfg.items() if k != "rounds"}
+
+
+def _fit_state(opt_state, readout) -> dict:
+    """What a round's flight file keeps of the fit besides its records: Adam's state, and the auxiliary readout."""
+    return dict(opt_state=opt_state) if readout is None else dict(opt_state=opt_state, aux=readout)
 
 
 def _flights_path(out_dir: str, r: int) -> str:
@@ -360,22 +429,22 @@ def _save_flights(out_dir: str, r: int, flights: dict):
     _atomic_write(_flights_path(out_dir, r), flax.serialization.to_bytes(jax.device_get(flights)))
 
 
-def _load_flights(out_dir: str, rounds: int, fly, teacher, params, key, opt_state):
-    """([records], [gates], Adam's state after the last of them) of rounds 0 .. rounds - 1 from ``out_dir``, or
+def _load_flights(out_dir: str, rounds: int, fly, teacher, params, key, state: dict):
+    """([records], [gates], the fit's state after the last of them) of rounds 0 .. rounds - 1 from ``out_dir``, or
     None if a round's file is missing. Templates: the collector's output shapes (one chunk; a round's file holds all
-    of its chunks) and ``opt_state``."""
+    of its chunks) and ``state`` (``_fit_state``)."""
     paths = [_flights_path(out_dir, r) for r in range(rounds)]
     if not all(map(os.path.exists, paths)):
         return None
     rec, gates, _ = jax.eval_shape(fly, teacher, params, key, 1.0)
-    template = dict(records=rec, gates=gates, opt_state=opt_state)
+    template = dict(records=rec, gates=gates, **state)
     records, gate_parts = [], []
     for path in paths:
         with open(path, "rb") as f:
             d = flax.serialization.from_state_dict(template, flax.serialization.msgpack_restore(f.read()))
         records.append(jax.tree.map(jnp.asarray, d["records"]))
         gate_parts.append(jax.tree.map(jnp.asarray, d["gates"]))
-    return records, gate_parts, jax.tree.map(jnp.asarray, d["opt_state"])
+    return records, gate_parts, {k: jax.tree.map(jnp.asarray, d[k]) for k in state}
 
 
 def _load_student(out_dir: str, template):
