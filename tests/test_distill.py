@@ -175,3 +175,11 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
         with pytest.raises(SystemExit):
             distill.main([*argv, *bad])
         assert "error" in capsys.readouterr().err
+
+
+def test_a_run_written_before_a_setting_existed_resumes_under_its_default():
+    now = dataclasses.asdict(dt.DistillConfig())
+    older = {k: v for k, v in now.items() if k != "aux_weight"}  # a distill.json from before aux_weight
+    assert dt._resumable(older, now) and dt._resumable(dict(older, rounds=2), dict(now, rounds=6))
+    assert not dt._resumable(older, dict(now, aux_weight=0.5))
+    assert not dt._resumable(dict(older, noise=0.1), now)
