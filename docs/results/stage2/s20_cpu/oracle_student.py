@@ -34,7 +34,7 @@ import optax
 from mjx_gap import math as qm
 from mjx_gap.algos.qpg.train import Policy, evaluate, load_policy, make_policy
 from mjx_gap.env import LOWDIM_GAIN, GapEnv, full_distribution, step_batch
-from mjx_gap.networks import VisualActor
+from mjx_gap.networks import MLP, VisualActor
 
 TEACHER = "pretrained/expert_track"
 CORNERS, VELOCITY = slice(10, 22), slice(0, 3)  # in the 29 privileged values (GapEnv.observe's order)
@@ -50,7 +50,9 @@ def lowdim(priv, prev: bool):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out")
-    ap.add_argument("--inputs", choices=("corners", "corners_velocity"), default="corners")
+    ap.add_argument("--inputs", choices=("corners", "corners_velocity", "privileged"), default="corners")
+    ap.add_argument("--student", choices=("gru", "mlp"), default="gru",
+                    help="mlp: a memoryless MLP (256, 256, 256) of the features alone, the teacher's shape")  # fmt: skip
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=64)
     ap.add_argument("--updates", type=int, default=600)
@@ -70,16 +72,23 @@ def main():
     s = vis.step(vis.reset(jax.random.PRNGKey(1)), jnp.array([0.3, 0.1, -0.2, 0.05]))
     np.testing.assert_allclose(lowdim(s.obs["privileged"], a.prev), s.obs["lowdim"], atol=1e-5)
 
-    idx = np.r_[CORNERS] if a.inputs == "corners" else np.r_[VELOCITY, CORNERS]
+    idx = dict(corners=np.r_[CORNERS], corners_velocity=np.r_[VELOCITY, CORNERS], privileged=np.arange(29))[a.inputs]
     features = lambda priv: t_stats.normalize(priv)[..., idx]  # noqa: E731
-    net = VisualActor()
     key = jax.random.PRNGKey(a.seed)
-    params = net.init(jax.random.fold_in(key, 0), None, jnp.zeros(12), jnp.zeros(256), features=jnp.zeros(len(idx)))
     teacher = make_policy(tcfg, t_actor, t_stats)
+    if a.student == "gru":
+        net = VisualActor()
+        params = net.init(jax.random.fold_in(key, 0), None, jnp.zeros(12), jnp.zeros(256), features=jnp.zeros(len(idx)))
 
-    def student_step(p, priv, h):
-        mu, _, h = net.apply(p, None, lowdim(priv, a.prev), h, features=features(priv))
-        return jnp.tanh(mu), h
+        def student_step(p, priv, h):
+            mu, _, h = net.apply(p, None, lowdim(priv, a.prev), h, features=features(priv))
+            return jnp.tanh(mu), h
+    else:
+        net = MLP((256, 256, 256), 4)
+        params = net.init(jax.random.fold_in(key, 0), jnp.zeros(len(idx)))
+
+        def student_step(p, priv, h):
+            return jnp.tanh(net.apply(p, features(priv))), h
 
     @jax.jit
     def fly(p, key, beta):
