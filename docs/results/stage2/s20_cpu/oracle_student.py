@@ -1,7 +1,7 @@
 """Would the distilled student fly if it saw the gate perfectly? (twentieth session)
 
-    python docs/results/stage2/s20_cpu/oracle_student.py OUT.json [--inputs corners|corners_velocity]
-        [--rounds 3] [--episodes 64] [--updates 600] [--batch 16] [--noise 0.02] [--eval-episodes 64] [--prev]
+    python docs/results/stage2/s20_cpu/oracle_student.py OUT.json [--inputs corners|corners_velocity|privileged]
+        [--student gru|mlp] [--rounds 3] [--episodes 64] [--updates 600] [--batch 16] [--noise 0.02] [--eval-episodes 64] [--prev]
 
 The visual student of ``train.distill`` (CNN over the masks, the 12 low-dimensional values, GRU 256, head) with its
 CNN replaced by an oracle: the teacher's normalised gate corners in the body frame (12 values; ``--inputs
@@ -13,6 +13,10 @@ every step labelled by ``pretrained/expert_track``. Without masks the flights ne
 cheap on the CPU, so the fit unrolls the GRU over whole episodes from the zero state (no windows, no stale
 recurrent states). After each round the student flies alone (deterministic) and ``train.evaluate``'s metrics are
 printed.
+
+``--inputs privileged`` feeds all 29 of the teacher's normalised values, and ``--student mlp`` swaps the GRU and
+head for a memoryless MLP of the teacher's shape (3 × 256) over those features alone (twenty-first session): the
+student that needs nothing but the fit.
 
 If this student flies after a few rounds, the imitation set-up (DAgger, the GRU, the inputs other than the masks)
 is sound and what the visual student lacks is the CNN's reading of the masks, which needs the GPU's data; if it
