@@ -15,7 +15,7 @@ recurrent states). After each round the student flies alone (deterministic) and 
 printed.
 
 ``--inputs privileged`` feeds all 29 of the teacher's normalised values, and ``--student mlp`` swaps the GRU and
-head for a memoryless MLP of the teacher's shape (3 × 256) over those features alone (twenty-first session): the
+head for a memoryless MLP of the teacher's kind (3 × 256; the teacher's are 512 wide) over those features alone (twenty-first session): the
 student that needs nothing but the fit.
 
 If this student flies after a few rounds, the imitation set-up (DAgger, the GRU, the inputs other than the masks)
@@ -56,7 +56,7 @@ def main():
     ap.add_argument("out")
     ap.add_argument("--inputs", choices=("corners", "corners_velocity", "privileged"), default="corners")
     ap.add_argument("--student", choices=("gru", "mlp"), default="gru",
-                    help="mlp: a memoryless MLP (256, 256, 256) of the features alone, the teacher's shape")  # fmt: skip
+                    help="mlp: a memoryless MLP (256, 256, 256) of the features alone, the teacher's kind (its layers: 512)")  # fmt: skip
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=64)
     ap.add_argument("--updates", type=int, default=600)

@@ -6,9 +6,10 @@
 
 ``pretrained/expert_track`` flies ``--episodes`` episodes of SPEC's full distribution (pure-JAX physics) with
 Gaussian action noise ``--noise`` (DART), labelling every step with its own noiseless action. A fresh MLP of the
-teacher's shape (3 × 256, ELU, LayerNorm) over the teacher's normalised 29 values is fitted to those labels by
-least squares (flat steps, ``--batch`` a draw, Adam with linear decay), and every ``--eval-every`` updates it flies
-alone. The fit loss at which it first flies is the precision a distilled student needs at the least.
+teacher's kind (3 × 256, ELU, LayerNorm; the teacher's layers are 512 wide) over the teacher's normalised 29 values
+is fitted to those labels by least squares (flat steps, ``--batch`` a draw, Adam with linear decay), and every
+``--eval-every`` updates it flies alone. The fit loss at which it first flies is the precision a distilled student
+needs at the least.
 """
 
 from __future__ import annotations
