@@ -122,19 +122,21 @@ def main():
         bins = [(0, 0.5), (0.5, 1), (1, 1.5), (1.5, 2), (2, 2.5), (2.5, 100)]
         per = {f"{lo}-{hi} m": (float(np.median(err[(dist >= lo) & (dist < hi)]) * 100), int(((dist >= lo) & (dist < hi)).sum()))
                for lo, hi in bins if ((dist >= lo) & (dist < hi)).any()}  # fmt: skip
+        d = (pred - c).reshape(-1, 4, 3)
+        centre = float(np.median(np.linalg.norm(d.mean(1), axis=-1)) * 100)  # the gate's centre, cm
         xyz = np.sqrt(np.mean(((pred - c).reshape(-1, 4, 3)) ** 2, axis=(0, 1))) * 100  # rms per axis, cm
-        return norm_err, float(np.median(err) * 100), per, float(np.median(base) * 100), xyz.tolist()
+        return norm_err, float(np.median(err) * 100), per, float(np.median(base) * 100), xyz.tolist(), centre
 
     rng, history = np.random.default_rng(a.seed), []
     for i in range(a.updates):
         pick = rng.integers(0, len(data[False]["mask"]), a.batch)
         params, opt_state, loss = update(params, opt_state, data[False]["mask"][pick], data[False]["corners"][pick])
         if (i + 1) % max(1, a.updates // 6) == 0:
-            ne, med, per, base, xyz = held_out(params)
-            history.append(dict(update=i + 1, train_loss=float(loss), held_out_mse=ne, held_out_median_cm=med, mean_predictor_median_cm=base, rms_cm_xyz=xyz,
+            ne, med, per, base, xyz, centre = held_out(params)
+            history.append(dict(update=i + 1, train_loss=float(loss), held_out_mse=ne, held_out_median_cm=med, mean_predictor_median_cm=base, rms_cm_xyz=xyz, centre_median_cm=centre,
                                 median_cm_by_distance=per))  # fmt: skip
             print(f"update {i + 1}: train {float(loss):.4f}, held-out mse {ne:.4f} (normalised), median corner "
-                  f"error {med:.1f} cm (the mean's {base:.1f}; rms x/y/z " + "/".join(f"{v:.0f}" for v in xyz)
+                  f"error {med:.1f} cm (the mean's {base:.1f}; centre {centre:.1f} cm; rms x/y/z " + "/".join(f"{v:.0f}" for v in xyz)
                   + " cm); by distance ahead " + ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in per.items())
                   + f" ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
             with open(a.out, "w") as f:
