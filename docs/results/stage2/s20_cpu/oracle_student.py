@@ -1,7 +1,8 @@
 """Would the distilled student fly if it saw the gate perfectly? (twentieth session)
 
     python docs/results/stage2/s20_cpu/oracle_student.py OUT.json [--inputs corners|corners_velocity|privileged]
-        [--student gru|mlp] [--rounds 3] [--episodes 64] [--updates 600] [--batch 16] [--noise 0.02] [--eval-episodes 64] [--prev]
+        [--student gru|mlp] [--rounds 3] [--episodes 64] [--updates 600] [--batch 16] [--noise 0.02]
+        [--eval-episodes 64] [--prev]
 
 The visual student of ``train.distill`` (CNN over the masks, the 12 low-dimensional values, GRU 256, head) with its
 CNN replaced by an oracle: the teacher's normalised gate corners in the body frame (12 values; ``--inputs
@@ -15,8 +16,8 @@ recurrent states). After each round the student flies alone (deterministic) and 
 printed.
 
 ``--inputs privileged`` feeds all 29 of the teacher's normalised values, and ``--student mlp`` swaps the GRU and
-head for a memoryless MLP of the teacher's kind (3 × 256; the teacher's are 512 wide) over those features alone (twenty-first session): the
-student that needs nothing but the fit.
+head for a memoryless MLP of the teacher's kind (3 × 256; the teacher's are 512 wide) over those features alone
+(twenty-first session): the student that needs nothing but the fit.
 
 If this student flies after a few rounds, the imitation set-up (DAgger, the GRU, the inputs other than the masks)
 is sound and what the visual student lacks is the CNN's reading of the masks, which needs the GPU's data; if it
@@ -56,7 +57,7 @@ def main():
     ap.add_argument("out")
     ap.add_argument("--inputs", choices=("corners", "corners_velocity", "privileged"), default="corners")
     ap.add_argument("--student", choices=("gru", "mlp"), default="gru",
-                    help="mlp: a memoryless MLP (256, 256, 256) of the features alone, the teacher's kind (its layers: 512)")  # fmt: skip
+                    help="mlp: a memoryless MLP (3 x 256) of the features alone (the teacher: 3 x 512)")  # fmt: skip
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=64)
     ap.add_argument("--updates", type=int, default=600)

@@ -89,12 +89,13 @@ def main():
         params, opt_state, loss = update(params, opt_state, priv[pick], label[pick])
         losses.append(float(loss))
         if (i + 1) % a.eval_every == 0 or i + 1 == a.updates:
-            res = evaluate(env_cfg, lambda o, p=params: act_fn(p, o), jax.random.PRNGKey(7), a.eval_episodes, batch=128)
-            history.append(dict(update=i + 1, loss=float(np.mean(losses[-100:])),
-                                **{k: res[k] for k in ("success", "collision", "floor", "missed", "under_roll_deg")}))  # fmt: skip
-            print(f"update {i + 1}: loss {np.mean(losses[-100:]):.5f}, alone success {res['success']:.3f}, collision "
-                  f"{res['collision']:.3f}, median under-roll {res['under_roll_deg']:+.0f} deg ({time.time() - t0:.0f} s)",
-                  flush=True)  # fmt: skip
+            student = lambda o, p=params: act_fn(p, o)  # noqa: E731
+            res = evaluate(env_cfg, student, jax.random.PRNGKey(7), a.eval_episodes, batch=128)
+            keep = ("success", "collision", "floor", "missed", "under_roll_deg")
+            history.append(dict(update=i + 1, loss=float(np.mean(losses[-100:])), **{k: res[k] for k in keep}))
+            print(f"update {i + 1}: loss {np.mean(losses[-100:]):.5f}, alone success {res['success']:.3f}, "
+                  f"collision {res['collision']:.3f}, median under-roll {res['under_roll_deg']:+.0f} deg "
+                  f"({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
             with open(a.out, "w") as f:
                 json.dump(dict(args=vars(a), labelled_steps=len(priv), history=history), f, indent=2)
 

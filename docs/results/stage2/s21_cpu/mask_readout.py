@@ -115,30 +115,37 @@ def main():
     def held_out(p):
         m, c = data[True]["mask"], data[True]["corners"]
         pred = np.concatenate([np.asarray(predict(p, m[i : i + 256])) for i in range(0, len(m), 256)])
-        err = np.linalg.norm((pred - c).reshape(-1, 4, 3), axis=-1).mean(-1)  # mean corner distance, m
+        d = (pred - c).reshape(-1, 4, 3)  # per corner, m
+        err = np.linalg.norm(d, axis=-1).mean(-1)  # mean corner distance, m
         base = np.linalg.norm((data[False]["corners"].mean(0) - c).reshape(-1, 4, 3), axis=-1).mean(-1)
-        norm_err = float(np.mean(((pred - c) / np.asarray(scale)) ** 2))
         dist = c.reshape(-1, 4, 3)[:, :, 0].mean(1)  # how far ahead the gate's centre is
-        bins = [(0, 0.5), (0.5, 1), (1, 1.5), (1.5, 2), (2, 2.5), (2.5, 100)]
-        per = {f"{lo}-{hi} m": (float(np.median(err[(dist >= lo) & (dist < hi)]) * 100), int(((dist >= lo) & (dist < hi)).sum()))
-               for lo, hi in bins if ((dist >= lo) & (dist < hi)).any()}  # fmt: skip
-        d = (pred - c).reshape(-1, 4, 3)
-        centre = float(np.median(np.linalg.norm(d.mean(1), axis=-1)) * 100)  # the gate's centre, cm
-        xyz = np.sqrt(np.mean(((pred - c).reshape(-1, 4, 3)) ** 2, axis=(0, 1))) * 100  # rms per axis, cm
-        return norm_err, float(np.median(err) * 100), per, float(np.median(base) * 100), xyz.tolist(), centre
+        per = {}
+        for lo, hi in [(0, 0.5), (0.5, 1), (1, 1.5), (1.5, 2), (2, 2.5), (2.5, 100)]:
+            sel = (dist >= lo) & (dist < hi)
+            if sel.any():
+                per[f"{lo}-{hi} m"] = (float(np.median(err[sel]) * 100), int(sel.sum()))
+        return dict(
+            held_out_mse=float(np.mean(((pred - c) / np.asarray(scale)) ** 2)),
+            held_out_median_cm=float(np.median(err) * 100),
+            mean_predictor_median_cm=float(np.median(base) * 100),
+            rms_cm_xyz=(np.sqrt(np.mean(d**2, axis=(0, 1))) * 100).tolist(),
+            centre_median_cm=float(np.median(np.linalg.norm(d.mean(1), axis=-1)) * 100),
+            median_cm_by_distance=per,
+        )
 
     rng, history = np.random.default_rng(a.seed), []
     for i in range(a.updates):
         pick = rng.integers(0, len(data[False]["mask"]), a.batch)
         params, opt_state, loss = update(params, opt_state, data[False]["mask"][pick], data[False]["corners"][pick])
         if (i + 1) % max(1, a.updates // 6) == 0:
-            ne, med, per, base, xyz, centre = held_out(params)
-            history.append(dict(update=i + 1, train_loss=float(loss), held_out_mse=ne, held_out_median_cm=med, mean_predictor_median_cm=base, rms_cm_xyz=xyz, centre_median_cm=centre,
-                                median_cm_by_distance=per))  # fmt: skip
-            print(f"update {i + 1}: train {float(loss):.4f}, held-out mse {ne:.4f} (normalised), median corner "
-                  f"error {med:.1f} cm (the mean's {base:.1f}; centre {centre:.1f} cm; rms x/y/z " + "/".join(f"{v:.0f}" for v in xyz)
-                  + " cm); by distance ahead " + ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in per.items())
-                  + f" ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+            r = held_out(params)
+            history.append(dict(update=i + 1, train_loss=float(loss), **r))
+            by_distance = ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in r["median_cm_by_distance"].items())
+            xyz = "/".join(f"{v:.0f}" for v in r["rms_cm_xyz"])
+            print(f"update {i + 1}: train {float(loss):.4f}, held-out mse {r['held_out_mse']:.4f} (normalised), "
+                  f"median corner error {r['held_out_median_cm']:.1f} cm (the mean's "
+                  f"{r['mean_predictor_median_cm']:.1f}; centre {r['centre_median_cm']:.1f} cm; rms x/y/z {xyz} cm); "
+                  f"by distance ahead {by_distance} ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
             with open(a.out, "w") as f:
                 json.dump(dict(args=vars(a), history=history), f, indent=2)
 
