@@ -39,8 +39,9 @@ def main():
     std = jnp.maximum(jnp.sqrt(stats.var), 0.1)  # the normaliser's own scale (RunningStats.normalize)
 
     def make(kind):
-        # carry: [step counter, 29 held errors]; the error for a world comes from its key folded with the
-        # step counter and the bits of its first observation value, so worlds and steps draw different errors
+        # carry: [step counter, 29 held errors]. white: a fresh error every step, keyed by the step counter and
+        # the bits of the world's current forward velocity; bias: one error drawn at step 0, keyed by the bits of
+        # the world's first corner values, then held. Worlds (and, for white, steps) so draw different errors.
         def apply(params, obs, carry):
             sigma, seed = params
             priv = obs["privileged"]
