@@ -506,6 +506,17 @@ def step_batch(env: GapEnv, state: State, action, active=None) -> State:
     return jax.vmap(env.finish_step)(state, action, x_sim, x_full, hit)
 
 
+def step_frozen(env: GapEnv, state: State, action) -> State:
+    """``step_batch`` for whole-episode flights without resets: worlds whose episode has ended (``state.done``) stay
+    as they were, and their contacts are not computed. From fresh resets, ``state.done`` is then True from a world's
+    last step on, so a scan over ``episode_steps`` of it flies every episode to its end; the pre-step ``done`` marks
+    the steps that belong to an episode (``~state.done``) and ``nxt.done & ~state.done`` the step that ends one."""
+    nxt = step_batch(env, state, action, active=~state.done)
+    done = state.done
+    return jax.tree.map(lambda old, new: jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), old, new),
+                        state, nxt)  # fmt: skip
+
+
 def auto_reset(env: GapEnv, stepped: State, gate_roll_max=None) -> State:
     """Replace worlds whose episode ended by fresh resets (batched). Gradients do not cross a reset."""
     keys = jax.vmap(lambda k: jax.random.split(k)[1])(stepped.key)

@@ -8,7 +8,7 @@ import pytest
 
 from mjx_gap import math as qm
 from mjx_gap.audit import audit, collision_threshold, verdict
-from mjx_gap.env import EnvConfig, GapEnv, VecEnv
+from mjx_gap.env import EnvConfig, GapEnv, VecEnv, step_batch, step_frozen
 from mjx_gap.geometry import Gate
 from mjx_gap.physics import QuadState
 
@@ -245,6 +245,28 @@ def test_nonfinite_state_terminates_and_is_counted():
     n = jax.jit(env.step)(s, jnp.zeros(4))
     assert bool(n.terminated) and bool(n.metrics["nonfinite"])
     assert np.isfinite(float(n.reward)) and np.all(np.isfinite(np.asarray(n.obs["privileged"])))
+
+
+def test_step_frozen_holds_finished_worlds():
+    """Worlds that end stay bit-identical from their last step on; the others step as step_batch steps them."""
+    env = GapEnv(EnvConfig(physics="jax", episode_steps=40, goal_hold_steps=20))
+    s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 3))
+    s = s.replace(quad=s.quad.replace(vel=s.quad.vel.at[0].set(jnp.nan)))  # world 0 ends at its first step
+    s = s.replace(done=s.done.at[1].set(True))  # world 1 counts as finished before it starts
+    act = jnp.tile(jnp.asarray(env.config.params.hover_action), (3, 1))
+    frozen, free = jax.jit(lambda s: step_frozen(env, s, act)), jax.jit(lambda s: step_batch(env, s, act))
+    ended = None
+    for t in range(45):
+        nxt, ref = frozen(s), free(s)
+        for old, new, r in zip(jax.tree.leaves(s), jax.tree.leaves(nxt), jax.tree.leaves(ref)):
+            old, new, r = np.asarray(old), np.asarray(new), np.asarray(r)
+            for w in range(3):
+                np.testing.assert_array_equal(new[w], old[w] if bool(s.done[w]) else r[w])
+        if t == 0:
+            ended = np.asarray(nxt.done)
+            assert ended[0] and ended[1] and not ended[2]
+        s = nxt
+    assert np.all(np.asarray(s.done))  # world 2 is truncated at step 40 and then held too
 
 
 def test_success_bookkeeping_and_truncation():

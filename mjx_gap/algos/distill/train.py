@@ -58,7 +58,7 @@ from mjx_gap.algos.qpg.train import (
     make_policy,
     save_policy_run,
 )
-from mjx_gap.env import EnvConfig, GapEnv, full_distribution, step_batch
+from mjx_gap.env import EnvConfig, GapEnv, full_distribution, step_frozen
 from mjx_gap.networks import encode_masks
 from mjx_gap.render import render_masks
 
@@ -145,22 +145,21 @@ def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, env_cfg: EnvConfi
         s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
 
         def body(c, k):
-            s, fin, h, ok = c
+            s, h, ok = c
             label, _ = jax.vmap(lambda o: teacher_apply(teacher_params, o, jnp.zeros((0,))))(s.obs)
             mu, _, h_next = jax.vmap(lambda o, hc: spec.apply(student_params, o, None, hc))(s.obs, h)
             k_mix, k_eps = jax.random.split(k)
             teach = jax.random.uniform(k_mix, (n, 1)) < beta
             a = jnp.where(teach, label, jnp.tanh(mu)) + noise * jax.random.normal(k_eps, (n, 4))
-            nxt = step_batch(env, s, jnp.clip(a, -1.0, 1.0), active=~fin)
-            rec = dict(pos=s.quad.pos, quat=s.quad.quat, lowdim=s.obs["lowdim"], label=label, valid=~fin, carry=h)
+            nxt = step_frozen(env, s, jnp.clip(a, -1.0, 1.0))
+            rec = dict(pos=s.quad.pos, quat=s.quad.quat, lowdim=s.obs["lowdim"], label=label, valid=~s.done, carry=h)
             if privileged:
                 rec["privileged"] = s.obs["privileged"]
-            ok = ok | (nxt.done & ~fin & nxt.metrics["success"])
-            frozen = lambda a_, b_: jnp.where(fin.reshape(fin.shape + (1,) * (a_.ndim - 1)), a_, b_)  # noqa: E731
-            return (jax.tree.map(frozen, s, nxt), fin | nxt.done, h_next, ok), rec
+            ok = ok | (nxt.done & ~s.done & nxt.metrics["success"])
+            return (nxt, h_next, ok), rec
 
-        init = (s0, jnp.zeros(n, bool), jnp.zeros((n, spec.carry_dim)), jnp.zeros(n, bool))
-        (_, _, _, ok), rec = jax.lax.scan(body, init, jax.random.split(k_run, steps))
+        init = (s0, jnp.zeros((n, spec.carry_dim)), jnp.zeros(n, bool))
+        (_, _, ok), rec = jax.lax.scan(body, init, jax.random.split(k_run, steps))
         rec = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec)  # (n, steps, ...)
         pad = lambda x: jnp.pad(x, [(0, 0), (0, t_pad - steps)] + [(0, 0)] * (x.ndim - 2))  # noqa: E731
         rec = {k: pad(v) for k, v in rec.items()}

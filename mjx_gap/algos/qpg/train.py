@@ -37,7 +37,7 @@ from mjx_gap.env import (
     VecEnv,
     full_distribution,
     limit_gate_roll,
-    step_batch,
+    step_frozen,
 )
 from mjx_gap.networks import Actor, Critic, RunningStats, VisualActor
 from mjx_gap.plant import PlantParams
@@ -591,17 +591,16 @@ def _eval_runner(env_cfg: EnvConfig, apply, carry_dim: int, batch: int):
         step = jax.vmap(lambda o, c: apply(params, o, c))
 
         def body(carry, _):
-            s, fin, final, vmax, hc = carry
+            s, final, vmax, hc = carry
             a, hc = step(s.obs, hc)
-            nxt = step_batch(env, s, a, active=~fin)  # finished worlds are frozen below
-            newly = nxt.done & ~fin
-            final = jax.tree.map(lambda f, x: jnp.where(newly, x, f), final, nxt.metrics)
+            nxt = step_frozen(env, s, a)  # finished worlds (s.done) stay as they were
+            fin = s.done
+            final = jax.tree.map(lambda f, x: jnp.where(nxt.done & ~fin, x, f), final, nxt.metrics)
             vmax = jnp.where(fin, vmax, jnp.maximum(vmax, nxt.metrics["speed"]))
-            s = jax.tree.map(lambda a_, b_: jnp.where(fin.reshape(fin.shape + (1,) * (a_.ndim - 1)), a_, b_), s, nxt)
-            return (s, fin | nxt.done, final, vmax, hc), nxt.metrics["speed"] * ~fin
+            return (nxt, final, vmax, hc), nxt.metrics["speed"] * ~fin
 
-        init = (s0, jnp.zeros(n, bool), s0.metrics, jnp.zeros(n), jnp.zeros((n, carry_dim)))
-        (s, fin, final, vmax, _), speeds = jax.lax.scan(body, init, None, length=steps)
+        init = (s0, s0.metrics, jnp.zeros(n), jnp.zeros((n, carry_dim)))
+        (s, final, vmax, _), speeds = jax.lax.scan(body, init, None, length=steps)
         roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
         final = dict(final, d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1),
                      x_gate_end=jax.vmap(lambda g, p: g.to_gate_frame(p)[0])(s.gate, s.quad.pos))  # fmt: skip

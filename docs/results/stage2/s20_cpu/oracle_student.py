@@ -38,7 +38,7 @@ import optax
 
 from mjx_gap import math as qm
 from mjx_gap.algos.qpg.train import Policy, evaluate, load_policy, make_policy
-from mjx_gap.env import LOWDIM_GAIN, GapEnv, full_distribution, step_batch
+from mjx_gap.env import LOWDIM_GAIN, GapEnv, full_distribution, step_frozen
 from mjx_gap.networks import MLP, VisualActor
 
 TEACHER = "pretrained/expert_track"
@@ -102,20 +102,19 @@ def main():
         s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
 
         def body(c, k):
-            s, fin, h, ok = c
+            s, h, ok = c
             priv = s.obs["privileged"]
             label, _ = jax.vmap(lambda o: teacher.step(o, jnp.zeros(0)))(s.obs)
             mine, h = jax.vmap(lambda x, hc: student_step(p, x, hc))(priv, h)
             k_mix, k_eps = jax.random.split(k)
             act = jnp.where(jax.random.uniform(k_mix, (n, 1)) < beta, label, mine)
             act = jnp.clip(act + a.noise * jax.random.normal(k_eps, (n, 4)), -1.0, 1.0)
-            nxt = step_batch(env, s, act, active=~fin)
-            ok = ok | (nxt.done & ~fin & nxt.metrics["success"])
-            keep = lambda x, y: jnp.where(fin.reshape(fin.shape + (1,) * (x.ndim - 1)), x, y)  # noqa: E731
-            return (jax.tree.map(keep, s, nxt), fin | nxt.done, h, ok), dict(priv=priv, label=label, valid=~fin)
+            nxt = step_frozen(env, s, act)  # finished worlds (s.done) stay as they were
+            ok = ok | (nxt.done & ~s.done & nxt.metrics["success"])
+            return (nxt, h, ok), dict(priv=priv, label=label, valid=~s.done)
 
-        init = (s0, jnp.zeros(n, bool), jnp.zeros((n, 256)), jnp.zeros(n, bool))
-        (_, _, _, ok), rec = jax.lax.scan(body, init, jax.random.split(k_run, steps))
+        init = (s0, jnp.zeros((n, 256)), jnp.zeros(n, bool))
+        (_, _, ok), rec = jax.lax.scan(body, init, jax.random.split(k_run, steps))
         return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec), ok
 
     def loss_fn(p, b):

@@ -31,7 +31,7 @@ import numpy as np
 import optax
 
 from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
-from mjx_gap.env import GapEnv, full_distribution, step_batch
+from mjx_gap.env import GapEnv, full_distribution, step_frozen
 from mjx_gap.networks import MLP
 
 TEACHER = "pretrained/expert_track"
@@ -70,17 +70,15 @@ def main():
         k_reset, k_run = jax.random.split(key)
         s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
 
-        def body(c, k):
-            s, fin = c
+        def body(s, k):
             label, _ = jax.vmap(lambda o: teacher.step(o, jnp.zeros(0)))(s.obs)
             mine = act_fn(p, s.obs["privileged"])
             act = jnp.where(jax.random.uniform(jax.random.fold_in(k, 1), (n, 1)) < beta, label, mine)
             act = jnp.clip(act + a.noise * jax.random.normal(k, label.shape), -1.0, 1.0)
-            nxt = step_batch(env, s, act, active=~fin)
-            keep = lambda x, y: jnp.where(fin.reshape(fin.shape + (1,) * (x.ndim - 1)), x, y)  # noqa: E731
-            return (jax.tree.map(keep, s, nxt), fin | nxt.done), (s.obs["privileged"], label, ~fin)
+            nxt = step_frozen(env, s, act)  # finished worlds (s.done) stay as they were
+            return nxt, (s.obs["privileged"], label, ~s.done)
 
-        _, rec = jax.lax.scan(body, (s0, jnp.zeros(n, bool)), jax.random.split(k_run, steps))
+        _, rec = jax.lax.scan(body, s0, jax.random.split(k_run, steps))
         return rec
 
     def flights(key, p, beta):
