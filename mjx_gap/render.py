@@ -70,6 +70,17 @@ def project(points_cam, rig: CameraRig = TWO_CAMERAS):
     return jnp.stack([u, v], -1)
 
 
+def corners_in_view(pos, quat, gate: Gate, rig: CameraRig = TWO_CAMERAS):
+    """(L,) bool: which of the opening's corners, seen from the drone at pos (3,), quat (4,), lie in front of some
+    camera and project inside its image. Where some are out of every view, a single mask shows the gate's pose only
+    in part."""
+    cams = points_in_cameras(gate.corners_world(), pos, quat, rig)  # (n, L, 3)
+    front = cams[..., 0] > NEAR
+    uv = project(jnp.where(front[..., None], cams, 1.0), rig)
+    inside = front & (uv[..., 0] >= 0) & (uv[..., 0] < rig.width) & (uv[..., 1] >= 0) & (uv[..., 1] < rig.height)
+    return jnp.any(inside, 0)
+
+
 def clip_edges(corners_cam, near: float = NEAR):
     """Cyclic edges of (L, 3) camera-frame corners, endpoints behind x = near slid along the edge onto it.
 

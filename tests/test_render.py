@@ -7,7 +7,15 @@ import pytest
 from mjx_gap import math as qm
 from mjx_gap.geometry import SHAPES, Gate
 from mjx_gap.physics import build_model
-from mjx_gap.render import FOCAL, FORWARD_CAMERA, TWO_CAMERAS, points_in_cameras, project, render_masks
+from mjx_gap.render import (
+    FOCAL,
+    FORWARD_CAMERA,
+    TWO_CAMERAS,
+    corners_in_view,
+    points_in_cameras,
+    project,
+    render_masks,
+)
 
 
 def reference_mask(pos, quat, gate, rig=TWO_CAMERAS, samples=400):
@@ -77,6 +85,31 @@ def test_mask_matches_bruteforce(shape):
         # pixels whose reference distance sits within that of the threshold
         differ = (m != ref) & (np.abs(np.sqrt(d2) - 0.75) > 0.02)
         assert differ.sum() == 0, (shape, differ.sum())
+
+
+def test_corners_in_view_agree_with_the_masks():
+    """A corner reported in view has a drawn pixel at its projection in some camera; one reported out of view
+    projects outside every image or lies behind every camera (float64 NumPy, as in reference_mask)."""
+    rng, seen, missed = np.random.default_rng(7), 0, 0
+    for _ in range(24):
+        pos, quat, gate = random_view(rng)
+        quat = qm.quat_mul(quat, qm.euler_quat(*rng.uniform(-0.9, 0.9, 3)))  # often past the edge of the view
+        flags = np.asarray(corners_in_view(pos, quat, gate))
+        m = np.asarray(render_masks(pos, quat, gate))
+        r = np.asarray(qm.quat_to_rot(quat), np.float64)
+        body = (np.asarray(gate.corners_world(), np.float64) - np.asarray(pos, np.float64)) @ r
+        for i, flag in enumerate(flags):
+            hits = []
+            for c, (off, yaw) in enumerate(zip(TWO_CAMERAS.positions, TWO_CAMERAS.yaws)):
+                rc = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+                x, y, z = (body[i] - np.asarray(off)) @ rc
+                u, v = 75 - FOCAL * y / x, 42 - FOCAL * z / x
+                if x > 1e-3 and 0 <= u < 150 and 0 <= v < 84:
+                    iu, iv = int(u), int(v)
+                    hits.append(m[max(iv - 1, 0) : iv + 2, c * 150 + max(iu - 1, 0) : c * 150 + iu + 2].any())
+            assert flag == bool(hits) and (not flag or any(hits))
+            seen, missed = seen + flag, missed + (not flag)
+    assert seen > 10 and missed > 10  # both cases exercised
 
 
 def test_mask_nonempty_in_front_and_edges_behind():

@@ -3,11 +3,11 @@
 
     python docs/results/stage2/s21_cpu/bc_scale.py OUT.json [--episodes 256] [--noise 0.1] [--updates 12000]
         [--batch 4096] [--lr 1e-3] [--eval-every 2000] [--eval-episodes 128]
-        [--dagger-rounds 0] [--dagger-updates 4000] [--beta 0.5]
+        [--dagger-rounds 0] [--dagger-updates 4000] [--beta 0.5] [--width 256]
 
 ``pretrained/expert_track`` flies ``--episodes`` episodes of SPEC's full distribution (pure-JAX physics) with
 Gaussian action noise ``--noise`` (DART), labelling every step with its own noiseless action. A fresh MLP of the
-teacher's kind (3 × 256, ELU, LayerNorm; the teacher's layers are 512 wide) over the teacher's normalised 29 values
+teacher's kind (3 × ``--width``, ELU, LayerNorm; 256 by default, the teacher's layers are 512 wide) over the teacher's normalised 29 values
 is fitted to those labels by least squares (flat steps, ``--batch`` a draw, Adam with linear decay), and every
 ``--eval-every`` updates it flies alone. The fit loss at which it first flies is the precision a distilled student
 needs at the least.
@@ -50,6 +50,7 @@ def main():
     ap.add_argument("--dagger-rounds", type=int, default=0)
     ap.add_argument("--dagger-updates", type=int, default=4000)
     ap.add_argument("--beta", type=float, default=0.5, help="teacher's probability to act in round r: beta**r")
+    ap.add_argument("--width", type=int, default=256, help="the student's three hidden layers (the teacher's: 512)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
 
@@ -59,7 +60,7 @@ def main():
     teacher = make_policy(tcfg, actor, stats)
     key = jax.random.PRNGKey(a.seed)
 
-    net = MLP((256, 256, 256), 4)
+    net = MLP((a.width,) * 3, 4)
     params = net.init(jax.random.fold_in(key, 1), jnp.zeros(29))
     act_fn = lambda p, x: jnp.tanh(net.apply(p, stats.normalize(x)))  # noqa: E731
 

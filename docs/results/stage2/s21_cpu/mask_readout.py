@@ -30,20 +30,11 @@ from mjx_gap import math as qm
 from mjx_gap.algos.qpg.train import load_policy, make_policy
 from mjx_gap.env import GapEnv, full_distribution, step_frozen
 from mjx_gap.networks import MaskEncoder
-from mjx_gap.render import NEAR, TWO_CAMERAS, points_in_cameras, project
+from mjx_gap.render import corners_in_view
 
 TEACHER = "pretrained/expert_track"
 KEPT = ("mask", "corners", "roll", "in_view")
 CORNERS = slice(10, 22)
-
-
-def corners_in_view(gate, pos, quat, rig=TWO_CAMERAS):
-    """Whether every corner of the opening projects inside some camera's image (in front of it)."""
-    cams = points_in_cameras(gate.corners_world(), pos, quat, rig)  # (n_cam, 4, 3)
-    uv = project(jnp.where(cams[..., :1] > NEAR, cams, 1.0), rig)
-    inside = (cams[..., 0] > NEAR) & (uv[..., 0] >= 0) & (uv[..., 0] < rig.width)
-    inside = inside & (uv[..., 1] >= 0) & (uv[..., 1] < rig.height)
-    return jnp.all(jnp.any(inside, 0))
 
 
 class Readout(nn.Module):
@@ -112,7 +103,7 @@ def main():
             ahead = corners.reshape(n, 4, 3)[:, :, 0].min(-1) > 0.05  # the gate in front: before the crossing
             roll = jnp.degrees(jax.vmap(lambda q: qm.roll_pitch(q)[0])(s.gate.quat))
             rec = dict(mask=s.obs["mask"].astype(jnp.uint8), corners=corners, roll=roll, valid=~s.done & ahead,
-                       in_view=jax.vmap(corners_in_view)(s.gate, s.quad.pos, s.quad.quat))  # fmt: skip
+                       in_view=jax.vmap(lambda p, q, g: corners_in_view(p, q, g).all())(s.quad.pos, s.quad.quat, s.gate))  # fmt: skip
             return nxt, rec
 
         def chunk(c, ks):
