@@ -255,7 +255,6 @@ def test_step_frozen_holds_finished_worlds():
     s = s.replace(done=s.done.at[1].set(True))  # world 1 counts as finished before it starts
     act = jnp.tile(jnp.asarray(env.config.params.hover_action), (3, 1))
     frozen, free = jax.jit(lambda s: step_frozen(env, s, act)), jax.jit(lambda s: step_batch(env, s, act))
-    ended = None
     for t in range(45):
         nxt, ref = frozen(s), free(s)
         for old, new, r in zip(jax.tree.leaves(s), jax.tree.leaves(nxt), jax.tree.leaves(ref)):
@@ -263,8 +262,7 @@ def test_step_frozen_holds_finished_worlds():
             for w in range(3):
                 np.testing.assert_array_equal(new[w], old[w] if bool(s.done[w]) else r[w])
         if t == 0:
-            ended = np.asarray(nxt.done)
-            assert ended[0] and ended[1] and not ended[2]
+            assert np.asarray(nxt.done).tolist() == [True, True, False]
         s = nxt
     assert np.all(np.asarray(s.done))  # world 2 is truncated at step 40 and then held too
 
