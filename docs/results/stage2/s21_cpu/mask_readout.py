@@ -30,7 +30,7 @@ from mjx_gap import math as qm
 from mjx_gap.algos.qpg.train import load_policy, make_policy
 from mjx_gap.env import GapEnv, full_distribution, step_frozen
 from mjx_gap.networks import MaskEncoder
-from mjx_gap.render import corners_in_view
+from mjx_gap.render import WIDTH, corners_in_view
 
 TEACHER = "pretrained/expert_track"
 KEPT = ("mask", "corners", "roll", "in_view")
@@ -53,7 +53,7 @@ class KeypointReadout(nn.Module):
     @nn.compact
     def __call__(self, mask):
         x = mask.astype(jnp.float32)[..., None]
-        views = jnp.stack(jnp.split(x, x.shape[-2] // 150, axis=-2), axis=-4)  # (..., cams, 84, 150, 1)
+        views = jnp.stack(jnp.split(x, x.shape[-2] // WIDTH, axis=-2), axis=-4)  # (..., cams, 84, 150, 1)
         conv = [nn.Conv(f, (k, k), strides=(s, s), padding="VALID") for f, k, s in ((32, 8, 4), (64, 4, 2), (64, 3, 1))]
         for c in conv[:-1]:
             views = nn.elu(c(views))

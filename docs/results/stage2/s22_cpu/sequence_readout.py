@@ -36,6 +36,7 @@ from mjx_gap.render import corners_in_view
 
 TEACHER = "pretrained/expert_track"
 CORNERS = slice(10, 22)
+FITTED = ("mask", "lowdim", "corners", "valid")  # what a draw of the fit reads
 
 
 class SequenceReadout(nn.Module):
@@ -152,7 +153,7 @@ def main():
     n_train = len(train["valid"])
     for i in range(a.updates):
         pick = rng.integers(0, n_train, a.batch)
-        params, opt_state, loss = update(params, opt_state, {k: v[pick] for k, v in train.items()})
+        params, opt_state, loss = update(params, opt_state, {k: train[k][pick] for k in FITTED})
         if (i + 1) % max(1, a.updates // 6) == 0:
             r = held_out(params)
             history.append(dict(update=i + 1, train_loss=float(loss), **r))
