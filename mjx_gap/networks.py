@@ -10,6 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from mjx_gap.render import mask_moments
+
 
 class MLP(nn.Module):
     """Hidden layers with ELU (and optional LayerNorm), linear output."""
@@ -126,11 +128,18 @@ class RunningStats:
         return jnp.clip((x - mean) / jnp.maximum(jnp.sqrt(var), min_std), -clip, clip)
 
 
+# fixed gains of render.mask_moments' 14 values per view, to order one like the rest of the GRU's input: the
+# pixel fraction (about 0.006 at SPEC's starts) and the second moments (about 0.005-0.015) are raised
+MOMENT_GAIN = (100.0, 1.0, 1.0, 30.0, 30.0, 30.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+
+
 class MaskEncoder(nn.Module):
     """SPEC §10's CNN over a (..., 84, W) mask (32/64/64 filters, kernels 8/4/3, strides 4/2/1, ELU), flattened,
-    optionally projected to ``features`` values (dense + ELU)."""
+    optionally projected to ``features`` values (dense + ELU). ``moments`` appends the mask's fixed image moments
+    (``render.mask_moments``, 14 per camera view, times ``MOMENT_GAIN``) to the output."""
 
     features: int = 32
+    moments: bool = False
 
     @nn.compact
     def __call__(self, mask):
@@ -140,6 +149,9 @@ class MaskEncoder(nn.Module):
         x = x.reshape(x.shape[:-3] + (-1,))
         if self.features:
             x = nn.elu(nn.Dense(self.features)(x))
+        if self.moments:
+            m = mask_moments(mask)
+            x = jnp.concatenate([x, m * jnp.tile(jnp.asarray(MOMENT_GAIN), m.shape[-1] // len(MOMENT_GAIN))], -1)
         return x
 
 
@@ -151,6 +163,8 @@ class VisualActor(nn.Module):
     that many values (dense + ELU) before the concatenation; ``features = 0`` feeds it to the GRU directly as
     SPEC §10 states (12 M parameters, most of them in the GRU's input weights; DEVIATIONS 19).
 
+    ``moments`` also feeds the GRU the mask's image moments (``MaskEncoder``; DEVIATIONS 24).
+
     ``remat`` recomputes the CNN in the backward pass instead of storing its activations (same values and
     gradients; the activations of 1,024 environments × h steps dominate the iteration's memory).
 
@@ -160,6 +174,7 @@ class VisualActor(nn.Module):
 
     gru: int = 256
     features: int = 32
+    moments: bool = False
     remat: bool = True
     head: Sequence[int] = (256, 256)
     mean_bias: Sequence[float] = (0.0, 0.0, 0.0, 0.0)
@@ -169,7 +184,7 @@ class VisualActor(nn.Module):
     def __call__(self, mask, lowdim, carry, features=None):
         if features is None:
             encoder = nn.remat(MaskEncoder) if self.remat else MaskEncoder
-            features = encoder(self.features, name="encoder")(mask)
+            features = encoder(self.features, self.moments, name="encoder")(mask)
         x = jnp.concatenate([features, lowdim], -1)
         carry, y = nn.GRUCell(self.gru)(carry, x)
         mu = MLP(self.head, 4, layer_norm=False, out_scale=0.01, out_bias=self.mean_bias)(y)
@@ -182,4 +197,4 @@ def encode_masks(actor: VisualActor, params, mask):
     axis: (..., features). Its recurrence does not reach the encoder, so a sequence's masks can be encoded in one
     batch and fed step by step as ``actor(None, lowdim, carry, features=...)``: one large convolution instead of one
     per step (four times faster on CPU for 16 windows of 32 steps, forward and backward)."""
-    return MaskEncoder(actor.features).apply({"params": params["params"]["encoder"]}, mask)
+    return MaskEncoder(actor.features, actor.moments).apply({"params": params["params"]["encoder"]}, mask)

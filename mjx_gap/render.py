@@ -121,3 +121,42 @@ def render_masks(pos, quat, gate: Gate, rig: CameraRig = TWO_CAMERAS):
     cams = points_in_cameras(gate.corners_world(), pos, quat, rig)
     masks = jax.vmap(lambda c: _mask_one(c, rig))(cams)  # (n, H, W)
     return jnp.concatenate(list(masks), axis=1)
+
+
+MOMENTS_PER_CAMERA = 14
+
+
+def mask_moments(mask, rig: CameraRig = TWO_CAMERAS):
+    """Fixed image features of masks (..., H, W * n) -> (..., 14 * n), 14 per camera view, left camera first (n
+    from the mask's width: ``rig`` gives the size of one view).
+
+    Pixel (row r, column c) sits at x = (c + 0.5 - W/2) / (W/2), y = (r + 0.5 - H/2) / (H/2) (so x, y in (-1, 1),
+    y downwards as the rows). Per view: the fraction of pixels set; the centroid (x, y) of the set pixels; their
+    central second moments (xx, xy, yy); their bounding box (x min, x max, y min, y max); whether they touch the
+    left, right, top and bottom border (1.0 or 0.0). All 14 are zero for an empty view.
+
+    Exact functions of the mask (no learning, no gradient to the pose): the outline's position, size and tilt in
+    each image, read without error where a learned encoder must find them (docs/DESIGN.md, "Mask moments")."""
+    h, w = rig.height, rig.width
+    if len(jnp.shape(mask)) < 2 or jnp.shape(mask)[-2] != h or jnp.shape(mask)[-1] % w or not jnp.shape(mask)[-1]:
+        raise ValueError(f"mask_moments takes masks of shape (..., {h}, {w} * cameras); got {jnp.shape(mask)}")
+    cams = jnp.shape(mask)[-1] // w
+    ys = (jnp.arange(h, dtype=jnp.float32) + 0.5 - 0.5 * h) / (0.5 * h)
+    xs = (jnp.arange(w, dtype=jnp.float32) + 0.5 - 0.5 * w) / (0.5 * w)
+    views = jnp.stack(jnp.split(jnp.asarray(mask).astype(jnp.float32), cams, axis=-1), -3)  # (..., n, H, W)
+    n = views.sum((-2, -1))
+    safe = jnp.maximum(n, 1.0)
+    col, row = views.sum(-2), views.sum(-1)  # (..., n, W), (..., n, H): pixels per column and per row
+    cx, cy = (col * xs).sum(-1) / safe, (row * ys).sum(-1) / safe
+    dx, dy = xs - cx[..., None], ys - cy[..., None]
+    cxx, cyy = (col * dx**2).sum(-1) / safe, (row * dy**2).sum(-1) / safe
+    cxy = jnp.einsum("...hw,...h,...w->...", views, dy, dx) / safe
+    on_c, on_r = col > 0, row > 0
+    feats = jnp.stack([
+        n / (h * w), cx, cy, cxx, cxy, cyy,
+        jnp.where(on_c, xs, 2.0).min(-1), jnp.where(on_c, xs, -2.0).max(-1),
+        jnp.where(on_r, ys, 2.0).min(-1), jnp.where(on_r, ys, -2.0).max(-1),
+        views[..., :, 0].max(-1), views[..., :, -1].max(-1), views[..., 0, :].max(-1), views[..., -1, :].max(-1),
+    ], -1)  # fmt: skip  # (..., n, 14)
+    feats = jnp.where((n > 0)[..., None], feats, 0.0)
+    return feats.reshape(feats.shape[:-2] + (MOMENTS_PER_CAMERA * cams,))

@@ -12,6 +12,7 @@ from mjx_gap.render import (
     FORWARD_CAMERA,
     TWO_CAMERAS,
     corners_in_view,
+    mask_moments,
     points_in_cameras,
     project,
     render_masks,
@@ -110,6 +111,68 @@ def test_corners_in_view_agree_with_the_masks():
             assert flag == bool(hits) and (not flag or any(hits))
             seen, missed = seen + flag, missed + (not flag)
     assert seen > 10 and missed > 10  # both cases exercised
+
+
+def reference_moments(mask, width=150):
+    """mask_moments by plain loops over every pixel of every view, in float64."""
+    out = []
+    for c in range(mask.shape[1] // width):
+        view = mask[:, c * width : (c + 1) * width]
+        h, w = view.shape
+        pts = [
+            ((j + 0.5 - w / 2) / (w / 2), (i + 0.5 - h / 2) / (h / 2)) for i in range(h) for j in range(w) if view[i, j]
+        ]
+        if not pts:
+            out += [0.0] * 14
+            continue
+        x, y = np.array(pts).T
+        cx, cy = x.mean(), y.mean()
+        out += [len(pts) / (h * w), cx, cy, np.mean((x - cx) ** 2), np.mean((x - cx) * (y - cy)), np.mean((y - cy) ** 2),
+                x.min(), x.max(), y.min(), y.max(), float(view[:, 0].any()), float(view[:, -1].any()),
+                float(view[0].any()), float(view[-1].any())]  # fmt: skip
+    return np.array(out)
+
+
+def test_mask_moments_match_loops_and_the_projected_opening():
+    """mask_moments against plain loops on rendered masks (views with the gate partly out of the image and empty
+    ones included) and on a hand-made one; where every corner is in view, the outline's bounding box is the projected
+    opening's, widened by at most the line's half width (0.75 px), and its centroid lies inside that box."""
+    rng, full, cut, empty = np.random.default_rng(3), 0, 0, 0
+    for _ in range(12):
+        pos, quat, gate = random_view(rng)
+        quat = qm.quat_mul(quat, qm.euler_quat(*rng.uniform(-0.9, 0.9, 3)))
+        m = np.asarray(render_masks(pos, quat, gate))
+        f = np.asarray(mask_moments(m))
+        np.testing.assert_allclose(f, reference_moments(m), atol=2e-5)
+        uv = np.asarray(project(points_in_cameras(gate.corners_world(), pos, quat)))  # (2, 4, 2)
+        for c in range(2):
+            view = f[14 * c : 14 * (c + 1)]
+            empty += view[0] == 0
+            if not np.asarray(corners_in_view(pos, quat, gate)).all():
+                cut += view[0] > 0
+                continue
+            inside = (uv[c, :, 0] >= 0) & (uv[c, :, 0] < 150) & (uv[c, :, 1] >= 0) & (uv[c, :, 1] < 84)
+            if not inside.all() or view[10:].any():  # this view shows only part of the opening
+                continue
+            lo, hi = (uv[c].min(0) - [75, 42]) / [75, 42], (uv[c].max(0) - [75, 42]) / [75, 42]
+            tol = np.array([0.75 + 0.5, 0.75 + 0.5]) / [75, 42]  # half the line and half a pixel (pixel centres)
+            np.testing.assert_array_less([lo[0] - tol[0], hi[0] - tol[0], lo[1] - tol[1], hi[1] - tol[1]],
+                                         view[[6, 7, 8, 9]] + 1e-6)  # fmt: skip
+            np.testing.assert_array_less(view[[6, 7, 8, 9]] - 1e-6, [lo[0] + tol[0], hi[0] + tol[0], lo[1] + tol[1],
+                                                                     hi[1] + tol[1]])  # fmt: skip
+            assert lo[0] <= view[1] <= hi[0] and lo[1] <= view[2] <= hi[1]
+            full += 1
+    assert full >= 2 and cut >= 2 and empty >= 1  # every case exercised
+    hand = np.zeros((84, 300), bool)
+    hand[10, 20] = hand[0, 160:170] = True  # one pixel in the left view; ten on the right view's top row
+    np.testing.assert_allclose(
+        np.asarray(mask_moments(hand))[[1, 2, 3, 14 + 1, 14 + 3, 14 + 12]],
+        [(20.5 - 75) / 75, (10.5 - 42) / 42, 0.0, (15 - 75) / 75, np.mean(((np.arange(10) - 4.5) / 75) ** 2), 1.0],
+        atol=1e-6,
+    )
+    assert mask_moments(np.stack([hand, hand])).shape == (2, 28) and mask_moments(hand[:, :150]).shape == (14,)
+    with pytest.raises(ValueError, match="mask_moments takes"):
+        mask_moments(hand[:, :100])
 
 
 def test_mask_nonempty_in_front_and_edges_behind():

@@ -105,16 +105,17 @@ def test_visual_actor_feature_projection_sizes():
 
 def test_masks_encoded_in_one_batch_give_the_per_step_outputs():
     """networks.encode_masks over a (B, T) stack of masks, fed step by step as features, gives the actor's outputs
-    and recurrent states of calling it on each mask (the distillation fit's path), with and without remat."""
+    and recurrent states of calling it on each mask (the distillation fit's path), with and without remat, and with
+    the mask moments appended."""
     from mjx_gap.networks import VisualActor, encode_masks
 
     masks = jax.random.uniform(jax.random.PRNGKey(3), (2, 3, 84, 150)) > 0.9  # (B, T, 84, 150)
     low = jax.random.normal(jax.random.PRNGKey(4), (2, 3, 12))
-    for remat in (True, False):
-        net = VisualActor(remat=remat)
+    for remat, moments in ((True, False), (False, False), (True, True)):
+        net = VisualActor(remat=remat, moments=moments)
         p = net.init(jax.random.PRNGKey(0), jnp.zeros((84, 150)), jnp.zeros(12), jnp.zeros(256))
         feats = encode_masks(net, p, masks)
-        assert feats.shape == (2, 3, 32)
+        assert feats.shape == (2, 3, 32 + 14 * moments)
         h_a = h_b = jnp.zeros((2, 256))
         for t in range(3):
             mu_a, _, h_a = net.apply(p, masks[:, t], low[:, t], h_a)
@@ -122,6 +123,21 @@ def test_masks_encoded_in_one_batch_give_the_per_step_outputs():
             np.testing.assert_allclose(mu_a, mu_b, atol=1e-6)
             np.testing.assert_allclose(h_a, h_b, atol=1e-6)
         assert float(jnp.abs(h_a).max()) > 0.0
+
+
+def test_mask_moments_reach_the_gru():
+    """With ``moments`` the encoder's output is the CNN's features followed by render.mask_moments times the fixed
+    gains (the CNN's weights and output unchanged by the option)."""
+    from mjx_gap.networks import MOMENT_GAIN, MaskEncoder
+    from mjx_gap.render import mask_moments
+
+    masks = jax.random.uniform(jax.random.PRNGKey(5), (4, 84, 300)) > 0.95
+    enc, plain = MaskEncoder(32, moments=True), MaskEncoder(32)
+    p = enc.init(jax.random.PRNGKey(0), masks)
+    out = enc.apply(p, masks)
+    assert out.shape == (4, 32 + 28)
+    np.testing.assert_allclose(out[:, :32], plain.apply(p, masks), atol=1e-6)  # the same CNN weights
+    np.testing.assert_allclose(out[:, 32:], mask_moments(masks) * jnp.tile(jnp.asarray(MOMENT_GAIN), 2), atol=1e-6)
 
 
 def test_visual_actor_remat_matches_stored_activations():

@@ -110,6 +110,9 @@ class QPGConfig:
     visual_features: int = 32
     """Visual actor: the flattened CNN output is projected to this many features before the GRU (0: fed directly,
     as SPEC §10 states; 12 M parameters). DEVIATIONS 19."""
+    visual_moments: bool = False
+    """Visual actor: also feed the GRU the mask's fixed image moments (``render.mask_moments``: per camera view
+    the outline's pixel fraction, centroid, second moments, bounding box and border contacts; DEVIATIONS 24)."""
     visual_remat: bool = True
     """Recompute the visual actor's CNN in the backward pass rather than store its activations: same gradients,
     about a tenth of the memory at 1,024 envs × h = 64 (docs/results/bench.md)."""
@@ -267,8 +270,8 @@ class ActorSpec:
         bias = (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0)
         self.visual = cfg.actor == "visual"
         if self.visual:
-            self.net = VisualActor(features=cfg.visual_features, remat=cfg.visual_remat, mean_bias=bias,
-                                   log_std_init=cfg.log_std_init)  # fmt: skip
+            self.net = VisualActor(features=cfg.visual_features, moments=cfg.visual_moments, remat=cfg.visual_remat,
+                                   mean_bias=bias, log_std_init=cfg.log_std_init)  # fmt: skip
             self.carry_dim = self.net.gru
             self.mask_shape = cfg.env.rig.shape
         else:
