@@ -22,7 +22,9 @@ resets, labels those steps with the true values, adds them to the fit and fits o
 estimate at every step (``readout``), also with its attitude's yaw measured from the estimated gate's
 (``readout_relative_yaw``: then it reads nothing the student does not have; the student knows no absolute yaw), and
 with the true values after the crossing (``readout_until_crossed``), over the ``--suites`` of ``train.evaluate``
-with ``--eval-physics``. The readout is written beside OUT (``.msgpack``: params and input standardisation).
+with ``--eval-physics``. The readout is written beside OUT (``.msgpack``: params and input standardisation);
+``--load`` flies such a readout again without fitting (pass the same ``--history``, ``--deltas``, ``--width`` and
+``--velocity``).
 
 The twenty-third session's logs come from a first version whose own copy of the moments placed pixel j at
 -1 + 2j / (W - 1) rather than at the pixel centre (-1 + (2j + 1) / W): a pure scaling by (W - 1) / W that the
@@ -97,6 +99,7 @@ def main():
     ap.add_argument("--eval-physics", choices=("jax", "mjx"), default="jax", help="physics of the final flights")
     ap.add_argument("--suites", nargs="+", default=["train"], help="train.evaluate suites of the final flights")
     ap.add_argument("--eval-seed", type=int, default=7, help="seed of the final flights (train.evaluate's: 0)")
+    ap.add_argument("--load", default=None, help="fly a readout written by an earlier run (its .msgpack); no fit")
     ap.add_argument("--eval-batch", type=int, default=64, help="episodes flown at once in the final flights")
     ap.add_argument("--variants", nargs="+", default=["teacher", "readout", "readout_relative_yaw",
                     "readout_until_crossed"], help="which policies the final flights fly")  # fmt: skip
@@ -170,93 +173,101 @@ def main():
             out[val] = {k: v.reshape((-1,) + v.shape[2:])[keep] for k, v in part.items() if k != "valid"}
         return out
 
-    t0 = time.time()
-    w0 = a.history * width
-    data = collect(key, params, (jnp.zeros(w0), jnp.ones(w0)), False)
-    print(f"{len(data[False]['x'])} training and {len(data[True]['x'])} held-out steps "
-          f"({'all' if a.after else 'before the crossing'}; {time.time() - t0:.0f} s)", flush=True)  # fmt: skip
-    mu, sd = data[False]["x"].mean(0), data[False]["x"].std(0) + 1e-3
-    norm = (jnp.asarray(mu), jnp.asarray(sd))
-    target = lambda c: (c - stats.mean[idx]) / scale  # noqa: E731
-    predict = jax.jit(lambda p, x: net.apply(p, (x - mu) / sd) * scale + stats.mean[idx])
-
-    def held_out(p, part):
-        ahead = part["ahead"]  # errors before the crossing (and after it, when fitted, apart)
-        c = part["corners"][ahead].reshape(-1, 4, 3)
-        full = np.asarray(predict(p, part["x"]))
-        pred_all = full[:, -12:].reshape(-1, 4, 3)
-        v_err = np.linalg.norm(full[:, :3] - part["target"][:, :3], axis=-1) if a.velocity else np.zeros(1)
-        pred = pred_all[ahead]
-        err = np.linalg.norm(pred - c, axis=-1).mean(-1)
-        cen, cen_hat = c.mean(1), pred.mean(1)
-        cos = np.sum(cen * cen_hat, -1) / (np.linalg.norm(cen, axis=-1) * np.linalg.norm(cen_hat, axis=-1))
-        bearing = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-        dist, seen = cen[:, 0], part["in_view"][ahead]
-        behind = np.linalg.norm(pred_all[~ahead] - part["corners"][~ahead].reshape(-1, 4, 3), axis=-1).mean(-1)
-        per = {}
-        for lo, hi in [(0, 0.5), (0.5, 1), (1, 1.5), (1.5, 2), (2, 100)]:
-            sel = (dist >= lo) & (dist < hi)
-            if sel.any():
-                per[f"{lo}-{hi} m"] = (
-                    float(np.median(np.linalg.norm(cen_hat - cen, axis=-1)[sel]) * 100),
-                    int(sel.sum()),
-                )
-        return dict(
-            corner_median_cm=float(np.median(err) * 100),
-            centre_median_cm=float(np.median(np.linalg.norm(cen_hat - cen, axis=-1)) * 100),
-            bearing_median_deg=float(np.median(bearing)),
-            corner_median_cm_in_view=float(np.median(err[seen]) * 100) if seen.any() else float("nan"),
-            corner_median_cm_not_in_view=float(np.median(err[~seen]) * 100) if (~seen).any() else float("nan"),
-            centre_median_cm_by_distance=per,
-            corner_median_cm_after_crossing=float(np.median(behind) * 100) if behind.size else float("nan"),
-            velocity_median_cm_s=float(np.median(v_err) * 100),
-        )
-
-    def report(tag, r):
-        per = ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in r["centre_median_cm_by_distance"].items())
-        print(f"{tag}: held-out median corner error {r['corner_median_cm']:.1f} cm (every corner in view "
-              f"{r['corner_median_cm_in_view']:.1f}, else {r['corner_median_cm_not_in_view']:.1f}), centre "
-              f"{r['centre_median_cm']:.1f} cm, bearing {r['bearing_median_deg']:.2f} deg; centre by distance {per}; "
-              f"after the crossing {r['corner_median_cm_after_crossing']:.1f} cm; velocity "
-              f"{r['velocity_median_cm_s']:.1f} cm/s ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
-
+    t0, w0 = time.time(), a.history * width
     rng, history, out = np.random.default_rng(a.seed), [], {}
 
     def save():
         with open(a.out, "w") as f:
             json.dump(dict(args=vars(a), history=history, **out), f, indent=2)
 
-    def fit(p, updates, rnd, val):
-        opt = optax.adam(optax.cosine_decay_schedule(a.lr, updates))
-        o = opt.init(p)
+    if a.load:  # a readout written by an earlier run with the same --history, --width, --velocity
+        with open(a.load, "rb") as f:
+            blob = flax.serialization.from_bytes(
+                dict(params=params, mu=np.zeros(w0, np.float32), sd=np.ones(w0, np.float32)), f.read()
+            )
+        params, mu, sd = blob["params"], blob["mu"], blob["sd"]
+        norm = (jnp.asarray(mu), jnp.asarray(sd))
+        print(f"readout loaded from {a.load}", flush=True)
+    else:
+        data = collect(key, params, (jnp.zeros(w0), jnp.ones(w0)), False)
+        print(f"{len(data[False]['x'])} training and {len(data[True]['x'])} held-out steps "
+              f"({'all' if a.after else 'before the crossing'}; {time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+        mu, sd = data[False]["x"].mean(0), data[False]["x"].std(0) + 1e-3
+        norm = (jnp.asarray(mu), jnp.asarray(sd))
+        target = lambda c: (c - stats.mean[idx]) / scale  # noqa: E731
+        predict = jax.jit(lambda p, x: net.apply(p, (x - mu) / sd) * scale + stats.mean[idx])
 
-        @jax.jit
-        def update(p, o, x, c):
-            loss, g = jax.value_and_grad(lambda p: jnp.mean((net.apply(p, (x - mu) / sd) - target(c)) ** 2))(p)
-            upd, o = opt.update(g, o, p)
-            return optax.apply_updates(p, upd), o, loss
+        def held_out(p, part):
+            ahead = part["ahead"]  # errors before the crossing (and after it, when fitted, apart)
+            c = part["corners"][ahead].reshape(-1, 4, 3)
+            full = np.asarray(predict(p, part["x"]))
+            pred_all = full[:, -12:].reshape(-1, 4, 3)
+            v_err = np.linalg.norm(full[:, :3] - part["target"][:, :3], axis=-1) if a.velocity else np.zeros(1)
+            pred = pred_all[ahead]
+            err = np.linalg.norm(pred - c, axis=-1).mean(-1)
+            cen, cen_hat = c.mean(1), pred.mean(1)
+            cos = np.sum(cen * cen_hat, -1) / (np.linalg.norm(cen, axis=-1) * np.linalg.norm(cen_hat, axis=-1))
+            bearing = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+            dist, seen = cen[:, 0], part["in_view"][ahead]
+            behind = np.linalg.norm(pred_all[~ahead] - part["corners"][~ahead].reshape(-1, 4, 3), axis=-1).mean(-1)
+            per = {}
+            for lo, hi in [(0, 0.5), (0.5, 1), (1, 1.5), (1.5, 2), (2, 100)]:
+                sel = (dist >= lo) & (dist < hi)
+                if sel.any():
+                    per[f"{lo}-{hi} m"] = (
+                        float(np.median(np.linalg.norm(cen_hat - cen, axis=-1)[sel]) * 100),
+                        int(sel.sum()),
+                    )
+            return dict(
+                corner_median_cm=float(np.median(err) * 100),
+                centre_median_cm=float(np.median(np.linalg.norm(cen_hat - cen, axis=-1)) * 100),
+                bearing_median_deg=float(np.median(bearing)),
+                corner_median_cm_in_view=float(np.median(err[seen]) * 100) if seen.any() else float("nan"),
+                corner_median_cm_not_in_view=float(np.median(err[~seen]) * 100) if (~seen).any() else float("nan"),
+                centre_median_cm_by_distance=per,
+                corner_median_cm_after_crossing=float(np.median(behind) * 100) if behind.size else float("nan"),
+                velocity_median_cm_s=float(np.median(v_err) * 100),
+            )
 
-        for i in range(updates):
-            pick = rng.integers(0, len(data[False]["x"]), a.batch)
-            p, o, loss = update(p, o, data[False]["x"][pick], data[False]["target"][pick])
-            if (i + 1) % max(1, updates // 4) == 0:
-                r = held_out(p, val)
-                history.append(dict(round=rnd, update=i + 1, train_loss=float(loss), **r))
-                report(f"round {rnd} update {i + 1}: train {float(loss):.5f}", r)
-                save()
-        return p
+        def report(tag, r):
+            per = ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in r["centre_median_cm_by_distance"].items())
+            print(f"{tag}: held-out median corner error {r['corner_median_cm']:.1f} cm (every corner in view "
+                  f"{r['corner_median_cm_in_view']:.1f}, else {r['corner_median_cm_not_in_view']:.1f}), centre "
+                  f"{r['centre_median_cm']:.1f} cm, bearing {r['bearing_median_deg']:.2f} deg; centre by distance {per}; "
+                  f"after the crossing {r['corner_median_cm_after_crossing']:.1f} cm; velocity "
+                  f"{r['velocity_median_cm_s']:.1f} cm/s ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
 
-    params = fit(params, a.updates, 0, data[True])
-    for rnd in range(1, a.dagger_rounds + 1):
-        new = collect(jax.random.fold_in(key, 100 + rnd), params, norm, True)
-        r = held_out(params, new[True])
-        history.append(dict(round=rnd, update=0, own_flights=True, **r))
-        report(f"round {rnd}: before the fit, on {len(new[True]['x'])} held-out steps of its own flights", r)
-        data[False] = {k: np.concatenate([data[False][k], new[False][k]]) for k in data[False]}
-        params = fit(params, a.dagger_updates, rnd, new[True])
+        def fit(p, updates, rnd, val):
+            opt = optax.adam(optax.cosine_decay_schedule(a.lr, updates))
+            o = opt.init(p)
 
-    with open(os.path.splitext(a.out)[0] + ".msgpack", "wb") as f:  # the readout, to fly again
-        f.write(flax.serialization.to_bytes(dict(params=params, mu=np.asarray(mu), sd=np.asarray(sd))))
+            @jax.jit
+            def update(p, o, x, c):
+                loss, g = jax.value_and_grad(lambda p: jnp.mean((net.apply(p, (x - mu) / sd) - target(c)) ** 2))(p)
+                upd, o = opt.update(g, o, p)
+                return optax.apply_updates(p, upd), o, loss
+
+            for i in range(updates):
+                pick = rng.integers(0, len(data[False]["x"]), a.batch)
+                p, o, loss = update(p, o, data[False]["x"][pick], data[False]["target"][pick])
+                if (i + 1) % max(1, updates // 4) == 0:
+                    r = held_out(p, val)
+                    history.append(dict(round=rnd, update=i + 1, train_loss=float(loss), **r))
+                    report(f"round {rnd} update {i + 1}: train {float(loss):.5f}", r)
+                    save()
+            return p
+
+        params = fit(params, a.updates, 0, data[True])
+        for rnd in range(1, a.dagger_rounds + 1):
+            new = collect(jax.random.fold_in(key, 100 + rnd), params, norm, True)
+            r = held_out(params, new[True])
+            history.append(dict(round=rnd, update=0, own_flights=True, **r))
+            report(f"round {rnd}: before the fit, on {len(new[True]['x'])} held-out steps of its own flights", r)
+            data[False] = {k: np.concatenate([data[False][k], new[False][k]]) for k in data[False]}
+            params = fit(params, a.dagger_updates, rnd, new[True])
+
+        with open(os.path.splitext(a.out)[0] + ".msgpack", "wb") as f:  # the readout, to fly again
+            f.write(flax.serialization.to_bytes(dict(params=params, mu=np.asarray(mu), sd=np.asarray(sd))))
     variants = dict(teacher=(False, False), readout=(False, False), readout_relative_yaw=(True, False),
                     readout_until_crossed=(True, True))  # fmt: skip
     for suite, suite_cfg in [c for name in (a.suites if a.fly_episodes else []) for c in
