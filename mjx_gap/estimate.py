@@ -1,0 +1,327 @@
+"""The gate's pose and the drone's velocity from the student's inputs alone: the binary masks and the 12 low-dim values.
+
+A model-based reading of the masks, beside the learned ones (``networks.VisualActor``). The student knows its roll
+and pitch, its collective thrust (``acc_b``) and the goal in its body frame (``obs["lowdim"]``, env.py), and the goal
+lies ``goal_offset`` beyond the gate's centre along the gate's yawed normal, the gate unpitched (SPEC §5). Relative to
+the drone the gate then has two unknowns: the drone's yaw measured from the gate's, ψ, and the gate's roll, φ.
+
+- ``fit_pose`` finds (ψ, φ) by Gauss-Newton on the distances of the mask's lit pixels to the outline that
+  ``render`` would draw for that pose (the lit pixels lie within half a line width of it, so the fit is sub-pixel);
+- ``track`` carries the fit from step to step (a coarse search when the gate first comes into view, then a few
+  Gauss-Newton steps from the last estimate) and filters the drone's position relative to the goal, known up to ψ,
+  into a velocity (a Kalman filter per axis driven by the known thrust);
+- ``privileged`` writes the estimate as SPEC §7's 29-value privileged observation, with the attitude's yaw measured
+  from the gate's (no absolute yaw is observable), so that a privileged expert can fly on it
+  (``tracking_policy``).
+
+Frame "G": axes of the world turned by the gate's yaw, so that the gate has yaw 0 and pitch 0 and roll φ; the
+drone's attitude in G is ``euler_quat(roll, pitch, ψ)``. Positions are relative to the goal. Shapes are for one
+world; callers vmap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from mjx_gap import math as qm
+from mjx_gap.geometry import Gate
+from mjx_gap.plant import GRAVITY, PlantParams, action_to_refs, inner_loop
+from mjx_gap.render import TWO_CAMERAS, CameraRig, clip_edges, points_in_cameras, project
+
+STATE_SIZE = 25
+"""Length of the tracker's flat state: [steps, seen, ψ, φ, position (3), velocity (3), covariance pp, pv, vv,
+inner-loop rate derivative (3) and rate (3), roll, pitch, thrust [N] (these nine of the step before), covariance of
+(ψ, φ): ψψ, ψφ, φφ]."""
+LOWDIM_SIZE = 12
+_FAR = 10.0  # [px] the distance given to points whose camera sees no edge of the predicted outline
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackerConfig:
+    """Static settings of the tracker; the geometry fields must match the environment's (``from_env``)."""
+
+    rig: CameraRig = TWO_CAMERAS
+    shape: str = "rectangle"
+    goal_offset: float = 1.5
+    """Goal beyond the gate's centre along its yawed normal [m] (EnvConfig.goal_offset)."""
+    dt: float = 0.01
+    """Control interval [s] (EnvConfig.dt)."""
+    lowdim_gain: float = 10.0
+    """Scale of ``obs["lowdim"]`` (env.LOWDIM_GAIN)."""
+    params: PlantParams = PlantParams()
+    """The plant the prediction step assumes (EnvConfig.params)."""
+    substeps: int = 10
+    """Substeps of the prediction step (EnvConfig.substeps)."""
+    points: int = 256
+    """Lit pixels used per camera view (a uniform subsample of them where more are lit)."""
+    min_points: int = 8
+    """Fewer lit pixels than this over all views: the fit is skipped and the last pose held."""
+    iters: int = 4
+    """Gauss-Newton steps per control step."""
+    huber_px: float = 1.5
+    """Distances beyond this many pixels are down-weighted (Huber), so stray assignments pull little."""
+    yaw_search_deg: float = 30.0
+    """The coarse search when the gate first comes into view spans ψ within ± this (the start's yaw spread is 15°,
+    the gate's 20°... relative yaw is the difference of the drone's deviation only: SPEC §5)."""
+    pixel_std: float = 0.45
+    """Standard deviation of a lit pixel's distance to the outline [px] (uniform within half the 1.5-px line)."""
+    yaw_rate_std: float = 0.02
+    """Random walk of ψ's prediction [rad/s] (plant mismatch: the inner loop's rates are predicted, not measured)."""
+    roll_rate_std: float = 0.001
+    """Random walk of the gate roll [rad/s] (the gate is fixed; numerical slack)."""
+    yaw_std0: float = 0.5
+    """Standard deviation of ψ before the gate is first seen [rad] (ψ = 0 assumed: the start faces the gate)."""
+    pos_std: float = 0.002
+    """Kalman filter: floor of the position measurement's standard deviation [m] (to which ψ's standard deviation
+    times the horizontal range to the goal is added)."""
+    accel_std: float = 0.5
+    """Kalman filter: standard deviation of the unmodelled acceleration [m/s²] (drag, contacts, thrust lag)."""
+    vel_std0: float = 1.0
+    """Kalman filter: prior standard deviation of the initial velocity [m/s]."""
+
+    @classmethod
+    def from_env(cls, env_config, **kw) -> TrackerConfig:
+        from mjx_gap.env import LOWDIM_GAIN
+
+        if not env_config.visual:
+            raise ValueError("the tracker reads the visual observations: the environment needs visual=True")
+        if not env_config.lowdim_prev_action:
+            raise ValueError("the tracker's prediction step needs the last action in lowdim (lowdim_prev_action=True)")
+        return cls(
+            rig=env_config.rig, shape=env_config.gate_shape, goal_offset=env_config.goal_offset, dt=env_config.dt,
+            lowdim_gain=LOWDIM_GAIN, params=env_config.params, substeps=env_config.substeps, **kw,
+        )  # fmt: skip
+
+    @property
+    def roll_period(self) -> float:
+        """The opening looks the same after this roll [rad]: π for the centrally symmetric shapes."""
+        return math.pi if self.shape in ("rectangle", "ellipse") else 2 * math.pi
+
+
+def split_lowdim(lowdim, cfg: TrackerConfig):
+    """(12,) low-dim observation -> roll, pitch, acc_b (3,), goal_b (3,), prev_action (4,)."""
+    if jnp.shape(lowdim) != (LOWDIM_SIZE,):
+        raise ValueError(f"lowdim must have shape ({LOWDIM_SIZE},), got {jnp.shape(lowdim)}")
+    x = lowdim / cfg.lowdim_gain
+    return x[0], x[1], x[2:5], x[5:8], x[8:12]
+
+
+def gate_seen_from(psi, phi, roll, pitch, goal_b, cfg: TrackerConfig):
+    """The gate that (ψ, φ) implies, in frame G with the drone at the origin, and the drone's attitude there."""
+    quat = qm.euler_quat(roll, pitch, psi)
+    goal = qm.quat_to_rot(quat) @ goal_b
+    centre = goal - jnp.array([cfg.goal_offset, 0.0, 0.0])
+    return Gate.shape(cfg.shape, centre, phi, 0.0), quat
+
+
+def outline_points(mask, cfg: TrackerConfig):
+    """Lit pixels of a (H, W * n) mask as pixel centres: uv (n, k, 2) and valid (n, k), k = cfg.points per view,
+    spread uniformly over the lit pixels (in reading order) where more are lit."""
+    rig, k = cfg.rig, cfg.points
+    if jnp.shape(mask) != rig.shape:
+        raise ValueError(f"mask must have shape {rig.shape} for this rig, got {jnp.shape(mask)}")
+    views = jnp.stack(jnp.split(jnp.asarray(mask).astype(bool), rig.n, axis=1))  # (n, H, W)
+    flat = views.reshape(rig.n, -1)
+    total = flat.sum(-1, keepdims=True)
+    rank = jnp.cumsum(flat, -1) - 1  # 0-based rank of each lit pixel
+    stride = jnp.maximum(1, -(-total // k))  # ceil(total / k)
+    keep = flat & (rank % stride == 0)
+
+    def pick(keep_one):
+        idx = jnp.nonzero(keep_one, size=k, fill_value=0)[0]
+        return idx, jnp.arange(k) < keep_one.sum()
+
+    idx, valid = jax.vmap(pick)(keep)
+    u = (idx % rig.width).astype(jnp.float32) + 0.5
+    v = (idx // rig.width).astype(jnp.float32) + 0.5
+    return jnp.stack([u, v], -1), valid
+
+
+def _segments(theta, roll, pitch, goal_b, cfg: TrackerConfig):
+    """Projected outline edges of pose theta = (ψ, φ): a, b (n, L, 2) pixel endpoints and drawn (n, L)."""
+    gate, quat = gate_seen_from(theta[0], theta[1], roll, pitch, goal_b, cfg)
+    cams = points_in_cameras(gate.corners_world(), jnp.zeros(3), quat, cfg.rig)  # (n, L, 3)
+
+    def one(c):
+        a, b, drawn = clip_edges(c)
+        return project(a, cfg.rig), project(b, cfg.rig), drawn
+
+    return jax.vmap(one)(cams)
+
+
+def point_distances(theta, uv, valid, roll, pitch, goal_b, cfg: TrackerConfig):
+    """(n, k) distance [px] of each lit pixel uv (n, k, 2) to the nearest drawn edge of pose theta's outline in its
+    own view (0 where not valid; _FAR where the view shows no edge)."""
+    a, b, drawn = _segments(theta, roll, pitch, goal_b, cfg)
+    d = (b - a)[:, None]  # (n, 1, L, 2)
+    rel = uv[:, :, None, :] - a[:, None]  # (n, k, L, 2)
+    dd = jnp.sum(d * d, -1)
+    s = jnp.clip(jnp.sum(rel * d, -1) / jnp.where(dd > 1e-9, dd, 1.0), 0.0, 1.0)
+    diff = rel - s[..., None] * d
+    d2 = jnp.where(drawn[:, None], jnp.sum(diff * diff, -1), jnp.inf)
+    dist = jnp.sqrt(jnp.minimum(jnp.min(d2, -1), _FAR**2) + 1e-6)
+    return jnp.where(valid, dist, 0.0)
+
+
+def fit_pose(theta, uv, valid, roll, pitch, goal_b, cfg: TrackerConfig, iters: int | None = None, prior=None):
+    """Gauss-Newton (Huber-weighted) from theta (2,) = (ψ, φ) on the lit pixels' distances to the outline, each
+    distance of standard deviation cfg.pixel_std; prior = (mean (2,), information (2, 2)) adds a Gaussian prior
+    (the step's prediction; φ's difference taken modulo its period). Returns the refined theta (2,) and its
+    covariance (2, 2) (the inverse of the final information)."""
+
+    def res(t):
+        return point_distances(t, uv, valid, roll, pitch, goal_b, cfg).reshape(-1)
+
+    w_valid = valid.reshape(-1).astype(jnp.float32)
+    mean, info = (theta, jnp.zeros((2, 2))) if prior is None else prior
+    damp = 1e-6 * jnp.eye(2)
+    for _ in range(cfg.iters if iters is None else iters):
+        r = res(theta)
+        jac = jax.jacfwd(res)(theta)  # (n k, 2)
+        w = w_valid * jnp.minimum(1.0, cfg.huber_px / jnp.maximum(r, 1e-6)) / cfg.pixel_std**2
+        d = theta - mean
+        d = d.at[1].set(wrap_roll(d[1], cfg))
+        h = jac.T @ (w[:, None] * jac) + info
+        g = jac.T @ (w * r) + info @ d
+        step = -jnp.linalg.solve(h + 1e-3 * jnp.diag(jnp.diag(h)) + damp, g)
+        theta = theta + jnp.clip(step, -0.1, 0.1)
+    jac = jax.jacfwd(res)(theta)
+    h = jac.T @ (w_valid[:, None] * jac) / cfg.pixel_std**2 + info + damp
+    return theta, jnp.linalg.inv(h)
+
+
+def _cost(theta, uv, valid, roll, pitch, goal_b, cfg):
+    d = point_distances(theta, uv, valid, roll, pitch, goal_b, cfg)
+    return jnp.sum(jnp.minimum(d, 3.0 * cfg.huber_px))
+
+
+def search_pose(uv, valid, roll, pitch, goal_b, cfg: TrackerConfig):
+    """Coarse search for (ψ, φ) over a joint grid: ψ within ±yaw_search_deg 5° apart, φ over its period 10° apart,
+    on every fourth lit pixel; the best node is then refined by ``fit_pose`` (8 steps)."""
+    sub_uv, sub_valid = uv[:, ::4], valid[:, ::4]
+    n_psi = int(2 * cfg.yaw_search_deg / 5.0) + 1
+    n_phi = int(round(math.degrees(cfg.roll_period) / 10.0))
+    psis = jnp.radians(jnp.linspace(-cfg.yaw_search_deg, cfg.yaw_search_deg, n_psi))
+    phis = jnp.arange(n_phi) * (cfg.roll_period / n_phi) - cfg.roll_period / 2
+    grid = jnp.stack(jnp.meshgrid(psis, phis, indexing="ij"), -1).reshape(-1, 2)
+    costs = jax.vmap(lambda t: _cost(t, sub_uv, sub_valid, roll, pitch, goal_b, cfg))(grid)
+    return fit_pose(grid[jnp.argmin(costs)], uv, valid, roll, pitch, goal_b, cfg, iters=8)[0]
+
+
+def wrap_roll(phi, cfg: TrackerConfig):
+    """φ into [-period/2, period/2)."""
+    p = cfg.roll_period
+    return jnp.mod(phi + p / 2, p) - p / 2
+
+
+def _dead_reckon(state, prev_action, cfg: TrackerConfig):
+    """The last estimate carried over one control step by the known plant under the last action (SPEC §4.2: the
+    inner loop's body rates and thrust, N substeps): predicted ψ, position, velocity and inner-loop state."""
+    params = cfg.params
+    thrust_ref, rate_ref = action_to_refs(params, prev_action)
+    h = cfg.dt / cfg.substeps
+    loop = inner_loop(params, h)
+    g = jnp.array([0.0, 0.0, GRAVITY])
+    quat = qm.euler_quat(state[19], state[20], state[2])
+    pos, vel, rate_dot, rate, thrust = state[4:7], state[7:10], state[13:16], state[16:19], state[21]
+    for _ in range(cfg.substeps):
+        rate_dot, rate, thrust = loop.step(rate_dot, rate, thrust, rate_ref, thrust_ref)
+        acc = qm.quat_to_rot(quat)[:, 2] * thrust / params.mass - g
+        pos = pos + vel * h + 0.5 * acc * h**2
+        vel = vel + acc * h
+        quat = qm.normalize(quat + 0.5 * qm.quat_mul(quat, jnp.concatenate([jnp.zeros(1), rate])) * h)
+    return qm.yaw(quat), pos, vel, rate_dot, rate
+
+
+def track(state, mask, lowdim, cfg: TrackerConfig):
+    """One step of the tracker: state (STATE_SIZE,) (zeros at an episode's start), mask (H, W * n), lowdim (12,) ->
+    new state.
+
+    The last estimate is carried over the step by the known plant under the last action (``_dead_reckon``: the
+    drone's yaw change, and the position and velocity the Kalman filter predicts). The pose (ψ, φ) is then searched
+    for when the gate is first seen, refined from the prediction after, and the prediction kept while fewer than
+    cfg.min_points pixels are lit. The position relative to the goal that the lowdim goal and the fitted ψ give is
+    the filter's measurement."""
+    if jnp.shape(state) != (STATE_SIZE,):
+        raise ValueError(f"tracker state must have shape ({STATE_SIZE},), got {jnp.shape(state)}")
+    roll, pitch, acc_b, goal_b, prev_action = split_lowdim(lowdim, cfg)
+    steps, seen, phi_prev, cov = state[0], state[1] > 0.5, state[3], state[10:13]
+    first = steps < 0.5
+    psi_pred, p_pred, v_pred, rate_dot, rate = _dead_reckon(state, prev_action, cfg)
+    psi_pred = jnp.where(first, state[2], psi_pred)
+    uv, valid = outline_points(mask, cfg)
+    has = valid.sum() >= cfg.min_points
+    # (ψ, φ): the prediction as prior, its covariance grown by the random walks; a search when first seen
+    tc = state[22:25]
+    t_cov = jnp.array([[tc[0], tc[1]], [tc[1], tc[2]]]) + jnp.diag(
+        jnp.array([cfg.yaw_rate_std, cfg.roll_rate_std]) ** 2 * cfg.dt
+    )
+    prior = jnp.stack([psi_pred, phi_prev])
+    searched = search_pose(uv, valid, roll, pitch, goal_b, cfg)
+    start = jnp.where(seen, prior, searched)
+    prior_info = jnp.where(seen, jnp.linalg.inv(t_cov), jnp.zeros((2, 2)))
+    theta_fit, cov_fit = fit_pose(start, uv, valid, roll, pitch, goal_b, cfg, prior=(prior, prior_info))
+    theta = jnp.where(has, theta_fit, prior)
+    t_cov = jnp.where(has, cov_fit, t_cov)
+    t_cov = jnp.where(seen | has, t_cov, jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
+    theta = theta.at[1].set(wrap_roll(theta[1], cfg))
+
+    # position relative to the goal in G (exact up to ψ's error), filtered into a velocity
+    rot = qm.quat_to_rot(qm.euler_quat(roll, pitch, theta[0]))
+    z = -rot @ goal_b
+    dt = cfg.dt
+    f = jnp.array([[1.0, dt], [0.0, 1.0]])
+    c = jnp.array([[cov[0], cov[1]], [cov[1], cov[2]]])
+    gq = jnp.array([0.5 * dt**2, dt])
+    c_pred = f @ c @ f.T + cfg.accel_std**2 * jnp.outer(gq, gq)
+    range_h = jnp.linalg.norm(z[:2])
+    z_var = cfg.pos_std**2 + range_h**2 * t_cov[0, 0]
+    gain = c_pred[:, 0] / (c_pred[0, 0] + z_var)
+    e = z - p_pred
+    c_new = c_pred - jnp.outer(gain, c_pred[0])
+    c0 = jnp.array([[cfg.pos_std**2, 0.0], [0.0, cfg.vel_std0**2]])
+    pos = jnp.where(first, z, p_pred + gain[0] * e)
+    vel = jnp.where(first, jnp.zeros(3), v_pred + gain[1] * e)
+    c_out = jnp.where(first, c0, c_new)
+    zero3 = jnp.zeros(3)
+    return jnp.concatenate([
+        jnp.stack([steps + 1, (seen | has).astype(jnp.float32)]), theta, pos, vel,
+        jnp.stack([c_out[0, 0], c_out[0, 1], c_out[1, 1]]),
+        jnp.where(first, zero3, rate_dot), jnp.where(first, zero3, rate),
+        jnp.stack([roll, pitch, acc_b[2] * cfg.params.mass]),
+        jnp.stack([t_cov[0, 0], t_cov[0, 1], t_cov[1, 1]]),
+    ])  # fmt: skip
+
+
+def privileged(state, lowdim, cfg: TrackerConfig):
+    """SPEC §7's privileged observation (29,) as the tracker state estimates it: [v_b, quat (yaw from the gate's),
+    acc_b, the opening's 4 bounding corners in the body frame (12), goal_b, prev_action]."""
+    from mjx_gap.env import _bounding_corners
+
+    roll, pitch, acc_b, goal_b, prev = split_lowdim(lowdim, cfg)
+    gate, quat = gate_seen_from(state[2], state[3], roll, pitch, goal_b, cfg)
+    rot = qm.quat_to_rot(quat)
+    corners_b = _bounding_corners(gate) @ rot  # drone at the origin of G
+    v_b = state[7:10] @ rot
+    return jnp.concatenate([v_b, quat, acc_b, corners_b.reshape(-1), goal_b, prev])
+
+
+def tracking_policy(expert, cfg: TrackerConfig):
+    """A policy of the student's inputs alone (``obs["mask"]``, ``obs["lowdim"]``): the tracker's estimate fed to a
+    privileged ``expert`` (a ``qpg.train.Policy`` of the 29-value observation, carry-free). Its carry is the tracker
+    state (zeros at an episode's start)."""
+    from mjx_gap.algos.qpg.train import Policy
+
+    if expert.carry_dim != 0:
+        raise ValueError("tracking_policy needs a privileged expert without recurrent state")
+
+    def apply(params, obs, carry):
+        new = track(carry, obs["mask"], obs["lowdim"], cfg)
+        act, _ = expert.apply(params, dict(privileged=privileged(new, obs["lowdim"], cfg)), jnp.zeros(0))
+        return act, new
+
+    return Policy(apply, expert.params, STATE_SIZE)
