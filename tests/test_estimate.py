@@ -1,0 +1,145 @@
+"""The model-based reading of the masks (mjx_gap.estimate) against the truth it estimates and plain-loop references."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_gap import estimate
+from mjx_gap import math as qm
+from mjx_gap.env import EnvConfig, GapEnv
+from mjx_gap.physics import full_step
+
+CFG = EnvConfig(physics="jax", visual=True)
+TC = estimate.TrackerConfig.from_env(CFG)
+
+
+@pytest.fixture(scope="module")
+def worlds():
+    env = GapEnv(CFG)
+    return env, jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 24))
+
+
+def relative_yaw(s):
+    """The drone's yaw measured from the gate's (what ψ estimates)."""
+    d = qm.yaw(s.quad.quat) - qm.yaw(s.gate.quat)
+    return (d + np.pi) % (2 * np.pi) - np.pi
+
+
+def test_outline_points_are_lit_pixels_spread_over_the_outline(worlds):
+    _, s = worlds
+    mask = np.asarray(s.obs["mask"][0])
+    uv, valid = jax.device_get(estimate.outline_points(mask, TC))
+    w = TC.rig.width
+    for cam in range(TC.rig.n):
+        view = mask[:, cam * w : (cam + 1) * w]
+        lit = np.argwhere(view)  # (row, col) in reading order, as a plain loop would visit them
+        stride = max(1, -(-len(lit) // TC.points))
+        expect = lit[::stride][:, ::-1] + 0.5  # (u, v) pixel centres
+        got = uv[cam][valid[cam]]
+        np.testing.assert_allclose(got, expect)
+        assert valid[cam].sum() == len(expect) <= TC.points
+
+
+def test_point_distances_match_a_loop_over_the_projected_edges(worlds):
+    _, s = worlds
+    roll, pitch, _, goal_b, _ = estimate.split_lowdim(s.obs["lowdim"][0], TC)
+    theta = jnp.array([0.1, 0.4])
+    uv = jnp.array(np.random.default_rng(0).uniform([0, 0], [150, 84], (2, 16, 2)), jnp.float32)
+    valid = jnp.ones((2, 16), bool).at[1, 3].set(False)
+    got = np.asarray(estimate.point_distances(theta, uv, valid, roll, pitch, goal_b, TC))
+    a, b, drawn = jax.device_get(estimate._segments(theta, roll, pitch, goal_b, TC))
+    for c in range(2):
+        for k in range(16):
+            if not valid[c, k]:
+                assert got[c, k] == 0.0
+                continue
+            best = np.inf
+            for e in np.nonzero(drawn[c])[0]:  # dense samples of every drawn edge
+                pts = a[c, e] + np.linspace(0, 1, 20001)[:, None] * (b[c, e] - a[c, e])
+                best = min(best, np.min(np.linalg.norm(pts - np.asarray(uv[c, k]), axis=-1)))
+            assert got[c, k] == pytest.approx(min(best, 10.0), abs=2e-3)
+
+
+def test_search_and_fit_recover_the_gate_from_a_rendered_mask(worlds):
+    """ψ and φ to a fraction of a degree, the corners that the privileged observation holds to millimetres."""
+    _, s = worlds
+    state = jax.jit(jax.vmap(lambda m, lo: estimate.track(jnp.zeros(estimate.STATE_SIZE), m, lo, TC)))(
+        s.obs["mask"], s.obs["lowdim"]
+    )
+    est = jax.vmap(lambda x, lo: estimate.privileged(x, lo, TC))(state, s.obs["lowdim"])
+    seen = np.asarray(state[:, 1]) > 0.5
+    assert seen.sum() >= 20  # resets face the gate
+    d_psi = np.degrees(np.abs(np.asarray(state[:, 2]) - np.asarray(relative_yaw(s))))
+    d_phi = np.degrees(np.asarray(state[:, 3]) - np.asarray(qm.roll_pitch(s.gate.quat)[0]))
+    d_phi = np.abs((d_phi + 90) % 180 - 90)  # the rectangle repeats after 180°
+    corners = np.linalg.norm(np.asarray(est[:, 10:22] - s.obs["privileged"][:, 10:22]).reshape(-1, 4, 3), axis=-1)
+    assert np.max(d_psi[seen]) < 0.3 and np.max(d_phi[seen]) < 2.0
+    assert np.max(corners[seen]) < 0.01 and np.median(corners[seen]) < 0.003
+    # the attitude with its yaw from the gate's; the goal, thrust and last action passed through
+    quat = jax.vmap(lambda q, p: qm.euler_quat(*qm.roll_pitch(q), p))(s.quad.quat, jnp.asarray(relative_yaw(s)))
+    np.testing.assert_allclose(np.abs(np.sum(np.asarray(est[:, 3:7]) * np.asarray(quat), -1))[seen], 1.0, atol=1e-4)
+    np.testing.assert_allclose(est[:, 7:10], s.obs["privileged"][:, 7:10], atol=1e-5)
+    np.testing.assert_allclose(est[:, 22:], s.obs["privileged"][:, 22:], atol=1e-5)
+
+
+def test_dead_reckoning_matches_the_pure_jax_step(worlds):
+    """One control step predicted from the true state equals the full model's step (pure JAX, same plant)."""
+    _, s = worlds
+    s0 = jax.tree.map(lambda x: x[0], s)
+    q = s0.quad.replace(rate=jnp.array([0.5, -0.3, 0.8]), rate_dot=jnp.array([3.0, 1.0, -2.0]), thrust=jnp.array(14.0))
+    action = jnp.array([0.1, 0.2, -0.3, 0.4])
+    new = full_step(CFG.params, q, action, s0.gate, "jax", CFG.substeps, CFG.dt, False)[0]
+    yaw_g = qm.yaw(s0.gate.quat)
+    to_g = qm.quat_to_rot(qm.axis_angle_quat(jnp.array([0.0, 0.0, 1.0]), yaw_g)).T  # world -> G
+    roll, pitch = qm.roll_pitch(q.quat)
+    state = jnp.zeros(estimate.STATE_SIZE)
+    state = state.at[2].set(qm.yaw(q.quat) - yaw_g).at[4:7].set(to_g @ (q.pos - s0.goal)).at[7:10].set(to_g @ q.vel)
+    state = state.at[13:16].set(q.rate_dot).at[16:19].set(q.rate).at[19:22].set(jnp.stack([roll, pitch, q.thrust]))
+    psi, pos, vel, rate_dot, rate = estimate._dead_reckon(state, action, TC)
+    np.testing.assert_allclose(psi, qm.yaw(new.quat) - yaw_g, atol=1e-5)
+    np.testing.assert_allclose(pos, to_g @ (new.pos - s0.goal), atol=1e-5)
+    np.testing.assert_allclose(vel, to_g @ new.vel, atol=1e-4)
+    np.testing.assert_allclose(rate, new.rate, atol=1e-5)
+    np.testing.assert_allclose(rate_dot, new.rate_dot, atol=1e-3)
+
+
+def test_tracker_follows_a_flight(worlds):
+    """Along 60 steps of a fixed action sequence the velocity estimate converges and the corners stay close."""
+    env, s = worlds
+    s = jax.tree.map(lambda x: x[:8], s)
+    actions = jnp.asarray(CFG.params.hover_action) + jnp.array([0.05, 0.03, 0.06, -0.04])
+
+    @jax.jit
+    def run(s):
+        def body(carry, _):
+            s, c = carry
+            c = jax.vmap(lambda x, m, lo: estimate.track(x, m, lo, TC))(c, s.obs["mask"], s.obs["lowdim"])
+            est = jax.vmap(lambda x, lo: estimate.privileged(x, lo, TC))(c, s.obs["lowdim"])
+            s = jax.vmap(env.step)(s, jnp.broadcast_to(actions, (8, 4)))
+            return (s, c), (est, s.obs["privileged"])
+
+        return jax.lax.scan(body, (s, jnp.zeros((8, estimate.STATE_SIZE))), None, 60)[1]
+
+    est, true = jax.device_get(run(s))
+    # est[t] estimates the observation before step t, true[t] is the one after it
+    true = np.concatenate([np.asarray(s.obs["privileged"])[None], true[:-1]])
+    vel = np.linalg.norm(est[:, :, :3] - true[:, :, :3], axis=-1)
+    corners = np.linalg.norm((est[:, :, 10:22] - true[:, :, 10:22]).reshape(60, 8, 4, 3), axis=-1).mean(-1)
+    assert np.median(vel[30:]) < 0.02 and np.max(vel[30:]) < 0.1
+    assert np.median(corners) < 0.005
+
+
+def test_bad_inputs_are_named():
+    with pytest.raises(ValueError, match="visual=True"):
+        estimate.TrackerConfig.from_env(EnvConfig(physics="jax"))
+    with pytest.raises(ValueError, match="lowdim_prev_action"):
+        estimate.TrackerConfig.from_env(dataclasses.replace(CFG, lowdim_prev_action=False))
+    with pytest.raises(ValueError, match="mask must have shape"):
+        estimate.outline_points(jnp.zeros((84, 150), bool), TC)
+    with pytest.raises(ValueError, match="lowdim must have shape"):
+        estimate.track(jnp.zeros(estimate.STATE_SIZE), jnp.zeros((84, 300), bool), jnp.zeros(11), TC)
+    with pytest.raises(ValueError, match="tracker state must have shape"):
+        estimate.track(jnp.zeros(3), jnp.zeros((84, 300), bool), jnp.zeros(12), TC)
