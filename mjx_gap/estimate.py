@@ -64,6 +64,10 @@ class TrackerConfig:
     """Gauss-Newton steps per control step."""
     huber_px: float = 1.5
     """Distances beyond this many pixels are down-weighted (Huber), so stray assignments pull little."""
+    search_step_deg: tuple[float, float] = (5.0, 10.0)
+    """Grid spacing of the coarse search in ψ and φ [deg]."""
+    search_stride: int = 8
+    """The coarse search scores every this-many-th of the lit pixels used."""
     yaw_search_deg: float = 30.0
     """The coarse search when the gate first comes into view spans ψ within ± this (the start's yaw spread is 15°,
     the gate's 20°... relative yaw is the difference of the drone's deviation only: SPEC §5)."""
@@ -200,11 +204,12 @@ def _cost(theta, uv, valid, roll, pitch, goal_b, cfg):
 
 
 def search_pose(uv, valid, roll, pitch, goal_b, cfg: TrackerConfig):
-    """Coarse search for (ψ, φ) over a joint grid: ψ within ±yaw_search_deg 5° apart, φ over its period 10° apart,
-    on every fourth lit pixel; the best node is then refined by ``fit_pose`` (8 steps)."""
-    sub_uv, sub_valid = uv[:, ::4], valid[:, ::4]
-    n_psi = int(2 * cfg.yaw_search_deg / 5.0) + 1
-    n_phi = int(round(math.degrees(cfg.roll_period) / 10.0))
+    """Coarse search for (ψ, φ) over a joint grid (ψ within ±yaw_search_deg, cfg.search_step_deg[0] apart; φ over its
+    period, cfg.search_step_deg[1] apart) on every cfg.search_stride-th lit pixel; the best node is then refined by
+    ``fit_pose`` (8 steps). Evaluated at every step under vmap (a select, not a branch), so kept small."""
+    sub_uv, sub_valid = uv[:, :: cfg.search_stride], valid[:, :: cfg.search_stride]
+    n_psi = int(round(2 * cfg.yaw_search_deg / cfg.search_step_deg[0])) + 1
+    n_phi = int(round(math.degrees(cfg.roll_period) / cfg.search_step_deg[1]))
     psis = jnp.radians(jnp.linspace(-cfg.yaw_search_deg, cfg.yaw_search_deg, n_psi))
     phis = jnp.arange(n_phi) * (cfg.roll_period / n_phi) - cfg.roll_period / 2
     grid = jnp.stack(jnp.meshgrid(psis, phis, indexing="ij"), -1).reshape(-1, 2)
