@@ -134,12 +134,13 @@ def outline_points(mask, cfg: TrackerConfig):
     rank = jnp.cumsum(flat, -1) - 1  # 0-based rank of each lit pixel
     stride = jnp.maximum(1, -(-total // k))  # ceil(total / k)
     keep = flat & (rank % stride == 0)
+    slot = jnp.where(keep, rank // stride, k)  # the kept pixels' places in the output, in reading order
 
-    def pick(keep_one):
-        idx = jnp.nonzero(keep_one, size=k, fill_value=0)[0]
-        return idx, jnp.arange(k) < keep_one.sum()
+    def pick(slot_one):
+        idx = jnp.zeros(k, jnp.int32).at[slot_one].set(jnp.arange(slot_one.shape[0], dtype=jnp.int32), mode="drop")
+        return idx, jnp.arange(k) < jnp.sum(slot_one < k)
 
-    idx, valid = jax.vmap(pick)(keep)
+    idx, valid = jax.vmap(pick)(slot)
     u = (idx % rig.width).astype(jnp.float32) + 0.5
     v = (idx // rig.width).astype(jnp.float32) + 0.5
     return jnp.stack([u, v], -1), valid
