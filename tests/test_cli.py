@@ -91,6 +91,19 @@ def test_evaluate_at_fixed_gate_rolls(tmp_path, capsys):
     assert "gate roll exactly ±50°" in capsys.readouterr().err
 
 
+def test_evaluate_flies_the_expert_on_the_tracker(tmp_path):
+    """--tracker: the expert reads estimate's reading of the masks; the episodes come out as for any policy."""
+    import json
+
+    from train.evaluate import main
+
+    out = tmp_path / "t.json"
+    main(["--checkpoint", "pretrained/expert_track", "--tracker", "--episodes", "2", "--physics", "jax",
+          "--json", str(out)])  # fmt: skip
+    blob = json.loads(out.read_text())
+    assert blob["tracker"] is True and blob["results"]["train"]["episodes"] == 2
+
+
 def test_roll_tables_keep_an_exact_roll_in_one_bin_and_count_each_roll():
     from mjx_gap.algos.qpg.train import roll_tables
 

@@ -1,6 +1,9 @@
 """Evaluate a checkpoint per SPEC §11 (MJX physics by default, deterministic actions).
 
-python -m train.evaluate --checkpoint DIR --suite {train,real,shapes} --episodes N --seed S [--json PATH]
+python -m train.evaluate --checkpoint DIR --suite {train,real,shapes} --episodes N --seed S [--json PATH] [--tracker]
+
+``--tracker`` flies a privileged expert on ``mjx_gap.estimate``'s reading of the masks and the low-dimensional values
+(the student's inputs alone): a visual policy made of a fixed estimator and the frozen expert (docs/DEVIATIONS.md 25).
 """
 
 from __future__ import annotations
@@ -58,6 +61,8 @@ def main(argv=None):
                     help="diagnosis only: gate roll range ±deg instead of SPEC's (the output says so)")  # fmt: skip
     ap.add_argument("--gate-roll-deg", type=float, nargs="+", default=None,
                     help="diagnosis only: the gate roll is exactly ±each of these [deg], as in the real suite")  # fmt: skip
+    ap.add_argument("--tracker", action="store_true",
+                    help="fly the (privileged) expert on mjx_gap.estimate's reading of the masks and low-dim values")  # fmt: skip
     a = ap.parse_args(argv)
     if a.gate_roll_max_deg is not None and a.gate_roll_deg:
         ap.error("--gate-roll-max-deg and --gate-roll-deg exclude each other")
@@ -73,7 +78,12 @@ def main(argv=None):
         cfg, actor_params, stats, _, _ = load_policy(a.checkpoint)
         policy = make_policy(cfg, actor_params, stats)
     results = {}
-    suites = suite_configs(dataclasses.replace(cfg.env, physics=a.physics), a.suite)
+    env_base = dataclasses.replace(cfg.env, physics=a.physics)
+    if a.tracker:
+        if policy.carry_dim != 0:
+            ap.error("--tracker needs a privileged expert checkpoint (this policy is recurrent: a visual one?)")
+        env_base = dataclasses.replace(env_base, visual=True)
+    suites = suite_configs(env_base, a.suite)
     if a.gate_roll_max_deg is not None:
         roll = math.radians(a.gate_roll_max_deg)
         suites = [(f"{n}-roll{a.gate_roll_max_deg:g}", limit_gate_roll(e, roll)) for n, e in suites]
@@ -85,8 +95,13 @@ def main(argv=None):
         print(f"note: gate roll exactly ±{tag}° (diagnosis; not a SPEC suite)", file=sys.stderr)
     for name, env_cfg in suites:
         prog = lambda i, n, name=name: print(f"  {name}: {i}/{n} episodes", file=sys.stderr)  # noqa: E731
+        flown = policy
+        if a.tracker:
+            from mjx_gap import estimate
+
+            flown = estimate.tracking_policy(policy, estimate.TrackerConfig.from_env(env_cfg))
         res = evaluate(
-            env_cfg, policy, jax.random.PRNGKey(a.seed), a.episodes, batch=min(a.batch, a.episodes), progress=prog
+            env_cfg, flown, jax.random.PRNGKey(a.seed), a.episodes, batch=min(a.batch, a.episodes), progress=prog
         )
         results[name] = res
         print(f"{name:<10} success {res['success']:.3f}  clean {res['clean']:.3f}  collision {res['collision']:.3f}  "
@@ -110,7 +125,9 @@ def main(argv=None):
             "           under-roll at the gate [deg] (gate roll − drone roll at the crossing or the end, median): "
             + "  ".join(f"{k}: {v:+.0f}" for k, v in res["under_roll_by_roll_deg"].items())
         )
-    out = dict(checkpoint=a.checkpoint, suite=a.suite, seed=a.seed, physics=a.physics, results=results)
+    out = dict(
+        checkpoint=a.checkpoint, suite=a.suite, seed=a.seed, physics=a.physics, tracker=a.tracker, results=results
+    )
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=2)
