@@ -59,7 +59,7 @@ class TrackerConfig:
     points: int = 256
     """Lit pixels used per camera view (a uniform subsample of them where more are lit)."""
     min_points: int = 8
-    """Fewer lit pixels than this over all views: the fit is skipped and the last pose held."""
+    """Fewer lit pixels than this over all views: the fit is skipped and the prediction kept."""
     iters: int = 4
     """Gauss-Newton steps per control step."""
     huber_px: float = 1.5
@@ -69,8 +69,8 @@ class TrackerConfig:
     search_stride: int = 8
     """The coarse search scores every this-many-th of the lit pixels used."""
     yaw_search_deg: float = 30.0
-    """The coarse search when the gate first comes into view spans ψ within ± this (the start's yaw spread is 15°,
-    the gate's 20°... relative yaw is the difference of the drone's deviation only: SPEC §5)."""
+    """The coarse search when the gate first comes into view spans ψ within ± this [deg] (at a reset ψ is the start's
+    yaw deviation from the gate's, within ±15°: SPEC §5)."""
     pixel_std: float = 0.45
     """Standard deviation of a lit pixel's distance to the outline [px] (uniform within half the 1.5-px line)."""
     yaw_rate_std: float = 0.02

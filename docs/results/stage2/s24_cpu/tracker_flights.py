@@ -5,8 +5,8 @@
 
 ``pretrained/expert_track`` (deterministic) reads, at every step, the 29-value observation that
 ``estimate.track`` / ``estimate.privileged`` make of the masks and the 12 low-dimensional values alone (the
-``tracker`` row; ``teacher``: the expert on the true values, same episodes), over ``train.evaluate``'s suites and
-seed. ``--set`` changes a ``TrackerConfig`` field (numbers only). ``--errors`` also flies ``--batch`` episodes of
+``tracker`` row; ``teacher``: the expert on the true values, same episodes; ``tracker_true_velocity``: the
+tracker's reading with the true velocity put back, a diagnosis), over ``train.evaluate``'s suites and seed. ``--set`` changes a ``TrackerConfig`` field (numbers only). ``--errors`` also flies ``--batch`` episodes of
 the first suite recording the estimate's errors against the truth (median over steps of corners, velocity, ψ).
 """
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from mjx_gap import estimate
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
+from mjx_gap.algos.qpg.train import Policy, evaluate, load_policy, make_policy
 from mjx_gap.env import GapEnv, full_distribution, step_frozen
 from train.evaluate import suite_configs
 
@@ -64,6 +64,17 @@ def errors(env_cfg, teacher, tc, key, n):
     )  # fmt: skip
 
 
+def true_velocity(teacher, tc):
+    """The tracking policy with the true body-frame velocity in place of the estimate (reads the privileged one)."""
+
+    def apply(params, obs, carry):
+        new = estimate.track(carry, obs["mask"], obs["lowdim"], tc)
+        seen = estimate.privileged(new, obs["lowdim"], tc).at[:3].set(obs["privileged"][:3])
+        return teacher.apply(params, dict(privileged=seen), jnp.zeros(0))[0], new
+
+    return Policy(apply, teacher.params, estimate.STATE_SIZE)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out")
@@ -94,10 +105,12 @@ def main():
         out["errors"] = errors(suite_cfg, teacher, tc, jax.random.PRNGKey(a.seed + 1), a.batch)
         print(f"errors ({a.batch} flights, {time.time() - t0:.0f} s): {out['errors']}", flush=True)
         save()
+    policies = dict(teacher=lambda: teacher, tracker=lambda: estimate.tracking_policy(teacher, tc),
+                    tracker_true_velocity=lambda: true_velocity(teacher, tc))  # fmt: skip
     for suite, suite_cfg in [c for name in a.suites for c in suite_configs(env_cfg, name)]:
         out["flights"][suite] = {}
         for name in a.variants:
-            pol = teacher if name == "teacher" else estimate.tracking_policy(teacher, tc)
+            pol = policies[name]()
             t1 = time.time()
             r = evaluate(suite_cfg, pol, jax.random.PRNGKey(a.seed), a.episodes, batch=min(a.batch, a.episodes))
             out["flights"][suite][name] = {k: r[k] for k in ("success", "clean", "traversed", "collision", "floor",
