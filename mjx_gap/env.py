@@ -301,7 +301,7 @@ class GapEnv:
         if c.accel_noise > 0:
             acc_b = acc_b + c.accel_noise * jax.random.normal(key, (3,))
         v_b = q.vel @ r
-        corners = _bounding_corners(state.gate)  # (4, 3) world
+        corners = bounding_corners(state.gate)  # (4, 3) world
         corners_b = (corners - q.pos) @ r
         goal_b = (state.goal - q.pos) @ r
         priv = jnp.concatenate([v_b, q.quat, acc_b, corners_b.reshape(-1), goal_b, state.prev_action])
@@ -445,7 +445,7 @@ def _check_action(action):
         raise ValueError(f"action must have shape (4,) for one world (vmap for batches), got {jnp.shape(action)}")
 
 
-def _bounding_corners(gate: Gate):
+def bounding_corners(gate: Gate):
     """(4, 3) world corners of the opening's axis-aligned bounding rectangle in the gate plane (the
     rectangle's own corners for the SPEC gate), ordered like Gate.rectangle's."""
     hw, hh = _half_extent(gate)

@@ -25,9 +25,11 @@ import dataclasses
 import math
 
 import jax
+import jax.custom_batching
 import jax.numpy as jnp
 
 from mjx_gap import math as qm
+from mjx_gap.env import LOWDIM_GAIN, bounding_corners
 from mjx_gap.geometry import Gate
 from mjx_gap.plant import GRAVITY, PlantParams, action_to_refs, inner_loop
 from mjx_gap.render import TWO_CAMERAS, CameraRig, clip_edges, points_in_cameras, project
@@ -50,7 +52,7 @@ class TrackerConfig:
     """Goal beyond the gate's centre along its yawed normal [m] (EnvConfig.goal_offset)."""
     dt: float = 0.01
     """Control interval [s] (EnvConfig.dt)."""
-    lowdim_gain: float = 10.0
+    lowdim_gain: float = LOWDIM_GAIN
     """Scale of ``obs["lowdim"]`` (env.LOWDIM_GAIN)."""
     params: PlantParams = PlantParams()
     """The plant the prediction step assumes (EnvConfig.params)."""
@@ -89,8 +91,6 @@ class TrackerConfig:
 
     @classmethod
     def from_env(cls, env_config, **kw) -> TrackerConfig:
-        from mjx_gap.env import LOWDIM_GAIN
-
         if not env_config.visual:
             raise ValueError("the tracker reads the visual observations: the environment needs visual=True")
         if not env_config.lowdim_prev_action:
@@ -184,16 +184,19 @@ def fit_pose(theta, uv, valid, roll, pitch, goal_b, cfg: TrackerConfig, iters: i
     w_valid = valid.reshape(-1).astype(jnp.float32)
     mean, info = (theta, jnp.zeros((2, 2))) if prior is None else prior
     damp = 1e-6 * jnp.eye(2)
-    for _ in range(cfg.iters if iters is None else iters):
-        r = res(theta)
-        jac = jax.jacfwd(res)(theta)  # (n k, 2)
+
+    def gn_step(_, theta):
+        r, jvp = jax.linearize(res, theta)
+        jac = jax.vmap(jvp, out_axes=-1)(jnp.eye(2))  # (n k, 2)
         w = w_valid * jnp.minimum(1.0, cfg.huber_px / jnp.maximum(r, 1e-6)) / cfg.pixel_std**2
         d = theta - mean
         d = d.at[1].set(wrap_roll(d[1], cfg))
         h = jac.T @ (w[:, None] * jac) + info
         g = jac.T @ (w * r) + info @ d
         step = -jnp.linalg.solve(h + 1e-3 * jnp.diag(jnp.diag(h)) + damp, g)
-        theta = theta + jnp.clip(step, -0.1, 0.1)
+        return theta + jnp.clip(step, -0.1, 0.1)
+
+    theta = jax.lax.fori_loop(0, cfg.iters if iters is None else iters, gn_step, theta)  # a loop: small programs
     jac = jax.jacfwd(res)(theta)
     h = jac.T @ (w_valid[:, None] * jac) / cfg.pixel_std**2 + info + damp
     return theta, jnp.linalg.inv(h)
@@ -207,7 +210,8 @@ def _cost(theta, uv, valid, roll, pitch, goal_b, cfg):
 def search_pose(uv, valid, roll, pitch, goal_b, cfg: TrackerConfig):
     """Coarse search for (ψ, φ) over a joint grid (ψ within ±yaw_search_deg, cfg.search_step_deg[0] apart; φ over its
     period, cfg.search_step_deg[1] apart) on every cfg.search_stride-th lit pixel; the best node is then refined by
-    ``fit_pose`` (8 steps). Evaluated at every step under vmap (a select, not a branch), so kept small."""
+    ``fit_pose`` (8 steps). ``track`` runs it through ``search_pose_where``, only when a gate first comes into
+    view."""
     sub_uv, sub_valid = uv[:, :: cfg.search_stride], valid[:, :: cfg.search_stride]
     n_psi = int(round(2 * cfg.yaw_search_deg / cfg.search_step_deg[0])) + 1
     n_phi = int(round(math.degrees(cfg.roll_period) / cfg.search_step_deg[1]))
@@ -216,6 +220,29 @@ def search_pose(uv, valid, roll, pitch, goal_b, cfg: TrackerConfig):
     grid = jnp.stack(jnp.meshgrid(psis, phis, indexing="ij"), -1).reshape(-1, 2)
     costs = jax.vmap(lambda t: _cost(t, sub_uv, sub_valid, roll, pitch, goal_b, cfg))(grid)
     return fit_pose(grid[jnp.argmin(costs)], uv, valid, roll, pitch, goal_b, cfg, iters=8)[0]
+
+
+def search_pose_where(need, uv, valid, roll, pitch, goal_b, cfg: TrackerConfig):
+    """``search_pose`` where ``need`` (a bool), zeros elsewhere, without paying for the search where it is not needed.
+
+    One world: a branch (``lax.cond``). Under ``vmap`` a branch on a batched predicate would become a select that
+    runs the search in every world; a custom batching rule instead runs it for the whole batch only at the steps
+    where any world needs it (a gate first coming into view: at the reset for most worlds, rarely after)."""
+
+    def one(need, uv, valid, roll, pitch, goal_b):
+        return jax.lax.cond(need, lambda: search_pose(uv, valid, roll, pitch, goal_b, cfg), lambda: jnp.zeros(2))
+
+    gated = jax.custom_batching.custom_vmap(one)
+
+    @gated.def_vmap
+    def _rule(axis_size, in_batched, need, *args):
+        args = [a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a))) for a, b in zip(args, in_batched[1:])]
+        need = need if in_batched[0] else jnp.broadcast_to(need, (axis_size,))
+        search = jax.vmap(lambda *a: search_pose(*a, cfg))
+        out = jax.lax.cond(jnp.any(need), lambda: search(*args), lambda: jnp.zeros((axis_size, 2)))
+        return jnp.where(need[:, None], out, 0.0), True
+
+    return gated(need, uv, valid, roll, pitch, goal_b)
 
 
 def wrap_roll(phi, cfg: TrackerConfig):
@@ -267,7 +294,7 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
         jnp.array([cfg.yaw_rate_std, cfg.roll_rate_std]) ** 2 * cfg.dt
     )
     prior = jnp.stack([psi_pred, phi_prev])
-    searched = search_pose(uv, valid, roll, pitch, goal_b, cfg)
+    searched = search_pose_where(~seen & has, uv, valid, roll, pitch, goal_b, cfg)
     start = jnp.where(seen, prior, searched)
     prior_info = jnp.where(seen, jnp.linalg.inv(t_cov), jnp.zeros((2, 2)))
     theta_fit, cov_fit = fit_pose(start, uv, valid, roll, pitch, goal_b, cfg, prior=(prior, prior_info))
@@ -306,12 +333,10 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
 def privileged(state, lowdim, cfg: TrackerConfig):
     """SPEC §7's privileged observation (29,) as the tracker state estimates it: [v_b, quat (yaw from the gate's),
     acc_b, the opening's 4 bounding corners in the body frame (12), goal_b, prev_action]."""
-    from mjx_gap.env import _bounding_corners
-
     roll, pitch, acc_b, goal_b, prev = split_lowdim(lowdim, cfg)
     gate, quat = gate_seen_from(state[2], state[3], roll, pitch, goal_b, cfg)
     rot = qm.quat_to_rot(quat)
-    corners_b = _bounding_corners(gate) @ rot  # drone at the origin of G
+    corners_b = bounding_corners(gate) @ rot  # drone at the origin of G
     v_b = state[7:10] @ rot
     return jnp.concatenate([v_b, quat, acc_b, corners_b.reshape(-1), goal_b, prev])
 

@@ -14,6 +14,9 @@ from mjx_gap.physics import full_step
 
 CFG = EnvConfig(physics="jax", visual=True)
 TC = estimate.TrackerConfig.from_env(CFG)
+track_one = jax.jit(lambda x, m, lo: estimate.track(x, m, lo, TC))
+track_batch = jax.jit(jax.vmap(lambda x, m, lo: estimate.track(x, m, lo, TC)))  # shared: compiled once
+privileged_batch = jax.jit(jax.vmap(lambda x, lo: estimate.privileged(x, lo, TC)))
 
 
 @pytest.fixture(scope="module")
@@ -66,10 +69,8 @@ def test_point_distances_match_a_loop_over_the_projected_edges(worlds):
 def test_search_and_fit_recover_the_gate_from_a_rendered_mask(worlds):
     """ψ and φ to a fraction of a degree, the corners that the privileged observation holds to millimetres."""
     _, s = worlds
-    state = jax.jit(jax.vmap(lambda m, lo: estimate.track(jnp.zeros(estimate.STATE_SIZE), m, lo, TC)))(
-        s.obs["mask"], s.obs["lowdim"]
-    )
-    est = jax.vmap(lambda x, lo: estimate.privileged(x, lo, TC))(state, s.obs["lowdim"])
+    state = track_batch(jnp.zeros((24, estimate.STATE_SIZE)), s.obs["mask"], s.obs["lowdim"])
+    est = privileged_batch(state, s.obs["lowdim"])
     seen = np.asarray(state[:, 1]) > 0.5
     assert seen.sum() >= 20  # resets face the gate
     d_psi = np.degrees(np.abs(np.asarray(state[:, 2]) - np.asarray(relative_yaw(s))))
@@ -83,6 +84,22 @@ def test_search_and_fit_recover_the_gate_from_a_rendered_mask(worlds):
     np.testing.assert_allclose(np.abs(np.sum(np.asarray(est[:, 3:7]) * np.asarray(quat), -1))[seen], 1.0, atol=1e-4)
     np.testing.assert_allclose(est[:, 7:10], s.obs["privileged"][:, 7:10], atol=1e-5)
     np.testing.assert_allclose(est[:, 22:], s.obs["privileged"][:, 22:], atol=1e-5)
+
+
+def test_gated_search_under_vmap_matches_one_world_at_a_time(worlds):
+    """The search runs under vmap only at steps where some world first sees the gate; the batch gives what each world
+    alone gives (a branch there), whether none, some or all of the worlds need the search."""
+    _, s = worlds
+    mask, lowdim = s.obs["mask"], s.obs["lowdim"]
+    tracked = track_batch(jnp.zeros((24, estimate.STATE_SIZE)), mask, lowdim)  # every world that sees the gate searched
+    seen = np.asarray(tracked[:, 1]) > 0.5
+    assert seen.sum() >= 20
+    np.testing.assert_allclose(tracked[:, 2][seen], relative_yaw(s)[seen], atol=0.01)  # a fitted ψ, not the prior 0
+    for states in (tracked, tracked.at[::2].set(0.0), jnp.zeros_like(tracked)):  # none, half, all need the search
+        got = np.asarray(track_batch(states, mask, lowdim))
+        loop = np.stack([np.asarray(track_one(states[i], mask[i], lowdim[i])) for i in range(0, 24, 4)])
+        np.testing.assert_allclose(got[::4, :7], loop[:, :7], rtol=1e-5, atol=1e-6)  # steps, seen, ψ, φ, position
+        np.testing.assert_allclose(got[::4, 7:], loop[:, 7:], rtol=1e-4, atol=1e-4)  # the filter: float order
 
 
 def test_dead_reckoning_matches_the_pure_jax_step(worlds):
@@ -109,25 +126,24 @@ def test_dead_reckoning_matches_the_pure_jax_step(worlds):
 def test_tracker_follows_a_flight(worlds):
     """Along 60 steps of a fixed action sequence the velocity estimate converges and the corners stay close."""
     env, s = worlds
-    s = jax.tree.map(lambda x: x[:8], s)
-    actions = jnp.asarray(CFG.params.hover_action) + jnp.array([0.05, 0.03, 0.06, -0.04])
+    actions = jnp.broadcast_to(jnp.asarray(CFG.params.hover_action) + jnp.array([0.05, 0.03, 0.06, -0.04]), (24, 4))
 
-    @jax.jit
-    def run(s):
-        def body(carry, _):
-            s, c = carry
-            c = jax.vmap(lambda x, m, lo: estimate.track(x, m, lo, TC))(c, s.obs["mask"], s.obs["lowdim"])
-            est = jax.vmap(lambda x, lo: estimate.privileged(x, lo, TC))(c, s.obs["lowdim"])
-            s = jax.vmap(env.step)(s, jnp.broadcast_to(actions, (8, 4)))
-            return (s, c), (est, s.obs["privileged"])
+    def body(s, _):
+        s = jax.vmap(env.step)(s, actions)
+        return s, (s.obs["mask"], s.obs["lowdim"], s.obs["privileged"])
 
-        return jax.lax.scan(body, (s, jnp.zeros((8, estimate.STATE_SIZE))), None, 60)[1]
-
-    est, true = jax.device_get(run(s))
-    # est[t] estimates the observation before step t, true[t] is the one after it
-    true = np.concatenate([np.asarray(s.obs["privileged"])[None], true[:-1]])
+    masks, lowdims, after = jax.jit(lambda s: jax.lax.scan(body, s, None, 60)[1])(s)
+    # the tracker at step t reads the observation before step t: the reset's, then the step outputs
+    masks = jnp.concatenate([s.obs["mask"][None], masks[:-1]])
+    lowdims = jnp.concatenate([s.obs["lowdim"][None], lowdims[:-1]])
+    true = np.concatenate([np.asarray(s.obs["privileged"])[None], np.asarray(after)[:-1]])
+    c, est = jnp.zeros((24, estimate.STATE_SIZE)), []
+    for t in range(60):  # the compiled step of the other tests, one control step at a time
+        c = track_batch(c, masks[t], lowdims[t])
+        est.append(np.asarray(privileged_batch(c, lowdims[t])))
+    est = np.stack(est)
     vel = np.linalg.norm(est[:, :, :3] - true[:, :, :3], axis=-1)
-    corners = np.linalg.norm((est[:, :, 10:22] - true[:, :, 10:22]).reshape(60, 8, 4, 3), axis=-1).mean(-1)
+    corners = np.linalg.norm((est[:, :, 10:22] - true[:, :, 10:22]).reshape(60, 24, 4, 3), axis=-1).mean(-1)
     assert np.median(vel[30:]) < 0.02 and np.max(vel[30:]) < 0.1
     assert np.median(corners) < 0.005
 

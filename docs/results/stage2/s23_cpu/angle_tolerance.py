@@ -21,7 +21,7 @@ its 12 corner values replaced by those of a gate posed with one error drawn per 
 ``relative_quat`` (no error) gives the teacher its attitude with the yaw measured from the gate's (the frame in
 which the gate has yaw 0; every other input is in the body frame and does not change): the student knows no
 absolute yaw, so a teacher that flies as well on this input needs none. Everything is computed from the
-privileged observation alone (corner order of ``env._bounding_corners``: (+w,+h), (+w,-h), (-w,-h), (-w,+h)).
+privileged observation alone (corner order of ``env.bounding_corners``: (+w,+h), (+w,-h), (-w,-h), (-w,+h)).
 """
 
 from __future__ import annotations
