@@ -8,7 +8,8 @@ Flies the same ``--episodes`` episodes (``train.evaluate``'s suite, key ``PRNGKe
 the masks and low-dim values (tracker). Counts the episodes each wins, and for those only the teacher wins: the step
 at which the two flights first part by more than 2 cm, the gate's roll, and the tracker's errors (velocity, corners,
 ψ) up to that step (largest) and at its start, and how many of the steps before it saw fewer lit pixels than the fit
-needs (the gate out of view).
+needs (the gate out of view). The exact sign test (McNemar's) on the episodes only one of them wins says whether
+the difference in success exceeds what flips of marginal episodes give.
 """
 
 from __future__ import annotations
@@ -30,6 +31,13 @@ from train.evaluate import suite_configs
 TEACHER = "pretrained/expert_track"
 
 
+def sign_test_p(a: int, b: int) -> float:
+    """Two-sided exact sign test (McNemar's) on the discordant episodes: a won by one policy only, b by the other."""
+    from scipy.stats import binomtest
+
+    return 1.0 if a + b == 0 else float(binomtest(a, a + b, 0.5).pvalue)
+
+
 def fly(env, pol, key, n, tc=None):
     """Per step: position, the step's live flag and, with the tracker (tc given), its errors; the final success."""
 
@@ -45,7 +53,7 @@ def fly(env, pol, key, n, tc=None):
                 est = jax.vmap(lambda x, low: estimate.privileged(x, low, tc))(c, s.obs["lowdim"])
                 true = s.obs["privileged"]
                 rec["vel"] = jnp.linalg.norm(est[:, :3] - true[:, :3], axis=-1)
-                rec["corner"] = jnp.linalg.norm((est[:, 10:22] - true[:, 10:22]).reshape(n, 4, 3), -1).mean(-1)
+                rec["corner"] = jnp.linalg.norm((est[:, 10:22] - true[:, 10:22]).reshape(n, 4, 3), axis=-1).mean(-1)
                 psi = jax.vmap(qm.yaw)(s.quad.quat) - jax.vmap(qm.yaw)(s.gate.quat)
                 rec["psi"] = jnp.abs(jnp.mod(c[:, 2] - psi + jnp.pi, 2 * jnp.pi) - jnp.pi)
                 rec["lit"] = jnp.sum(s.obs["mask"], axis=(1, 2))
@@ -93,9 +101,10 @@ def main():
     out = dict(args=vars(a), suite=name, episodes=n, teacher_success=float(te_ok.mean()),
                tracker_success=float(tr_ok.mean()), both=int((te_ok & tr_ok).sum()), teacher_only=len(lost),
                tracker_only=int((~te_ok & tr_ok).sum()), neither=int((~te_ok & ~tr_ok).sum()), lost=rows)  # fmt: skip
+    out["sign_test_p"] = sign_test_p(out["teacher_only"], out["tracker_only"])
     print(f"{name} ({a.physics}, {n} episodes): teacher {out['teacher_success']:.3f}, tracker "
           f"{out['tracker_success']:.3f}; both {out['both']}, teacher only {out['teacher_only']}, tracker only "
-          f"{out['tracker_only']}, neither {out['neither']}")  # fmt: skip
+          f"{out['tracker_only']}, neither {out['neither']} (sign test p {out['sign_test_p']:.3f})")  # fmt: skip
     for r in rows:
         print("  " + ", ".join(f"{k} {v}" for k, v in r.items()))
     with open(a.out, "w") as f:
