@@ -6,6 +6,4 @@ T=${1:-520}; t0=$SECONDS
 timeout 200 python3 -m mjx_gap.bench --only visual --iter-envs 1024 --visual-horizon 64 --json $OUT/visual_bench.json \
   2>&1 | grep -v -i warp | tee $OUT/visual_bench.log
 left=$((T - (SECONDS - t0))); echo "tracker flights: $left s"
-timeout $left python3 docs/results/stage2/s24_cpu/tracker_flights.py $OUT/tracker_mjx_1000.json --physics mjx \
-  --episodes 1000 --batch 500 --suites train real --variants tracker teacher 2>&1 | grep -v -i warp | tee $OUT/tracker_mjx_1000.log
-nvidia-smi --query-gpu=name,memory.used --format=csv
+if [ "$left" -gt 30 ]; then bash docs/results/stage2/s24_job_tracker.sh "$left"; fi
