@@ -88,6 +88,10 @@ class TrackerConfig:
     """Kalman filter: standard deviation of the unmodelled acceleration [m/s²] (drag, contacts, thrust lag)."""
     vel_std0: float = 1.0
     """Kalman filter: prior standard deviation of the initial velocity [m/s]."""
+    relative_yaw: bool = False
+    """Kalman filter: measure the position with the dead-reckoned ψ, then turn the estimate by the fit's correction
+    of ψ. The error of ψ then moves the whole track as one rotation instead of entering every step's measurement as
+    noise (range × its standard deviation), so the velocity, from the differences, is read within a few steps."""
 
     @classmethod
     def from_env(cls, env_config, **kw) -> TrackerConfig:
@@ -304,7 +308,8 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     theta = theta.at[1].set(wrap_roll(theta[1], cfg))
 
     # position relative to the goal in G (exact up to ψ's error), filtered into a velocity
-    rot = qm.quat_to_rot(qm.euler_quat(roll, pitch, theta[0]))
+    psi_z = jnp.where(first, theta[0], psi_pred) if cfg.relative_yaw else theta[0]
+    rot = qm.quat_to_rot(qm.euler_quat(roll, pitch, psi_z))
     z = -rot @ goal_b
     dt = cfg.dt
     f = jnp.array([[1.0, dt], [0.0, 1.0]])
@@ -312,7 +317,7 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     gq = jnp.array([0.5 * dt**2, dt])
     c_pred = f @ c @ f.T + cfg.accel_std**2 * jnp.outer(gq, gq)
     range_h = jnp.linalg.norm(z[:2])
-    z_var = cfg.pos_std**2 + range_h**2 * t_cov[0, 0]
+    z_var = cfg.pos_std**2 + (0.0 if cfg.relative_yaw else range_h**2 * t_cov[0, 0])
     gain = c_pred[:, 0] / (c_pred[0, 0] + z_var)
     e = z - p_pred
     c_new = c_pred - jnp.outer(gain, c_pred[0])
@@ -320,6 +325,9 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     pos = jnp.where(first, z, p_pred + gain[0] * e)
     vel = jnp.where(first, jnp.zeros(3), v_pred + gain[1] * e)
     c_out = jnp.where(first, c0, c_new)
+    if cfg.relative_yaw:  # G as the fitted ψ places it: p_G(ψ + δ) = R_z(δ) p_G(ψ), the same for the velocity
+        turn = qm.quat_to_rot(qm.euler_quat(0.0, 0.0, theta[0] - psi_z))
+        pos, vel = turn @ pos, turn @ vel
     zero3 = jnp.zeros(3)
     return jnp.concatenate([
         jnp.stack([steps + 1, (seen | has).astype(jnp.float32)]), theta, pos, vel,

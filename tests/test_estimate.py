@@ -148,6 +148,31 @@ def test_tracker_follows_a_flight(worlds):
     assert np.median(corners) < 0.005
 
 
+def test_relative_yaw_reads_the_velocity_within_steps(worlds):
+    """Measured with the dead-reckoned ψ, the position's steps carry no noise of ψ's fit: the velocity is read from
+    the second step on (pure-JAX physics, the tracker's own plant), while the gate's reading is unchanged."""
+    env, s = worlds
+    rel = dataclasses.replace(TC, relative_yaw=True, pos_std=2e-4)
+    track_rel = jax.jit(jax.vmap(lambda x, m, lo: estimate.track(x, m, lo, rel)))
+    actions = jnp.broadcast_to(jnp.asarray(CFG.params.hover_action) + jnp.array([0.04, -0.03, 0.05, 0.05]), (24, 4))
+    step = jax.jit(jax.vmap(env.step))
+    c, c_rel, err, err_rel = (jnp.zeros((24, estimate.STATE_SIZE)),) * 2 + ([], [])
+    for _ in range(12):
+        c, c_rel = track_batch(c, s.obs["mask"], s.obs["lowdim"]), track_rel(c_rel, s.obs["mask"], s.obs["lowdim"])
+        true = np.asarray(s.obs["privileged"])
+        est, est_rel = (
+            np.asarray(privileged_batch(c, s.obs["lowdim"])),
+            np.asarray(privileged_batch(c_rel, s.obs["lowdim"])),
+        )
+        err.append(np.linalg.norm(est[:, :3] - true[:, :3], axis=-1))
+        err_rel.append(np.linalg.norm(est_rel[:, :3] - true[:, :3], axis=-1))
+        np.testing.assert_allclose(est_rel[:, 3:], est[:, 3:], atol=1e-6)  # attitude, corners, goal: the same reading
+        s = step(s, actions)
+    err, err_rel = np.stack(err), np.stack(err_rel)
+    assert np.max(err_rel[2:]) < 0.005, np.max(err_rel[2:], axis=1)
+    assert np.median(err_rel[1:6]) < 0.2 * np.median(err[1:6])
+
+
 def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="visual=True"):
         estimate.TrackerConfig.from_env(EnvConfig(physics="jax"))
