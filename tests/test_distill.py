@@ -33,6 +33,8 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
     # the rounds fly from SPEC's starts, not the training curriculum's
     assert scfg.env.start_near_gate > 0 and env_cfg == full_distribution(scfg.env)
     assert dt.flight_env(dt.DistillConfig(spec_starts=False), scfg) == scfg.env
+    # and each round's student is scored on SPEC's train suite, whatever the flights' starts
+    assert dt.eval_env(scfg) == full_distribution(scfg.env) != scfg.env
     fly = dt._collector(scfg, tcfg, env_cfg, n, window, 0.0, privileged=True)
     key = jax.random.PRNGKey(5)
     rec, gates, _ = fly((t_actor, t_stats), params, key, 1.0)  # the teacher alone, no noise

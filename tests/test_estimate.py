@@ -152,13 +152,14 @@ def test_relative_yaw_reads_the_velocity_within_steps(worlds):
     """Measured with the dead-reckoned ψ, the position's steps carry no noise of ψ's fit: the velocity is read from
     the second step on (pure-JAX physics, the tracker's own plant), while the gate's reading is unchanged."""
     env, s = worlds
-    rel = dataclasses.replace(TC, relative_yaw=True, pos_std=2e-4)
-    track_rel = jax.jit(jax.vmap(lambda x, m, lo: estimate.track(x, m, lo, rel)))
+    assert TC.relative_yaw  # the default; against the earlier filter, on the same flight
+    old = dataclasses.replace(TC, relative_yaw=False, pos_std=2e-3)
+    track_old = jax.jit(jax.vmap(lambda x, m, lo: estimate.track(x, m, lo, old)))
     actions = jnp.broadcast_to(jnp.asarray(CFG.params.hover_action) + jnp.array([0.04, -0.03, 0.05, 0.05]), (24, 4))
     step = jax.jit(jax.vmap(env.step))
     c, c_rel, err, err_rel = (jnp.zeros((24, estimate.STATE_SIZE)),) * 2 + ([], [])
     for _ in range(12):
-        c, c_rel = track_batch(c, s.obs["mask"], s.obs["lowdim"]), track_rel(c_rel, s.obs["mask"], s.obs["lowdim"])
+        c, c_rel = track_old(c, s.obs["mask"], s.obs["lowdim"]), track_batch(c_rel, s.obs["mask"], s.obs["lowdim"])
         true = np.asarray(s.obs["privileged"])
         est, est_rel = (
             np.asarray(privileged_batch(c, s.obs["lowdim"])),

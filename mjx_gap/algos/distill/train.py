@@ -127,6 +127,12 @@ def flight_env(cfg: DistillConfig, student_cfg: QPGConfig) -> EnvConfig:
     return full_distribution(student_cfg.env) if cfg.spec_starts else student_cfg.env
 
 
+def eval_env(student_cfg: QPGConfig) -> EnvConfig:
+    """Where each round's student is scored: SPEC's train suite (the full reset distribution), never the training
+    curriculum's near-gate and past-gate starts that the student's config inherits from the teacher's."""
+    return full_distribution(student_cfg.env)
+
+
 @functools.lru_cache(maxsize=8)
 def _collector(student_cfg: QPGConfig, teacher_cfg: QPGConfig, env_cfg: EnvConfig, n: int, window: int,
                noise: float, privileged: bool = False):  # fmt: skip
@@ -392,7 +398,7 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         if cfg.val_episodes:
             log(f"round {r}: fit loss {fit:.4f}, held-out loss {val:.4f} ({n_chunks(cfg.val_episodes) * chunk} "
                 "teacher flights)")  # fmt: skip
-        res = evaluate(student_cfg.env, make_policy(student_cfg, params, t_stats), jax.random.fold_in(key, 7 + r),
+        res = evaluate(eval_env(student_cfg), make_policy(student_cfg, params, t_stats), jax.random.fold_in(key, 7 + r),
                        cfg.eval_episodes, batch=min(cfg.chunk, cfg.eval_episodes))  # fmt: skip
         history.append(dict(round=r, beta=beta, flights_success=flown, loss=fit, val_loss=val,
                             success=res["success"], collision=res["collision"], seconds=round(time.time() - t0, 1)))  # fmt: skip

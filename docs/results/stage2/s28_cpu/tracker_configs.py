@@ -7,8 +7,9 @@
 ``pretrained/expert_track`` flies ``--episodes`` episodes of ``train.evaluate``'s suite on the true privileged
 observation; each ``--variant`` (``TrackerConfig`` fields changed from the defaults; the variant ``default`` is always
 included) runs ``estimate.track`` on the same masks and low-dim values, open loop, so that every variant reads the
-same flights. Reported per variant: the body-frame velocity error by step range (median and 90th percentile), and
-the error of the gate's corners and of ψ while the gate is ahead.
+same flights. Reported per variant: the body-frame velocity error by step range (median and 90th percentile), the
+error of the gate's corners and of ψ while the gate is ahead, and of the corners while the gate's nearest corner is
+within 1 m ahead (99th percentile, largest, and the episodes where it exceeds 1 cm).
 """
 
 from __future__ import annotations
@@ -62,7 +63,8 @@ def main():
             act, _ = jax.vmap(teacher.step)(s.obs, jnp.zeros((n, 0)))
             true = s.obs["privileged"]
             psi_true = jax.vmap(qm.yaw)(s.quad.quat) - jax.vmap(qm.yaw)(s.gate.quat)
-            rec, new = dict(live=~s.done, ahead=true[:, 10:22].reshape(n, 4, 3)[:, :, 0].min(-1) > 0.05), {}
+            x_min = true[:, 10:22].reshape(n, 4, 3)[:, :, 0].min(-1)
+            rec, new = dict(live=~s.done, ahead=x_min > 0.05, near=(x_min > 0.05) & (x_min < 1.0)), {}
             for k, tc in tcs.items():
                 c = jax.vmap(lambda x, m, low, tc=tc: estimate.track(x, m, low, tc))(cs[k], s.obs["mask"],
                                                                                   s.obs["lowdim"])  # fmt: skip
@@ -93,6 +95,10 @@ def main():
         c, p = 1000 * r["corner"][ahead], np.degrees(r["psi"][ahead])
         row["corner_mm_ahead_median_p90_p99"] = [round(float(x), 3) for x in np.percentile(c, [50, 90, 99])]
         row["psi_deg_ahead_median_p90_p99"] = [round(float(x), 4) for x in np.percentile(p, [50, 90, 99])]
+        near = live & rec["near"]  # the gate's nearest corner within 1 m ahead
+        cn = 1000 * r["corner"][near]
+        row["corner_mm_near_p99_max"] = [round(float(np.percentile(cn, 99)), 3), round(float(cn.max()), 3)]
+        row["episodes_corner_over_10mm_near"] = int(((1000 * r["corner"] > 10) & near).any(0).sum())
         out["results"][k] = row
         print(k, variants[k], row, flush=True)
     with open(a.out, "w") as f:
