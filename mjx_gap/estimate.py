@@ -285,8 +285,9 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     The last estimate is carried over the step by the known plant under the last action (``_dead_reckon``: the
     drone's yaw change, and the position and velocity the Kalman filter predicts). The pose (ψ, φ) is then searched
     for when the gate is first seen, refined from the prediction after, and the prediction kept while fewer than
-    cfg.min_points pixels are lit. The position relative to the goal that the lowdim goal and the fitted ψ give is
-    the filter's measurement."""
+    cfg.min_points pixels are lit. The position relative to the goal that the lowdim goal and ψ give is the
+    filter's measurement: with cfg.relative_yaw (default) ψ dead-reckoned, the filtered track then turned by the fit's
+    correction of ψ; otherwise the fitted ψ."""
     if jnp.shape(state) != (STATE_SIZE,):
         raise ValueError(f"tracker state must have shape ({STATE_SIZE},), got {jnp.shape(state)}")
     roll, pitch, acc_b, goal_b, prev_action = split_lowdim(lowdim, cfg)
