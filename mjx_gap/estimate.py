@@ -321,8 +321,8 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     c = jnp.array([[cov[0], cov[1]], [cov[1], cov[2]]])
     gq = jnp.array([0.5 * dt**2, dt])
     c_pred = f @ c @ f.T + cfg.accel_std**2 * jnp.outer(gq, gq)
-    range_h = jnp.linalg.norm(z[:2])
-    z_var = cfg.pos_std**2 + (0.0 if cfg.relative_yaw else range_h**2 * t_cov[0, 0])
+    # ψ's error: with relative_yaw one rotation of the whole track (below), else range² × its variance every step
+    z_var = cfg.pos_std**2 + (0.0 if cfg.relative_yaw else jnp.sum(z[:2] ** 2) * t_cov[0, 0])
     gain = c_pred[:, 0] / (c_pred[0, 0] + z_var)
     e = z - p_pred
     c_new = c_pred - jnp.outer(gain, c_pred[0])
