@@ -236,6 +236,16 @@ def test_curriculum_run_records_its_range_and_init_from_copies(curriculum_run):
     assert max(moved) < 0.05  # one small step from the loaded weights ...
     far = [float(np.abs(a - b).max()) for a, b in zip(jax.tree.leaves(fresh.actor_params), jax.tree.leaves(ap))]
     assert max(far) > 0.05  # ... which differ from a fresh initialisation
+    # actor_only (a cold-start fine-tune of a visual actor): the run's actor, the fresh critic and normaliser
+    from mjx_gap.algos.qpg.train import init_from_run
+
+    only = init_from_run(fresh, str(root / "a"), actor_only=True)
+    for got, want in ((only.actor_params, ap), (only.critic_params, fresh.critic_params),
+                      (only.target_params, fresh.target_params), (only.obs_stats, fresh.obs_stats)):  # fmt: skip
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="init_critic=False"):
+        dataclasses.replace(cfg, init_from=str(root / "a"), init_critic=False)
 
 
 def test_mastered_roll_reads_the_curriculum(tmp_path):

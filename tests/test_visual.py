@@ -178,6 +178,9 @@ def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
     assert warm.log_std_init == -2.5 and warm.hidden == s1.hidden and warm.value_grad_warmup == 0
     cold = cfg("--cold-start")
     assert cold.critic_from == "" and cold.value_grad_warmup == 7 and cold.env == warm.env
+    assert cold.init_critic and cfg("--set", "init_from=runs/d").init_critic  # (only with init_from, below)
+    assert not cfg("--cold-start", "--set", "init_from=runs/d").init_critic  # the distilled actor alone
+    assert cfg("--frozen-critic", "--set", "init_from=runs/d").init_critic
     assert cfg("--set", "env.w_hover=40", "--gate-roll-max-deg", "0").env.w_hover == 40.0
     assert cfg("--single-camera").env.cameras == "forward"
 

@@ -2,6 +2,8 @@
 
     python -m train.visual --critic-from runs/expert --out runs/visual             # warm-started (the method)
     python -m train.visual --critic-from runs/expert --cold-start ...               # ablation: critic from scratch
+    python -m train.visual --critic-from runs/expert --set init_from=runs/distill [--cold-start | --frozen-critic]
+                               # fine-tune a distilled actor (cold start: its actor alone, the critic from scratch)
     python -m train.visual --critic-from CKPT --frozen-critic ...                  # ablation: frozen critic
     python -m train.visual --critic-from CKPT --single-camera ...                  # ablation: one forward view
     python -m train.visual --bptt ...              # ablation: full-episode BPTT, no critic
@@ -49,6 +51,8 @@ def build_config(a) -> QPGConfig:
         if getattr(a, k) is not None:
             over[k] = getattr(a, k)
     apply_sets(a.set, over, env_over)
+    if not warm and not a.bptt and over.get("init_from"):  # a cold start that fine-tunes a run takes its actor alone
+        over["init_critic"] = False
     return QPGConfig(env=dataclasses.replace(env, **env_over), **over)
 
 

@@ -121,6 +121,9 @@ class QPGConfig:
     init_from: str = ""
     """Fine-tune: start actor, critic, target critic and normaliser from this run directory (same layer sizes);
     optimisers and learning-rate schedules start afresh."""
+    init_critic: bool = True
+    """With ``init_from``: False copies the actor alone; the critic, target critic and normaliser are then fresh,
+    or warm-started from ``critic_from`` (a distilled visual actor fine-tuned with a cold-start critic)."""
     roll_curriculum: bool = False
     """Automatic gate-roll curriculum: train on ±roll_start_deg, widen by roll_step_deg (up to env.gate_roll_max)
     whenever a periodic evaluation on SPEC's start distribution restricted to the current roll range reaches
@@ -167,6 +170,9 @@ class QPGConfig:
             raise ValueError("bc_weight and bc_decay must be >= 0 and bc_batch positive")
         if self.bc_weight > 0 and not self.bc_demos:
             raise ValueError("bc_weight > 0 needs bc_demos (demonstration .npz files)")
+        if not self.init_critic and self.actor == "mlp":
+            raise ValueError("init_critic=False is for the visual actor: the privileged actor reads the normaliser, "
+                             "which belongs to it")  # fmt: skip
         if self.bc_weight > 0 and self.actor != "mlp":
             raise ValueError("the behaviour-cloning term is for the privileged (mlp) actor")
 
@@ -496,13 +502,16 @@ def load_bc_demos(paths) -> dict:
     return dict(obs=jnp.asarray(obs), action=jnp.asarray(act))
 
 
-def init_from_run(ts: TrainState, run_dir: str) -> TrainState:
-    """Copy actor, critic, target critic and normaliser of another run into ``ts`` (fine-tuning); the
-    optimisers, the environment batch and the iteration counter stay those of ``ts``."""
+def init_from_run(ts: TrainState, run_dir: str, actor_only: bool = False) -> TrainState:
+    """Copy actor, critic, target critic and normaliser of another run into ``ts`` (fine-tuning; with
+    ``actor_only`` the actor alone); the optimisers, the environment batch and the iteration counter stay those of
+    ``ts``."""
     _, ap, stats, cp, tp = load_policy(run_dir)
     shapes = lambda t: jax.tree.map(jnp.shape, t)  # noqa: E731
-    if shapes(ap) != shapes(ts.actor_params) or shapes(cp) != shapes(ts.critic_params):
+    if shapes(ap) != shapes(ts.actor_params) or (not actor_only and shapes(cp) != shapes(ts.critic_params)):
         raise ValueError(f"networks in {run_dir} have other layer sizes than this config's (set hidden to match)")
+    if actor_only:
+        return ts.replace(actor_params=ap)
     return ts.replace(actor_params=ap, critic_params=cp, target_params=tp, obs_stats=stats)
 
 
@@ -887,9 +896,10 @@ def _start_run(cfg: QPGConfig, out_dir: str, init, resume: bool, log) -> tuple[T
         log(f"resumed from {ckpt} at iteration {int(ts.iteration)}")
         return ts, elapsed
     if cfg.init_from:
-        ts = init_from_run(ts, cfg.init_from)
-        log(f"actor, critic, target critic and normaliser initialised from {cfg.init_from}")
-    elif cfg.critic_from:
+        ts = init_from_run(ts, cfg.init_from, actor_only=not cfg.init_critic)
+        log(f"{'actor' if not cfg.init_critic else 'actor, critic, target critic and normaliser'} initialised from "
+            f"{cfg.init_from}")  # fmt: skip
+    if cfg.critic_from and not (cfg.init_from and cfg.init_critic):
         ts = warm_start_critic(ts, cfg.critic_from)
         log(f"critic, target critic and normaliser warm-started from {cfg.critic_from}")
     return ts, 0.0
