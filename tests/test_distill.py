@@ -170,10 +170,21 @@ def test_distill_cli_writes_a_visual_run_with_the_teachers_critic_and_resumes(tm
     for a, b in zip(jax.tree.leaves(load_policy(str(tmp_path / "b"))[1]),
                     jax.tree.leaves(load_policy(str(tmp_path / "a"))[1]), strict=True):  # fmt: skip
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # a student started from the finished run's: one step of a tiny learning rate leaves it where it was
+    capsys.readouterr()
+    assert distill.main([*argv[:rounds_at], "1", *argv[rounds_at + 1 :], "--lr", "1e-9", "--init-from", out,
+                         "--out", str(tmp_path / "i")]) == 0  # fmt: skip
+    assert f"student initialised from {out}" in capsys.readouterr().out
+    started = jax.tree.leaves(load_policy(str(tmp_path / "i"))[1])
+    for a, b in zip(started, jax.tree.leaves(actor), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+    fresh = jax.tree.leaves(ActorSpec(cfg).init(jax.random.fold_in(jax.random.PRNGKey(0), 0)))  # the seed's own
+    assert max(float(np.abs(a - b).max()) for a, b in zip(started, fresh)) > 1e-4
     with pytest.raises(ValueError, match="other settings"):
         distill.main([*argv[:-2], "--chunk", "1"])
     for bad in (["--teacher", str(tmp_path / "none")], ["--window", "0"], ["--out", str(tmp_path / "no" / "d")],
-                ["--stop-after", "0"], ["--val-episodes", "-1"], ["--aux-weight", "-1"]):  # fmt: skip
+                ["--stop-after", "0"], ["--val-episodes", "-1"], ["--aux-weight", "-1"],
+                ["--init-from", str(tmp_path / "none")]):  # fmt: skip
         with pytest.raises(SystemExit):
             distill.main([*argv, *bad])
         assert "error" in capsys.readouterr().err

@@ -1,7 +1,7 @@
 """Stage 2 by distillation: fit the visual actor (CNN+GRU on gate masks) to the privileged expert's actions.
 
     python -m train.distill --teacher pretrained/expert_track --out runs/distill [--rounds 4] [--episodes 256]
-        [--updates 1000] [--single-camera] [--physics mjx]
+        [--updates 1000] [--single-camera] [--physics mjx] [--init-from EARLIER_RUN]
     python -m train.evaluate --checkpoint runs/distill                       # the student over 1,000 episodes
     python -m train.visual --critic-from pretrained/expert_track --set init_from=runs/distill --out runs/vis
                                                                              # QPG fine-tune, warm critic
@@ -35,6 +35,8 @@ def main(argv=None):
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
     ap.add_argument("--curriculum-starts", dest="spec_starts", action="store_false",
                     help="fly from the training config's curriculum starts instead of SPEC's resets")  # fmt: skip
+    ap.add_argument("--init-from", default="", metavar="RUN",
+                    help="start the student from this run's visual actor (a longer fit of an earlier student)")  # fmt: skip
     ap.add_argument("--stop-after", type=int, default=None, metavar="R",
                     help="stop once R rounds are written; the same command without it resumes exactly")  # fmt: skip
     ap.add_argument("--single-camera", action="store_true", help="one 84x150 forward view (ablation)")
@@ -46,6 +48,8 @@ def main(argv=None):
     parent = os.path.dirname(os.path.abspath(a.out))
     if not os.path.isdir(parent):
         ap.error(f"--out {a.out}: the folder {parent} does not exist")
+    if a.init_from and not os.path.exists(os.path.join(a.init_from, "policy.msgpack")):
+        ap.error(f"--init-from {a.init_from}: no policy.msgpack there (not a run directory)")
     if a.stop_after is not None and a.stop_after < 1:
         ap.error(f"--stop-after {a.stop_after}: must be at least 1")
     try:

@@ -103,6 +103,9 @@ class DistillConfig:
     goal in the body frame, previous action: what the teacher acts on, and what the student's own inputs give only
     through the masks and their sequence). The readout is fitted with the student and is not part of its policy;
     the logged and held-out losses stay the imitation loss. 0: none (the fit of earlier sessions)."""
+    init_from: str = ""
+    """Start the student from the actor of this run directory (a distillation, or any run with the student's visual
+    actor): a longer fit of an earlier student under new settings. Empty: a fresh initialisation."""
     seed: int = 0
 
     def __post_init__(self):
@@ -286,6 +289,9 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
     spec, rig = ActorSpec(student_cfg), student_cfg.env.rig
     key = jax.random.PRNGKey(cfg.seed)
     params = spec.init(jax.random.fold_in(key, 0))
+    if cfg.init_from:
+        params = _initial_student(cfg.init_from, student_cfg, params)
+        log(f"student initialised from {cfg.init_from}")
     use_aux = cfg.aux_weight > 0
     # what the fit optimises: the student, and with aux_weight its readout (kept in the flight files, not the policy)
     fit_of = lambda p, readout: dict(actor=p, aux=readout) if use_aux else p  # noqa: E731
@@ -409,6 +415,16 @@ def distill(cfg: DistillConfig, student_cfg: QPGConfig, out_dir: str, log=print,
         save_run(out_dir, cfg, student_cfg, params, t_stats, t_critic, t_target, history)
         _save_flights(out_dir, r, dict(this_round, **_fit_state(opt_state, readout)))  # last: without it, lossy
     return params, history
+
+
+def _initial_student(run_dir: str, student_cfg: QPGConfig, params):
+    """The actor of ``run_dir`` as the student's starting weights; it must be the same network as ``params``."""
+    init_cfg, actor, _, _, _ = load_policy(run_dir)
+    shapes = lambda t: jax.tree.map(jnp.shape, t)  # noqa: E731
+    if init_cfg.actor != "visual" or init_cfg.env.cameras != student_cfg.env.cameras or shapes(actor) != shapes(params):
+        raise ValueError(f"init_from={run_dir}: its actor ({init_cfg.actor}, cameras={init_cfg.env.cameras}) is not "
+                         f"the student's network (visual, cameras={student_cfg.env.cameras}, the same layer sizes)")  # fmt: skip
+    return actor
 
 
 def _resumable(saved: dict, cfg: dict) -> bool:
