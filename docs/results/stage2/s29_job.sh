@@ -1,8 +1,8 @@
-# usage (device tool, carry .whl and runs/s29/packed): bash docs/results/stage2/s29_job.sh [M] [LR] [T]
+# usage (device tool, carry the wheels of .whl): bash docs/results/stage2/s29_job.sh [M] [LR] [T]
 # Stage 2's critic ablations as QPG fine-tunes of the distilled CNN + GRU (runs/s29/student: the twenty-eighth
-# session's nine-round DAgger student, 0.031 over 1,000 MJX train-suite episodes): three runs at once on the one
+# session's nine-round DAgger student, 0.031 over 1,000 MJX train-suite episodes; committed as its actor alone): three runs at once on the one
 # card, for the same M minutes of training each (default 7), SPEC's 1,024 environments and h = 64, MJX physics,
-# actor learning rate LR (default SPEC's 5e-4), evaluated every 50 iterations on 256 train-suite episodes:
+# actor learning rate LR (default SPEC's 5e-4), evaluated every E (default 50) iterations on 256 train-suite episodes:
 #   warm   --critic-from pretrained/expert_track --set init_from=STUDENT   (the method: the teacher's critic, trained on)
 #   cold   ... --cold-start                                               (the student's actor alone, critic from scratch)
 #   frozen ... --frozen-critic                                            (the teacher's critic, kept fixed)
@@ -11,11 +11,11 @@
 source scripts/device_setup.sh > /dev/null || exit 1
 unset XLA_PYTHON_CLIENT_MEM_FRACTION; export XLA_PYTHON_CLIENT_PREALLOCATE=false
 M=${1:-7}; LR=${2:-5e-4}; T=${3:-570}; S=$SECONDS
-D=runs/s29/student  # rebuilt from its actor (runs/s29/packed: s29_student.py pack) and the teacher
-[ -f $D/policy.msgpack ] || python3 docs/results/stage2/s29_student.py unpack runs/s29/packed $D 2>&1 | grep -v -i warp
-[ -f $D/policy.msgpack ] || { echo "no $D/policy.msgpack: carry runs/s29/packed"; exit 1; }
+D=runs/s29/student  # rebuilt from its actor (s28_h200/dist/actor.msgpack, written by s29_student.py pack) and the teacher
+[ -f $D/policy.msgpack ] || python3 docs/results/stage2/s29_student.py unpack docs/results/stage2/s28_h200/dist $D 2>&1 | grep -v -i warp
+[ -f $D/policy.msgpack ] || { echo "no $D/policy.msgpack"; exit 1; }
 C="--critic-from pretrained/expert_track --set init_from=$D --set env.lowdim_prev_action=false --physics mjx
-   --num-envs 1024 --horizon 64 --iterations 100000 --eval-every 50 --eval-envs 256 --max-minutes $M --set actor_lr=$LR"
+   --num-envs 1024 --horizon 64 --iterations 100000 --eval-every ${E:-50} --eval-envs 256 --max-minutes $M --set actor_lr=$LR"
 for v in warm cold frozen; do
   case $v in warm) X="" ;; cold) X="--cold-start" ;; frozen) X="--frozen-critic" ;; esac
   timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1 &
