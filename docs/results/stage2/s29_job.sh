@@ -6,7 +6,8 @@
 #   warm   --critic-from pretrained/expert_track --set init_from=STUDENT   (the method: the teacher's critic, trained on)
 #   cold   ... --cold-start                                               (the student's actor alone, critic from scratch)
 #   frozen ... --frozen-critic                                            (the teacher's critic, kept fixed)
-# Every process stops at T s (default 570). Brings back each run's config, metrics.csv, eval.csv and log tail, and
+# V="warm" (or any of the three) runs only those: at once they share the card at about 2.5-3 s an iteration each
+# against 405 ms alone (twenty-ninth session), so one run a call is the better use. Every process stops at T s (default 570). Brings back each run's config, metrics.csv, eval.csv and log tail, and
 # the checkpoint of the run whose last evaluation is best when it beats the student's 0.031.
 source scripts/device_setup.sh > /dev/null || exit 1
 unset XLA_PYTHON_CLIENT_MEM_FRACTION; export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -16,13 +17,13 @@ D=runs/s29/student  # rebuilt from its actor (s28_h200/dist/actor.msgpack, writt
 [ -f $D/policy.msgpack ] || { echo "no $D/policy.msgpack"; exit 1; }
 C="--critic-from pretrained/expert_track --set init_from=$D --set env.lowdim_prev_action=false --physics mjx
    --num-envs 1024 --horizon 64 --iterations 100000 --eval-every ${E:-50} --eval-envs 256 --max-minutes $M --set actor_lr=$LR"
-for v in warm cold frozen; do
+for v in ${V:-warm cold frozen}; do
   case $v in warm) X="" ;; cold) X="--cold-start" ;; frozen) X="--frozen-critic" ;; esac
   timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1 &
 done
 wait; echo "runs ended at $((SECONDS - S)) s"; nvidia-smi --query-gpu=name,memory.used --format=csv
 best=""; top=0.031
-for v in warm cold frozen; do
+for v in ${V:-warm cold frozen}; do
   mkdir -p $OUT/ft_$v; cp runs/s29/ft_$v/{config.json,metrics.csv,eval.csv} $OUT/ft_$v/ 2>/dev/null
   grep -v -i warp runs/s29/ft_$v.log | tail -60 > $OUT/ft_$v/train.log
   echo "== $v"; tail -3 $OUT/ft_$v/train.log; cat runs/s29/ft_$v/eval.csv 2>/dev/null | cut -c1-160
@@ -30,4 +31,5 @@ for v in warm cold frozen; do
   python3 -c "import sys; sys.exit(0 if float('${last:-0}' or 0) > $top else 1)" 2>/dev/null && { best=$v; top=$last; }
 done
 [ -n "$best" ] && cp runs/s29/ft_$best/policy.msgpack $OUT/ft_$best/ && echo "best: $best ($top)"
-ls -la $OUT/*; echo "end at $((SECONDS - S)) s"
+# one archive: the tool brings back at most 8 files a call (the twenty-ninth session lost ft_warm's to that limit)
+(cd $OUT && tar czf ft.tgz ft_* && rm -rf ft_*); ls -la $OUT; echo "end at $((SECONDS - S)) s"
