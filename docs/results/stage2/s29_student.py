@@ -17,7 +17,7 @@ import flax
 import jax
 import numpy as np
 
-from mjx_gap.algos.qpg.train import load_config, load_policy, save_policy_run
+from mjx_gap.algos.qpg.train import ActorSpec, load_config, load_policy, save_policy_run
 
 
 def _same(a, b) -> bool:
@@ -47,8 +47,6 @@ def unpack(packed: str, run: str):
     with open(os.path.join(packed, "config.json")) as f:
         meta = {k: v for k, v in json.load(f).items() if k != "config"}
     _, _, t_stats, t_critic, t_target = load_policy(_teacher(packed))
-    from mjx_gap.algos.qpg.train import ActorSpec
-
     template = ActorSpec(cfg).init(jax.random.PRNGKey(0))
     with open(os.path.join(packed, "actor.msgpack"), "rb") as f:
         actor = flax.serialization.from_bytes(template, f.read())
