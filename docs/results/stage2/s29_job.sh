@@ -6,14 +6,15 @@
 #   warm   --critic-from pretrained/expert_track --set init_from=STUDENT   (the method: the teacher's critic, trained on)
 #   cold   ... --cold-start                                               (the student's actor alone, critic from scratch)
 #   frozen ... --frozen-critic                                            (the teacher's critic, kept fixed)
+# D=DIR fine-tunes the student in DIR instead (e.g. runs/s15/dist, left by s29_dist.sh on a warm machine).
 # V="warm" (or any of the three) runs only those: at once they share the card at about 2.5-3 s an iteration each
 # against 405 ms alone (twenty-ninth session), so one run a call is the better use. Every process stops at T s (default 570). Brings back each run's config, metrics.csv, eval.csv and log tail, and
 # the checkpoint of the run whose last evaluation is best when it beats the student's 0.031.
 source scripts/device_setup.sh > /dev/null || exit 1
 unset XLA_PYTHON_CLIENT_MEM_FRACTION; export XLA_PYTHON_CLIENT_PREALLOCATE=false
 M=${1:-7}; LR=${2:-5e-4}; T=${3:-570}; S=$SECONDS
-D=runs/s29/student  # rebuilt from its actor (s28_h200/dist/actor.msgpack, written by s29_student.py pack) and the teacher
-[ -f $D/policy.msgpack ] || python3 docs/results/stage2/s29_student.py unpack docs/results/stage2/s28_h200/dist $D 2>&1 | grep -v -i warp
+D=${D:-runs/s29/student}  # D= another student's run directory (e.g. runs/s15/dist after s29_dist.sh on the same machine); by default from its actor (s28_h200/dist/actor.msgpack, written by s29_student.py pack) and the teacher
+[ -f $D/policy.msgpack ] || [ "$D" != runs/s29/student ] || python3 docs/results/stage2/s29_student.py unpack docs/results/stage2/s28_h200/dist $D 2>&1 | grep -v -i warp
 [ -f $D/policy.msgpack ] || { echo "no $D/policy.msgpack"; exit 1; }
 C="--critic-from pretrained/expert_track --set init_from=$D --set env.lowdim_prev_action=false --physics mjx
    --num-envs 1024 --horizon 64 --iterations 100000 --eval-every ${E:-50} --eval-envs 256 --max-minutes $M --set actor_lr=$LR"
