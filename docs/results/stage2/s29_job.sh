@@ -6,6 +6,7 @@
 #   warm   --critic-from pretrained/expert_track --set init_from=STUDENT   (the method: the teacher's critic, trained on)
 #   cold   ... --cold-start                                               (the student's actor alone, critic from scratch)
 #   frozen ... --frozen-critic                                            (the teacher's critic, kept fixed)
+#   warmfit  warm, the actor held for the first AW (default 200) iterations while the critic fits the student's flights
 # D=DIR fine-tunes the student in DIR instead (e.g. runs/s15/dist, left by s29_dist.sh on a warm machine).
 # V="warm" (or any of the three) runs only those: at once they share the card at about 2.5-3 s an iteration each
 # against 405 ms alone (twenty-ninth session), so one run a call is the better use. Every process stops at T s (default 570). Brings back each run's config, metrics.csv, eval.csv and log tail, and
@@ -19,7 +20,8 @@ D=${D:-runs/s29/student}  # D= another student's run directory (e.g. runs/s15/di
 C="--critic-from pretrained/expert_track --set init_from=$D --set env.lowdim_prev_action=false --physics mjx
    --num-envs 1024 --horizon 64 --iterations 100000 --eval-every ${E:-50} --eval-envs 256 --max-minutes $M --set actor_lr=$LR"
 for v in ${V:-warm cold frozen}; do
-  case $v in warm) X="" ;; cold) X="--cold-start" ;; frozen) X="--frozen-critic" ;; esac
+  case $v in warm) X="" ;; cold) X="--cold-start" ;; frozen) X="--frozen-critic" ;;
+    warmfit) X="--set actor_warmup=${AW:-200} --set value_grad_warmup=${AW:-200}" ;; esac
   timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1 &
 done
 wait; echo "runs ended at $((SECONDS - S)) s"; nvidia-smi --query-gpu=name,memory.used --format=csv
