@@ -10,7 +10,7 @@
 # D=DIR fine-tunes the student in DIR instead (e.g. runs/s15/dist, left by s29_dist.sh on a warm machine).
 # V="warm" (or any of the three) runs only those: at once they share the card at about 2.5-3 s an iteration each
 # against 405 ms alone (twenty-ninth session), so one run a call is the better use. Every process stops at T s (default 570). Brings back each run's config, metrics.csv, eval.csv and log tail, and
-# the checkpoint of the run whose last evaluation is best when it beats the student's 0.031.
+# every run's last checkpoint (one run a call keeps the archive within the tool's 16 MiB a file).
 source scripts/device_setup.sh > /dev/null || exit 1
 unset XLA_PYTHON_CLIENT_MEM_FRACTION; export XLA_PYTHON_CLIENT_PREALLOCATE=false
 M=${1:-7}; LR=${2:-5e-4}; T=${3:-570}; S=$SECONDS
@@ -33,6 +33,8 @@ for v in ${V:-warm cold frozen}; do
   last=$(tail -1 runs/s29/ft_$v/eval.csv 2>/dev/null | python3 -c "import sys,csv; r=list(csv.reader(sys.stdin)); print(r[0][3] if r else 0)" 2>/dev/null)
   python3 -c "import sys; sys.exit(0 if float('${last:-0}' or 0) > $top else 1)" 2>/dev/null && { best=$v; top=$last; }
 done
-[ -n "$best" ] && cp runs/s29/ft_$best/policy.msgpack $OUT/ft_$best/ && echo "best: $best ($top)"
+[ -n "$best" ] && echo "best: $best ($top)"
+# every run's last checkpoint (8 MB: actor and critics), so its flights and its critic can be read on the CPU
+for v in ${V:-warm cold frozen}; do cp runs/s29/ft_$v/policy.msgpack $OUT/ft_$v/ 2>/dev/null; done
 # one archive: the tool brings back at most 8 files a call (the twenty-ninth session lost ft_warm's to that limit)
 (cd $OUT && tar czf ft.tgz ft_* && rm -rf ft_*); ls -la $OUT; echo "end at $((SECONDS - S)) s"
