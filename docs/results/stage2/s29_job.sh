@@ -8,11 +8,14 @@
 #   frozen ... --frozen-critic                                            (the teacher's critic, kept fixed)
 #   warmfit  warm, the actor held for the first AW (default 200) iterations while the critic fits the student's flights
 # D=DIR fine-tunes the student in DIR instead (e.g. runs/s15/dist, left by s29_dist.sh on a warm machine).
-# V="warm" (or any of the three) runs only those: at once they share the card at about 2.5-3 s an iteration each
-# against 405 ms alone (twenty-ninth session), so one run a call is the better use. Every process stops at T s (default 570). Brings back each run's config, metrics.csv, eval.csv and log tail, and
-# every run's last checkpoint (one run a call keeps the archive within the tool's 16 MiB a file).
+# V="warm" (or any of the four) runs only those: at once they share the card at about 2.5-3 s an iteration each
+# against 405 ms alone (twenty-ninth session), so run one a call, or several with SEQ=1: one after another in the
+# call, each for M minutes. Every process stops at T s (default 570). Brings back, one archive a run (ft_RUN.tgz),
+# each run's config, metrics.csv, eval.csv, log tail and last checkpoint.
 source scripts/device_setup.sh > /dev/null || exit 1
 unset XLA_PYTHON_CLIENT_MEM_FRACTION; export XLA_PYTHON_CLIENT_PREALLOCATE=false
+# XLA's persistent cache: runs of one call that compile the same program (warm and cold) compile it once
+export JAX_COMPILATION_CACHE_DIR=$PWD/runs/s29/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
 M=${1:-7}; LR=${2:-5e-4}; T=${3:-570}; S=$SECONDS
 D=${D:-runs/s29/student}  # D= another student's run directory (e.g. runs/s15/dist after s29_dist.sh on the same machine); by default from its actor (s28_h200/dist/actor.msgpack, written by s29_student.py pack) and the teacher
 [ -f $D/policy.msgpack ] || [ "$D" != runs/s29/student ] || python3 docs/results/stage2/s29_student.py unpack docs/results/stage2/s28_h200/dist $D 2>&1 | grep -v -i warp
@@ -22,7 +25,8 @@ C="--critic-from pretrained/expert_track --set init_from=$D --set env.lowdim_pre
 for v in ${V:-warm cold frozen}; do
   case $v in warm) X="" ;; cold) X="--cold-start" ;; frozen) X="--frozen-critic" ;;
     warmfit) X="--set actor_warmup=${AW:-200} --set value_grad_warmup=${AW:-200}" ;; esac
-  timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1 &
+  if [ -n "$SEQ" ]; then timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1
+  else timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1 & fi
 done
 wait; echo "runs ended at $((SECONDS - S)) s"; nvidia-smi --query-gpu=name,memory.used --format=csv
 best=""; top=0.031
@@ -36,5 +40,5 @@ done
 [ -n "$best" ] && echo "best: $best ($top)"
 # every run's last checkpoint (8 MB: actor and critics), so its flights and its critic can be read on the CPU
 for v in ${V:-warm cold frozen}; do cp runs/s29/ft_$v/policy.msgpack $OUT/ft_$v/ 2>/dev/null; done
-# one archive: the tool brings back at most 8 files a call (the twenty-ninth session lost ft_warm's to that limit)
-(cd $OUT && tar czf ft.tgz ft_* && rm -rf ft_*); ls -la $OUT; echo "end at $((SECONDS - S)) s"
+# one archive a run (at most 8 files a call; an 8 MB checkpoint each, the tool's limit 16 MiB a file)
+(cd $OUT && for d in ft_*/; do tar czf ${d%/}.tgz ${d%/} && rm -rf ${d%/}; done); ls -la $OUT; echo "end at $((SECONDS - S)) s"
