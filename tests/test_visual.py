@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from mjx_gap.algos.qpg.train import (
@@ -17,6 +18,7 @@ from mjx_gap.algos.qpg.train import (
     make_trainer,
     save_policy_run,
     train,
+    trainer_parts,
 )
 from mjx_gap.env import PRIVILEGED_DIM, EnvConfig
 from mjx_gap.networks import RunningStats
@@ -48,8 +50,10 @@ def warm_visual(tmp_path_factory):
     save_policy_run(str(root / "s1"), s1, actor.init(jax.random.PRNGKey(10)), stats1, cp1, tp1)
     # episodes of exactly two horizons, all worlds starting together (desync off)
     env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
+    # the encoder's gradient batched over the horizon (the same gradient: test below; at the tests' XLA level 0 the
+    # convolutions' backward pass inside the scan costs about 30 s an iteration)
     vcfg = dataclasses.replace(s1, actor="visual", env=env, desync=False, critic_from=str(root / "s1"),
-                               train_critic=False, iterations=2)  # fmt: skip
+                               train_critic=False, iterations=2, visual_encoder_grad="batched")  # fmt: skip
     return root, vcfg, (cp1, tp1, stats1)
 
 
@@ -82,6 +86,31 @@ def test_warm_start_copies_critic_and_visual_policy_evaluates(warm_visual):
     bad = dataclasses.replace(vcfg, hidden=(8,), train_critic=True)
     with pytest.raises(ValueError, match="layer sizes"):
         train(bad, str(root / "s3"), log=lambda *_: None)
+
+
+def test_batched_encoder_gradient_is_the_scan_gradient():
+    """visual_encoder_grad="batched" (features with the encoder stopped, ∂L/∂f_t through zero offsets, one batched
+    VJP of the encoder over the horizon's masks) gives the loss, trajectory and gradient of the scan's own."""
+    with pytest.raises(ValueError, match="visual_encoder_grad"):
+        dataclasses.replace(tiny_stage1(), visual_encoder_grad="loop")
+    s1 = tiny_stage1()
+    env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
+    cfg = dataclasses.replace(s1, actor="visual", env=env, visual_moments=True)
+    eps = jax.random.normal(jax.random.PRNGKey(3), (cfg.horizon, cfg.num_envs, 4))
+    out = {}
+    for mode in ("scan", "batched"):
+        parts = trainer_parts(dataclasses.replace(cfg, visual_encoder_grad=mode))
+        ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
+        out[mode] = jax.jit(parts["actor_gradient"])(ts.actor_params, ts, eps)
+    (loss_a, (_, traj_a)), grad_a = out["scan"]
+    (loss_b, (_, traj_b)), grad_b = out["batched"]
+    np.testing.assert_allclose(float(loss_b), float(loss_a), rtol=1e-6)
+    assert set(traj_b) == set(traj_a)
+    np.testing.assert_allclose(np.asarray(traj_b["r"]), np.asarray(traj_a["r"]), rtol=1e-6, atol=1e-6)
+    enc = grad_a["params"]["encoder"]
+    assert float(optax.tree_utils.tree_norm(enc)) > 0  # the encoder does get a gradient
+    for a, b in zip(jax.tree.leaves(grad_a), jax.tree.leaves(grad_b), strict=True):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-6 * float(np.abs(a).max() + 1e-12))
 
 
 def test_visual_actor_feature_projection_sizes():

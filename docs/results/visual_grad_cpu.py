@@ -1,7 +1,8 @@
 """CPU: where the visual QPG iteration's actor gradient spends its time. Times the short-horizon actor loss of the
 visual actor (SPEC's two-camera masks, the `cpu` preset's recipe, pure-JAX physics), its gradient, and its gradient
 with the CNN encoder's parameters stop-gradiented (what the gradient costs without the convolutions' backward pass
-inside the rollout's scan). Prints a table; XLA's default optimisation level.
+inside the rollout's scan), the encoder's gradient alone in one batch, and the gradient as
+``visual_encoder_grad="batched"`` takes it. Prints a table; XLA's default optimisation level.
 
     python docs/results/visual_grad_cpu.py [--envs 16] [--horizon 16]
 """
@@ -25,6 +26,7 @@ base = PRESETS["cpu"]
 cfg = dataclasses.replace(base, env=dataclasses.replace(base.env, visual=True, cameras="two"), actor="visual",
                           num_envs=args.envs, horizon=args.horizon)  # fmt: skip
 parts = trainer_parts(cfg)
+batched = trainer_parts(dataclasses.replace(cfg, visual_encoder_grad="batched"))["actor_gradient"]
 ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
 eps = jnp.zeros((args.horizon, args.envs, 4))
 
@@ -53,6 +55,7 @@ rows = (
     ("its gradient", jax.grad(loss)),
     ("its gradient, encoder stopped", jax.grad(lambda ap, ts, eps: loss(encoder_stopped(ap), ts, eps))),
     (f"the encoder's gradient alone, {args.horizon * args.envs} masks in one batch", encoder_grad),
+    ('its gradient with visual_encoder_grad="batched"', lambda ap, ts, eps: batched(ap, ts, eps)[1]),
 )
 print(f"visual actor loss, {args.envs} envs x h {args.horizon}, CPU ({jax.devices()[0].device_kind})")
 print("| what | first call, compile included (s) | second call (s) |")

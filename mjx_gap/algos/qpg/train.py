@@ -39,7 +39,7 @@ from mjx_gap.env import (
     limit_gate_roll,
     step_frozen,
 )
-from mjx_gap.networks import Actor, Critic, RunningStats, VisualActor
+from mjx_gap.networks import Actor, Critic, RunningStats, VisualActor, encode_masks
 from mjx_gap.plant import PlantParams
 
 # privileged observation layout (SPEC §7): v^b 0:3, q 3:7, ã^b 7:10, corners 10:22, p^b_goal 22:25, u_{k-1} 25:29
@@ -116,6 +116,13 @@ class QPGConfig:
     visual_remat: bool = True
     """Recompute the visual actor's CNN in the backward pass rather than store its activations: same gradients,
     about a tenth of the memory at 1,024 envs × h = 64 (docs/results/bench.md)."""
+    visual_encoder_grad: str = "scan"
+    """Visual actor: how the CNN encoder's gradient is taken. "scan": through the rollout's scan, one convolution's
+    backward pass a step; "batched": the rollout computes the features with the encoder's parameters stopped, takes
+    the gradient with respect to them (∂L/∂f_t, through zero offsets), and one batched vector-Jacobian product of the
+    encoder over the horizon's masks gives the encoder's gradient. The same gradient (the masks are constants);
+    on the CPU "batched" is about four times faster (docs/results/visual_grad_cpu.py), and it holds the first-layer
+    activations of all h × E masks at once (about 12 GB at 1,024 × 64)."""
     critic_from: str = ""
     """Warm start: copy critic, target critic and normaliser from this stage-1 run directory."""
     init_from: str = ""
@@ -173,6 +180,8 @@ class QPGConfig:
         if not self.init_critic and self.actor == "mlp":
             raise ValueError("init_critic=False is for the visual actor: the privileged actor reads the normaliser, "
                              "which belongs to it")  # fmt: skip
+        if self.visual_encoder_grad not in ("scan", "batched"):
+            raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.visual_encoder_grad!r}")
         if self.bc_weight > 0 and self.actor != "mlp":
             raise ValueError("the behaviour-cloning term is for the privileged (mlp) actor")
 
@@ -334,8 +343,9 @@ def make_trainer(cfg: QPGConfig):
 
 def trainer_parts(cfg: QPGConfig) -> dict:
     """The un-jitted pieces of one QPG iteration, for the benchmark's split timing:
-    ``init(key)``, ``rollout_loss(actor_params, ts, eps) -> (loss, aux)``, ``critic_update(ts, traj, key)``,
-    ``iteration(ts)``; ``eps`` has shape (horizon, num_envs, 4)."""
+    ``init(key)``, ``rollout_loss(actor_params, ts, eps) -> (loss, aux)``, ``actor_gradient(actor_params, ts, eps)
+    -> ((loss, aux), grads)`` (per ``visual_encoder_grad``), ``critic_update(ts, traj, key)``, ``iteration(ts)``;
+    ``eps`` has shape (horizon, num_envs, 4)."""
     if cfg.env.grad_model == "full" and cfg.env.physics != "jax":
         raise ValueError("env.grad_model='full' differentiates the pure-JAX full model: train with physics='jax'")
     env = GapEnv(cfg.env)
@@ -355,16 +365,23 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         return TrainState(ap, cp, cp, actor_opt.init(ap), critic_opt.init(cp), stats, env_state, carry, key,
                           jnp.zeros((), jnp.int32), roll)  # fmt: skip
 
-    def rollout_loss(actor_params, ts: TrainState, eps):
+    def rollout_loss(actor_params, ts: TrainState, eps, offsets=None):
+        """``offsets`` (h, E, features), zeros, for visual_encoder_grad="batched": the GRU reads the encoder's
+        features (its parameters stopped) plus them, so their gradient is ∂L/∂f_t; the masks go into the trajectory."""
         stats = ts.obs_stats
         w_value = value_grad_weight(cfg, ts.iteration)
 
-        def body(carry, eps_k):
+        def body(carry, xs):
+            eps_k, off_k = xs
             env_state, hc = carry
             obs_all = env_state.obs if cfg.obs_gradient else jax.lax.stop_gradient(env_state.obs)  # QPG: constants
             obs = obs_all["privileged"]
             # the recurrent state carries gradient within the horizon (through its own recurrence only)
-            mu, log_std, hc = actor.apply(actor_params, obs_all, stats, hc)
+            if off_k is None:
+                mu, log_std, hc = actor.apply(actor_params, obs_all, stats, hc)
+            else:
+                feats = encode_masks(actor.net, jax.lax.stop_gradient(actor_params), obs_all["mask"]) + off_k
+                mu, log_std, hc = actor.net.apply(actor_params, None, obs_all["lowdim"], hc, features=feats)
             a = jnp.tanh(mu + eps_k * jnp.exp(log_std))
             nxt, stepped = venv.step(env_state, a, ts.gate_roll_max if cfg.roll_curriculum else None)
             hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
@@ -384,10 +401,13 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                        terminated=stepped.terminated, success=m["success"] & stepped.done,
                        collision=m["collision"] & stepped.done, traversed=m["traversed"] & stepped.done,
                        raw_reward=stepped.reward)  # fmt: skip
+            if off_k is not None:
+                out["mask"] = obs_all["mask"]
             return (nxt, hc), out
 
         # detached at the horizon boundary
-        (env_final, carry_final), traj = jax.lax.scan(body, (ts.env_state, jax.lax.stop_gradient(ts.actor_carry)), eps)
+        init = (ts.env_state, jax.lax.stop_gradient(ts.actor_carry))
+        (env_final, carry_final), traj = jax.lax.scan(body, init, (eps, offsets))
         total = actor_objective(traj["r"], traj["done"], traj["v"], cfg.gamma)
         loss = -jnp.mean(total) / h
         return loss, ((env_final, carry_final), traj)
@@ -437,13 +457,26 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             return jnp.float32(cfg.bc_weight)
         return cfg.bc_weight * jnp.clip(1.0 - iteration / cfg.bc_decay, 0.0, 1.0)
 
+    def actor_gradient(actor_params, ts: TrainState, eps):
+        """((loss, aux), gradient) of rollout_loss with respect to the actor's parameters."""
+        if not (actor.visual and cfg.visual_encoder_grad == "batched"):
+            return jax.value_and_grad(rollout_loss, has_aux=True)(actor_params, ts, eps)
+        n_feat = jax.eval_shape(lambda m: encode_masks(actor.net, actor_params, m), jnp.zeros(actor.mask_shape))
+        offsets = jnp.zeros((h, e, *n_feat.shape), n_feat.dtype)
+        (loss, aux), (grads, g_feat) = jax.value_and_grad(rollout_loss, argnums=(0, 3), has_aux=True)(
+            actor_params, ts, eps, offsets
+        )
+        traj = dict(aux[1])
+        masks = traj.pop("mask")  # (h, E, 84, W)
+        _, vjp = jax.vjp(lambda p: encode_masks(actor.net, p, masks), actor_params)
+        grads = jax.tree.map(jnp.add, grads, vjp(g_feat)[0])  # the encoder's leaves: zero in grads
+        return (loss, (aux[0], traj)), grads
+
     def iteration(ts: TrainState, demos=None):
         """One iteration; ``demos`` (dict of obs (N, 29), action (N, 4): ``load_bc_demos``) when bc_weight > 0."""
         key, k_eps, k_c = jax.random.split(ts.key, 3)
         eps = jax.random.normal(k_eps, (h, e, 4))
-        (loss, ((env_final, carry_final), traj)), grads = jax.value_and_grad(rollout_loss, has_aux=True)(
-            ts.actor_params, ts, eps
-        )
+        (loss, ((env_final, carry_final), traj)), grads = actor_gradient(ts.actor_params, ts, eps)
         extra = {}
         if cfg.bc_weight > 0:
             if demos is None:
@@ -478,8 +511,8 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                          ts.iteration + 1, ts.gate_roll_max)  # fmt: skip
         return new, metrics
 
-    return dict(init=init, rollout_loss=rollout_loss, critic_update=critic_update, iteration=iteration,
-                bc_term=bc_term)  # fmt: skip
+    return dict(init=init, rollout_loss=rollout_loss, actor_gradient=actor_gradient, critic_update=critic_update,
+                iteration=iteration, bc_term=bc_term)  # fmt: skip
 
 
 def add_bc_gradient(grads, bc_grads, weight, clip: float):
