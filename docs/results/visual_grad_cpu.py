@@ -60,11 +60,15 @@ rows = (
 print(f"visual actor loss, {args.envs} envs x h {args.horizon}, CPU ({jax.devices()[0].device_kind})")
 print("| what | first call, compile included (s) | second call (s) |")
 print("|---|---|---|")
+results = []
 for name, f in rows:
     f = jax.jit(f)
     t = time.perf_counter()
     jax.block_until_ready(f(ts.actor_params, ts, eps))
     first = time.perf_counter() - t
     t = time.perf_counter()
-    jax.block_until_ready(f(ts.actor_params, ts, eps))
+    results.append(jax.block_until_ready(f(ts.actor_params, ts, eps)))
     print(f"| {name} | {first:.1f} | {time.perf_counter() - t:.2f} |")
+rel = jax.tree.map(lambda a, b: float(jnp.abs(a - b).max() / (jnp.abs(a).max() + 1e-30)), results[1], results[4])
+print(f"batched against scan: largest difference of a parameter array's gradient, relative to its largest entry: "
+      f"{max(jax.tree.leaves(rel)):.1e}")  # fmt: skip
