@@ -373,3 +373,51 @@ def test_train_state_types_are_a_fixed_point_of_the_iteration(actor):
     changed = [jax.tree_util.keystr(p) for (p, x), y in zip(leaves, jax.tree.leaves(out))
                if (x.shape, x.dtype, x.weak_type) != (y.shape, y.dtype, y.weak_type)]  # fmt: skip
     assert changed == []
+
+
+def test_teacher_term_is_the_mean_imitation_error_of_the_rollout(tmp_path):
+    """teacher_weight w adds w × mean over the horizon and the worlds of ‖tanh μ − teacher's action‖² at the states
+    flown (the teacher's own normaliser); qpg_weight = 0 leaves that term alone, loss and gradient, against the
+    error recomputed from the trajectory's observations with the evaluation's policy of the teacher."""
+    from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, load_policy, make_policy, trainer_parts
+
+    teacher = "pretrained/expert_track"
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, physics="jax")
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=3, horizon=4, hidden=(8, 8), critic_epochs=1)
+    eps = jax.random.normal(jax.random.PRNGKey(1), (cfg.horizon, cfg.num_envs, 4))
+    out = {}
+    runs = dict(qpg={}, both=dict(teacher_weight=2.0), imitation=dict(teacher_weight=2.0, qpg_weight=0.0))
+    for name, over in runs.items():
+        parts = trainer_parts(dataclasses.replace(cfg, teacher_from=teacher, **over))
+        ts = parts["init"](jax.random.PRNGKey(0))
+        out[name] = jax.value_and_grad(parts["rollout_loss"], has_aux=True)(ts.actor_params, ts, eps)
+    (l_qpg, (_, traj)), _ = out["qpg"]
+    assert "imitation" not in traj  # no teacher term, no labels
+    tcfg, t_actor, t_stats, _, _ = load_policy(teacher)
+    t_step = jax.vmap(make_policy(tcfg, t_actor, t_stats).step, in_axes=(0, None))
+    obs = traj["obs"].reshape(-1, 29)  # the privileged observation of every state flown, (h·E, 29)
+    labels = t_step(dict(privileged=obs), jnp.zeros(0))[0]
+
+    def imitation(ap):
+        from mjx_gap.networks import Actor
+
+        hover = cfg.env.params.hover_action
+        net = Actor(cfg.hidden, (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0), cfg.log_std_init, cfg.layer_norm)
+        mu, _ = net.apply(ap, ts.obs_stats.normalize(obs))
+        return jnp.mean(jnp.sum((jnp.tanh(mu) - labels) ** 2, -1))
+
+    want, want_grad = jax.value_and_grad(imitation)(ts.actor_params)
+    assert float(want) > 1e-3  # an untrained student is far from the teacher
+    (l_both, (_, traj_both)), _ = out["both"]
+    np.testing.assert_allclose(float(l_both), float(l_qpg) + 2 * float(want), rtol=1e-5)
+    np.testing.assert_allclose(float(traj_both["imitation"].mean()), float(want), rtol=1e-5)
+    (l_im, _), g_im = out["imitation"]
+    np.testing.assert_allclose(float(l_im), 2 * float(want), rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(g_im), jax.tree.leaves(want_grad), strict=True):
+        np.testing.assert_allclose(np.asarray(a), 2 * np.asarray(b), rtol=1e-4, atol=1e-7)
+    with pytest.raises(ValueError, match="teacher_from"):
+        QPGConfig(teacher_weight=1.0)
+    with pytest.raises(ValueError, match="nothing to learn"):
+        QPGConfig(qpg_weight=0.0)
+    with pytest.raises(FileNotFoundError):
+        trainer_parts(dataclasses.replace(cfg, teacher_from=str(tmp_path / "none"), teacher_weight=1.0))

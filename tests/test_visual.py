@@ -90,12 +90,15 @@ def test_warm_start_copies_critic_and_visual_policy_evaluates(warm_visual):
 
 def test_batched_encoder_gradient_is_the_scan_gradient():
     """visual_encoder_grad="batched" (features with the encoder stopped, ∂L/∂f_t through zero offsets, one batched
-    VJP of the encoder over the horizon's masks) gives the loss, trajectory and gradient of the scan's own."""
+    VJP of the encoder over the horizon's masks) gives the loss, trajectory and gradient of the scan's own, with the
+    teacher term too."""
     with pytest.raises(ValueError, match="visual_encoder_grad"):
         dataclasses.replace(tiny_stage1(), visual_encoder_grad="loop")
     s1 = tiny_stage1()
     env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
-    cfg = dataclasses.replace(s1, actor="visual", env=env, visual_moments=True)
+    # with the on-policy imitation term as well (teacher_weight), whose gradient takes the same two routes
+    cfg = dataclasses.replace(s1, actor="visual", env=env, visual_moments=True, teacher_from="pretrained/expert_track",
+                              teacher_weight=0.5)  # fmt: skip
     eps = jax.random.normal(jax.random.PRNGKey(3), (cfg.horizon, cfg.num_envs, 4))
     out = {}
     for mode in ("scan", "batched"):
@@ -105,7 +108,7 @@ def test_batched_encoder_gradient_is_the_scan_gradient():
     (loss_a, (_, traj_a)), grad_a = out["scan"]
     (loss_b, (_, traj_b)), grad_b = out["batched"]
     np.testing.assert_allclose(float(loss_b), float(loss_a), rtol=1e-6)
-    assert set(traj_b) == set(traj_a)
+    assert set(traj_b) == set(traj_a) and float(traj_a["imitation"].mean()) > 0
     np.testing.assert_allclose(np.asarray(traj_b["r"]), np.asarray(traj_a["r"]), rtol=1e-6, atol=1e-6)
     enc = grad_a["params"]["encoder"]
     assert float(optax.tree_utils.tree_norm(enc)) > 0  # the encoder does get a gradient

@@ -7,6 +7,9 @@
 #   cold   ... --cold-start                                               (the student's actor alone, critic from scratch)
 #   frozen ... --frozen-critic                                            (the teacher's critic, kept fixed)
 #   warmfit  warm, the actor held for the first AW (default 200) iterations while the critic fits the student's flights
+#   dagger   warm, the actor's loss the on-policy imitation of the teacher alone (teacher_weight TW, default 1, and
+#            qpg_weight 0: DAgger on QPG's own rollouts; the critic trained on the flights as in warm)
+#   mix      warm with that imitation term added to QPG's loss (teacher_weight TW)
 # D=DIR fine-tunes the student in DIR instead (e.g. runs/s15/dist, left by s29_dist.sh on a warm machine).
 # V="warm" (or any of the four) runs only those: at once they share the card at about 2.5-3 s an iteration each
 # against 405 ms alone (twenty-ninth session), so run one a call, or several with SEQ=1: one after another in the
@@ -24,7 +27,9 @@ C="--critic-from pretrained/expert_track --set init_from=$D --set env.lowdim_pre
    --num-envs 1024 --horizon 64 --iterations 100000 --eval-every ${E:-50} --eval-envs 256 --max-minutes $M --set actor_lr=$LR"
 for v in ${V:-warm cold frozen}; do
   case $v in warm) X="" ;; cold) X="--cold-start" ;; frozen) X="--frozen-critic" ;;
-    warmfit) X="--set actor_warmup=${AW:-200} --set value_grad_warmup=${AW:-200}" ;; esac
+    warmfit) X="--set actor_warmup=${AW:-200} --set value_grad_warmup=${AW:-200}" ;;
+    dagger) X="--set teacher_from=pretrained/expert_track --set teacher_weight=${TW:-1} --set qpg_weight=0" ;;
+    mix) X="--set teacher_from=pretrained/expert_track --set teacher_weight=${TW:-1}" ;; esac
   if [ -n "$SEQ" ]; then timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1
   else timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1 & fi
 done

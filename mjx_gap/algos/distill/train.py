@@ -189,7 +189,7 @@ def window_outputs(spec: ActorSpec, rig, params, batch: dict):
 
     def step(h, x):
         f, low = x
-        mu, _, h = spec.net.apply(params, None, low, h, features=f)
+        mu, _, h = spec.apply_features(params, low, h, f)
         return h, (mu, h)
 
     _, out = jax.lax.scan(step, batch["carry"], (jnp.swapaxes(feats, 0, 1), jnp.swapaxes(batch["lowdim"], 0, 1)))
@@ -237,7 +237,7 @@ def window_carries(spec: ActorSpec, rig, params, records: dict, gates, window: i
     def step(h, x):
         pos, quat, low = x  # (n, 3), (n, 4), (n, 12)
         masks = jax.vmap(lambda g, p, q: render_masks(p, q, g, rig))(gates, pos, quat)
-        _, _, h_next = spec.net.apply(params, None, low, h, features=encode_masks(spec.net, params, masks))
+        _, _, h_next = spec.apply_features(params, low, h, encode_masks(spec.net, params, masks))
         return h_next, h
 
     xs = tuple(jnp.swapaxes(records[k], 0, 1) for k in ("pos", "quat", "lowdim"))

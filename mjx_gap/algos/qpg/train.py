@@ -93,6 +93,16 @@ class QPGConfig:
     bc_weight: float = 0.0
     bc_batch: int = 4096
     bc_decay: int = 0
+    teacher_from: str = ""
+    """A privileged (mlp) run directory whose actor labels every step of the rollout, for ``teacher_weight``."""
+    teacher_weight: float = 0.0
+    """Weight w of an on-policy imitation term in the actor's loss: qpg_weight × (QPG loss) + w × (mean over the
+    horizon and the worlds of ‖tanh μ − tanh μ_teacher(o)‖²), the teacher (``teacher_from``, its own normaliser) read
+    at the privileged observation of every state the actor flies to: DAgger (Ross et al., 2011) on the rollouts QPG
+    already makes, with their numbers of steps (DEVIATIONS 26)."""
+    qpg_weight: float = 1.0
+    """Weight of the QPG loss in the actor's loss (0 with teacher_weight > 0: on-policy imitation alone; the critic is
+    still trained on the flights unless frozen)."""
     critic_epochs: int = 8
     critic_minibatches: int = 4
     target_alpha: float = 0.2
@@ -184,6 +194,12 @@ class QPGConfig:
             raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.visual_encoder_grad!r}")
         if self.bc_weight > 0 and self.actor != "mlp":
             raise ValueError("the behaviour-cloning term is for the privileged (mlp) actor")
+        if self.teacher_weight < 0 or self.qpg_weight < 0:
+            raise ValueError("teacher_weight and qpg_weight must be >= 0")
+        if self.teacher_weight > 0 and not self.teacher_from:
+            raise ValueError("teacher_weight > 0 needs teacher_from (a privileged run directory)")
+        if self.qpg_weight == 0 and self.teacher_weight == 0:
+            raise ValueError("qpg_weight = 0 leaves the actor nothing to learn: set teacher_weight > 0")
 
 
 # CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
@@ -304,6 +320,11 @@ class ActorSpec:
         mu, log_std = self.net.apply(params, stats.normalize(obs["privileged"]))
         return mu, log_std, carry
 
+    def apply_features(self, params, lowdim, carry, features):
+        """The visual actor from its encoder's output ``features`` (``encode_masks``) instead of masks:
+        (μ, log σ, carry); one step or a batch."""
+        return self.net.apply(params, None, lowdim, carry, features=features)
+
 
 def _networks(cfg: QPGConfig):
     return ActorSpec(cfg), Critic(cfg.hidden, cfg.layer_norm)
@@ -353,6 +374,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
     actor, critic = _networks(cfg)
     actor_opt, critic_opt = _optimizers(cfg)
     h, e = cfg.horizon, cfg.num_envs
+    teacher = load_teacher(cfg.teacher_from) if cfg.teacher_weight > 0 else None
 
     def init(key):
         ka, kc, ke, key = jax.random.split(key, 4)
@@ -381,8 +403,10 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                 mu, log_std, hc = actor.apply(actor_params, obs_all, stats, hc)
             else:
                 feats = encode_masks(actor.net, jax.lax.stop_gradient(actor_params), obs_all["mask"]) + off_k
-                mu, log_std, hc = actor.net.apply(actor_params, None, obs_all["lowdim"], hc, features=feats)
+                mu, log_std, hc = actor.apply_features(actor_params, obs_all["lowdim"], hc, feats)
             a = jnp.tanh(mu + eps_k * jnp.exp(log_std))
+            if teacher is not None:  # its deterministic action at this state, a constant label
+                label = jax.lax.stop_gradient(jnp.tanh(teacher(obs_all)))
             nxt, stepped = venv.step(env_state, a, ts.gate_roll_max if cfg.roll_curriculum else None)
             hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
             c_obs = stepped.obs["privileged"]
@@ -403,6 +427,8 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                        raw_reward=stepped.reward)  # fmt: skip
             if off_k is not None:
                 out["mask"] = obs_all["mask"]
+            if teacher is not None:
+                out["imitation"] = jnp.sum((jnp.tanh(mu) - label) ** 2, -1)  # (E,)
             return (nxt, hc), out
 
         # detached at the horizon boundary
@@ -410,6 +436,8 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         (env_final, carry_final), traj = jax.lax.scan(body, init, (eps, offsets))
         total = actor_objective(traj["r"], traj["done"], traj["v"], cfg.gamma)
         loss = -jnp.mean(total) / h
+        if teacher is not None:
+            loss = cfg.qpg_weight * loss + cfg.teacher_weight * jnp.mean(traj["imitation"])
         return loss, ((env_final, carry_final), traj)
 
     def critic_update(ts: TrainState, traj, key):
@@ -502,6 +530,8 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             train_success=traj["success"].sum() / n_done, train_collision=traj["collision"].sum() / n_done,
             train_traversed=traj["traversed"].sum() / n_done, log_std=ap["params"]["log_std"].mean(), **extra,
         )  # fmt: skip
+        if teacher is not None:
+            metrics["imitation"] = traj["imitation"].mean()
         if not cfg.train_critic or not cfg.update_normaliser:
             stats = ts.obs_stats  # a frozen critic keeps its normaliser too, and so does a clone being fine-tuned
         if cfg.actor_warmup > 0:  # so does a held actor: the normaliser is part of the function it computes
@@ -533,6 +563,16 @@ def load_bc_demos(paths) -> dict:
         raise FileNotFoundError(f"bc_demos: no file {missing[0]!r}")
     obs, act, _ = demo_arrays(merge([dict(np.load(p)) for p in paths]))
     return dict(obs=jnp.asarray(obs), action=jnp.asarray(act))
+
+
+def load_teacher(run_dir: str):
+    """The privileged actor of the run in ``run_dir`` as a function of an observation dict (one world or a batch)
+    to its mean action before tanh, μ (..., 4), with its own normaliser (``teacher_weight``)."""
+    tcfg, params, stats, _, _ = load_policy(run_dir)
+    if tcfg.actor != "mlp":
+        raise ValueError(f"teacher_from={run_dir!r} holds a {tcfg.actor!r} actor; the teacher must be privileged (mlp)")
+    spec = ActorSpec(tcfg)
+    return lambda obs: spec.apply(params, obs, stats, None)[0]
 
 
 def init_from_run(ts: TrainState, run_dir: str, actor_only: bool = False) -> TrainState:
@@ -996,7 +1036,9 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                 if n == 1:
                     log(f"[{it + 1}/{cfg.iterations}] reward {mk['reward']:+.2f} actor {mk['actor_loss']:+.3f} "
                         f"critic {mk['critic_loss']:.3f} |g| {mk['grad_norm']:.2f} succ(train) {mk['train_success']:.2f} "
-                        f"coll {mk['train_collision']:.2f} logσ {mk['log_std']:.2f}  {rate:.2f}s/it ETA {eta}")  # fmt: skip
+                        f"coll {mk['train_collision']:.2f} logσ {mk['log_std']:.2f}"
+                        + (f" imit {mk['imitation']:.4f}" if "imitation" in mk else "")
+                        + f"  {rate:.2f}s/it ETA {eta}")  # fmt: skip
                 else:
                     per = functools.partial(_per_seed, m)
                     log(f"[{it + 1}/{cfg.iterations}] seeds {'/'.join(map(str, seeds))}: reward {per('reward')} "
