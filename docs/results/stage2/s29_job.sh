@@ -10,6 +10,7 @@
 #   dagger   warm, the actor's loss the on-policy imitation of the teacher alone (teacher_weight TW, default 1, and
 #            qpg_weight 0: DAgger on QPG's own rollouts; the critic trained on the flights as in warm)
 #   mix      warm with that imitation term added to QPG's loss (teacher_weight TW)
+# XTRA="--set ..." adds settings to every run (e.g. SPEC's starts alone: --set env.start_near_gate=0 --set env.start_past_gate=0).
 # D=DIR fine-tunes the student in DIR instead (e.g. runs/s15/dist, left by s29_dist.sh on a warm machine).
 # V="warm" (or any of the four) runs only those: at once they share the card at about 2.5-3 s an iteration each
 # against 405 ms alone (twenty-ninth session), so run one a call, or several with SEQ=1: one after another in the
@@ -24,7 +25,7 @@ D=${D:-runs/s29/student}  # D= another student's run directory (e.g. runs/s15/di
 [ -f $D/policy.msgpack ] || [ "$D" != runs/s29/student ] || python3 docs/results/stage2/s29_student.py unpack docs/results/stage2/s28_h200/dist $D 2>&1 | grep -v -i warp
 [ -f $D/policy.msgpack ] || { echo "no $D/policy.msgpack"; exit 1; }
 C="--critic-from pretrained/expert_track --set init_from=$D --set env.lowdim_prev_action=false --physics mjx
-   --num-envs 1024 --horizon 64 --iterations 100000 --eval-every ${E:-50} --eval-envs 256 --max-minutes $M --set actor_lr=$LR"
+   --num-envs 1024 --horizon 64 --iterations 100000 --eval-every ${E:-50} --eval-envs 256 --max-minutes $M --set actor_lr=$LR $XTRA"
 for v in ${V:-warm cold frozen}; do
   case $v in warm) X="" ;; cold) X="--cold-start" ;; frozen) X="--frozen-critic" ;;
     warmfit) X="--set actor_warmup=${AW:-200} --set value_grad_warmup=${AW:-200}" ;;
