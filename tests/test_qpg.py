@@ -379,7 +379,7 @@ def test_teacher_term_is_the_mean_imitation_error_of_the_rollout(tmp_path):
     """teacher_weight w adds w × mean over the horizon and the worlds of ‖tanh μ − teacher's action‖² at the states
     flown (the teacher's own normaliser); qpg_weight = 0 leaves that term alone, loss and gradient, against the
     error recomputed from the trajectory's observations with the evaluation's policy of the teacher."""
-    from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, load_policy, make_policy, trainer_parts
+    from mjx_gap.algos.qpg.train import PRESETS, ActorSpec, QPGConfig, load_policy, make_policy, trainer_parts
 
     teacher = "pretrained/expert_track"
     env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, physics="jax")
@@ -398,12 +398,10 @@ def test_teacher_term_is_the_mean_imitation_error_of_the_rollout(tmp_path):
     obs = traj["obs"].reshape(-1, 29)  # the privileged observation of every state flown, (h·E, 29)
     labels = t_step(dict(privileged=obs), jnp.zeros(0))[0]
 
-    def imitation(ap):
-        from mjx_gap.networks import Actor
+    student = ActorSpec(cfg)
 
-        hover = cfg.env.params.hover_action
-        net = Actor(cfg.hidden, (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0), cfg.log_std_init, cfg.layer_norm)
-        mu, _ = net.apply(ap, ts.obs_stats.normalize(obs))
+    def imitation(ap):
+        mu = student.apply(ap, dict(privileged=obs), ts.obs_stats, None)[0]
         return jnp.mean(jnp.sum((jnp.tanh(mu) - labels) ** 2, -1))
 
     want, want_grad = jax.value_and_grad(imitation)(ts.actor_params)

@@ -405,8 +405,6 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                 feats = encode_masks(actor.net, jax.lax.stop_gradient(actor_params), obs_all["mask"]) + off_k
                 mu, log_std, hc = actor.apply_features(actor_params, obs_all["lowdim"], hc, feats)
             a = jnp.tanh(mu + eps_k * jnp.exp(log_std))
-            if teacher is not None:  # its deterministic action at this state, a constant label
-                label = jax.lax.stop_gradient(jnp.tanh(teacher(obs_all)))
             nxt, stepped = venv.step(env_state, a, ts.gate_roll_max if cfg.roll_curriculum else None)
             hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
             c_obs = stepped.obs["privileged"]
@@ -427,7 +425,8 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                        raw_reward=stepped.reward)  # fmt: skip
             if off_k is not None:
                 out["mask"] = obs_all["mask"]
-            if teacher is not None:
+            if teacher is not None:  # against the teacher's deterministic action at this state, a constant label
+                label = jax.lax.stop_gradient(jnp.tanh(teacher(obs_all)))
                 out["imitation"] = jnp.sum((jnp.tanh(mu) - label) ** 2, -1)  # (E,)
             return (nxt, hc), out
 
