@@ -11,7 +11,8 @@
 #            qpg_weight 0: DAgger on QPG's own rollouts; the critic trained on the flights as in warm)
 #   mix      warm with that imitation term added to QPG's loss (teacher_weight TW)
 # XTRA="--set ..." adds settings to every run (e.g. SPEC's starts alone: --set env.start_near_gate=0 --set env.start_past_gate=0).
-# D=DIR fine-tunes the student in DIR instead (e.g. runs/s15/dist, left by s29_dist.sh on a warm machine).
+# D=DIR fine-tunes the student in DIR instead (e.g. runs/s15/dist, left by s29_dist.sh on a warm machine), PK=PACKED
+# unpacks it there first (e.g. D=runs/s32/dagger PK=docs/results/stage2/s32_h100/dagger: the DAgger actor).
 # V="warm" (or any of the four) runs only those: at once they share the card at about 2.5-3 s an iteration each
 # against 405 ms alone (twenty-ninth session), so run one a call, or several with SEQ=1: one after another in the
 # call, each for M minutes. Every process stops at T s (default 570). Brings back, one archive a run (ft_RUN.tgz),
@@ -22,7 +23,10 @@ unset XLA_PYTHON_CLIENT_MEM_FRACTION; export XLA_PYTHON_CLIENT_PREALLOCATE=false
 export JAX_COMPILATION_CACHE_DIR=$PWD/runs/s29/jax_cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
 M=${1:-7}; LR=${2:-5e-4}; T=${3:-570}; S=$SECONDS
 D=${D:-runs/s29/student}  # D= another student's run directory (e.g. runs/s15/dist after s29_dist.sh on the same machine); by default from its actor (s28_h200/dist/actor.msgpack, written by s29_student.py pack) and the teacher
-[ -f $D/policy.msgpack ] || [ "$D" != runs/s29/student ] || python3 docs/results/stage2/s29_student.py unpack docs/results/stage2/s28_h200/dist $D 2>&1 | grep -v -i warp
+# PK=PACKED: the packed actor that D is unpacked from when D holds no run (s29_student.py; by default, for the
+# default D, the student's); e.g. D=runs/s32/dagger PK=docs/results/stage2/s32_h100/dagger for the DAgger actor
+[ -z "$PK" ] && [ "$D" = runs/s29/student ] && PK=docs/results/stage2/s28_h200/dist
+[ -f $D/policy.msgpack ] || [ -z "$PK" ] || python3 docs/results/stage2/s29_student.py unpack $PK $D 2>&1 | grep -v -i warp
 [ -f $D/policy.msgpack ] || { echo "no $D/policy.msgpack"; exit 1; }
 C="--critic-from pretrained/expert_track --set init_from=$D --set env.lowdim_prev_action=false --physics mjx
    --num-envs 1024 --horizon 64 --iterations 100000 --eval-every ${E:-50} --eval-envs 256 --max-minutes $M --set actor_lr=$LR $XTRA"
