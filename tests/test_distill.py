@@ -48,7 +48,8 @@ def test_recorded_windows_replay_the_flight_and_the_loss_is_the_hand_worked_mean
         s, h = env.reset(k), jnp.zeros(256)
         for t in range(24):
             if t % window == 0:
-                np.testing.assert_allclose(rec["carry"][i, t // window], h, atol=1e-5)
+                # batched vs one-world float32 GRU updates, up to 16 steps in: 1.3e-5 apart has been seen on CPU
+                np.testing.assert_allclose(rec["carry"][i, t // window], h, atol=5e-5)
             np.testing.assert_allclose(rec["pos"][i, t], s.quad.pos, atol=1e-5)
             np.testing.assert_allclose(rec["privileged"][i, t], s.obs["privileged"], atol=1e-4)
             a, _ = teacher.step(s.obs, jnp.zeros(0))
