@@ -89,6 +89,10 @@ def test_learning_rates_decay_over_the_whole_run():
     assert float(actor(500)) == pytest.approx(cfg.actor_lr / 2)
     assert float(critic(500 * 32)) == pytest.approx(cfg.critic_lr / 2)
     assert float(critic(999 * 32)) > 0.0
+    # with imitation passes the actor takes 1 + epochs x minibatches updates an iteration
+    dagger = QPGConfig(iterations=1000, teacher_from="pretrained/expert_track", teacher_weight=1.0, qpg_weight=0.0,
+                       imitation_epochs=3, imitation_minibatches=4)  # fmt: skip
+    assert float(lr_schedules(dagger)[0](500 * 13)) == pytest.approx(dagger.actor_lr / 2)
 
 
 @pytest.fixture(scope="module")
@@ -419,3 +423,39 @@ def test_teacher_term_is_the_mean_imitation_error_of_the_rollout(tmp_path):
         QPGConfig(qpg_weight=0.0)
     with pytest.raises(FileNotFoundError):
         trainer_parts(dataclasses.replace(cfg, teacher_from=str(tmp_path / "none"), teacher_weight=1.0))
+
+
+def test_imitation_epochs_replay_the_rollouts_imitation_loss_and_lower_it():
+    """imitation_epochs: the actor replayed over a rollout's stored observations and labels gives the rollout's own
+    imitation loss and gradient (qpg_weight = 0); an iteration's further passes lower that loss below the one step of
+    the same iteration without them (same key: same rollout)."""
+    from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, trainer_parts
+
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, physics="jax")
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(8, 8), critic_epochs=1,
+                              teacher_from="pretrained/expert_track", teacher_weight=2.0, qpg_weight=0.0,
+                              imitation_epochs=3, imitation_minibatches=2)  # fmt: skip
+    parts = trainer_parts(cfg)
+    ts = parts["init"](jax.random.PRNGKey(0))
+    # the exploration noise the iteration draws from ts.key, so that the rollout below is the iteration's own
+    eps = jax.random.normal(jax.random.split(ts.key, 3)[1], (cfg.horizon, cfg.num_envs, 4))
+    (loss, (_, traj)), grad = jax.value_and_grad(parts["rollout_loss"], has_aux=True)(ts.actor_params, ts, eps)
+    replay = traj["replay"]
+    assert replay["label"].shape == (4, 4, 4) and set(replay["obs"]) == {"privileged"}
+    replayed = lambda ap: parts["imitation_replay"](ap, ts, replay, ts.actor_carry)  # noqa: E731
+    r_loss, r_grad = jax.value_and_grad(replayed)(ts.actor_params)
+    np.testing.assert_allclose(float(r_loss), float(loss), rtol=1e-6)
+    for a, b in zip(jax.tree.leaves(r_grad), jax.tree.leaves(grad), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-8)
+    ts1, m1 = jax.jit(parts["iteration"])(ts)
+    ts0, m0 = jax.jit(trainer_parts(dataclasses.replace(cfg, imitation_epochs=0))["iteration"])(ts)
+    assert "imitation_replay" in m1 and "imitation_replay" not in m0
+    for m in (m0, m1):  # both iterations flew the rollout above
+        np.testing.assert_allclose(float(m["imitation"]), float(loss) / cfg.teacher_weight, rtol=1e-5)
+    assert float(replayed(ts1.actor_params)) < float(replayed(ts0.actor_params)) < float(r_loss)
+    assert 0 < float(m1["imitation_replay"]) < float(m1["imitation"])
+    for bad, match in ((dict(qpg_weight=1.0), "imitation_epochs"), (dict(imitation_minibatches=3), "divide")):
+        with pytest.raises(ValueError, match=match):
+            dataclasses.replace(cfg, **bad)
+    with pytest.raises(ValueError, match="imitation_epochs"):
+        QPGConfig(imitation_epochs=1)

@@ -116,6 +116,28 @@ def test_batched_encoder_gradient_is_the_scan_gradient():
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-6 * float(np.abs(a).max() + 1e-12))
 
 
+def test_imitation_replay_resets_the_recurrent_state_where_the_rollout_did():
+    """imitation_epochs with the visual actor: replayed over the stored masks and low-dim values from the horizon's
+    initial state, the GRU reset where an episode ended inside the horizon, the actor gives the rollout's own
+    imitation loss (episodes of 3 steps in a horizon of 4: the last step starts from a reset state)."""
+    s1 = tiny_stage1()
+    env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=3, goal_hold_steps=1)
+    cfg = dataclasses.replace(s1, actor="visual", env=env, desync=False, teacher_from="pretrained/expert_track",
+                              teacher_weight=1.0, qpg_weight=0.0, imitation_epochs=1)  # fmt: skip
+    parts = trainer_parts(cfg)
+    ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
+    eps = jax.random.normal(jax.random.PRNGKey(3), (cfg.horizon, cfg.num_envs, 4))
+    loss, (_, traj) = jax.jit(parts["rollout_loss"])(ts.actor_params, ts, eps)
+    replay = traj["replay"]
+    assert bool(replay["done"][2].all()) and not bool(replay["done"][:2].any())
+    assert set(replay["obs"]) == {"mask", "lowdim"} and replay["obs"]["mask"].dtype == jnp.bool_
+    replayed = jax.jit(parts["imitation_replay"])
+    np.testing.assert_allclose(float(replayed(ts.actor_params, ts, replay, ts.actor_carry)), float(loss), rtol=1e-5)
+    # without the reset the last step's state would be the third's, not zero: a different loss
+    kept = dict(replay, done=jnp.zeros_like(replay["done"]))
+    assert abs(float(replayed(ts.actor_params, ts, kept, ts.actor_carry)) - float(loss)) > 1e-6
+
+
 def test_visual_actor_feature_projection_sizes():
     """features=0 is SPEC §10's direct flatten (12.1 M parameters at 84 x 300, almost all GRU input weights); the
     default projection to 32 features keeps the checkpoint small (DEVIATIONS 19). Same outputs' shapes."""

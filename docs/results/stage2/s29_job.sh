@@ -10,6 +10,8 @@
 #   dagger   warm, the actor's loss the on-policy imitation of the teacher alone (teacher_weight TW, default 1, and
 #            qpg_weight 0: DAgger on QPG's own rollouts; the critic trained on the flights as in warm)
 #   mix      warm with that imitation term added to QPG's loss (teacher_weight TW)
+#   dagger4  dagger with IE (default 4) further passes of IM (default 4) Adam steps on each rollout's imitation loss
+#            (imitation_epochs / imitation_minibatches, DEVIATIONS 27)
 # XTRA="--set ..." adds settings to every run (e.g. SPEC's starts alone: --set env.start_near_gate=0 --set env.start_past_gate=0).
 # D=DIR fine-tunes the student in DIR instead (e.g. runs/s15/dist, left by s29_dist.sh on a warm machine), PK=PACKED
 # unpacks it there first (e.g. D=runs/s32/dagger PK=docs/results/stage2/s32_h100/dagger: the DAgger actor).
@@ -34,7 +36,9 @@ for v in ${V:-warm cold frozen}; do
   case $v in warm) X="" ;; cold) X="--cold-start" ;; frozen) X="--frozen-critic" ;;
     warmfit) X="--set actor_warmup=${AW:-200} --set value_grad_warmup=${AW:-200}" ;;
     dagger) X="--set teacher_from=pretrained/expert_track --set teacher_weight=${TW:-1} --set qpg_weight=0" ;;
-    mix) X="--set teacher_from=pretrained/expert_track --set teacher_weight=${TW:-1}" ;; esac
+    mix) X="--set teacher_from=pretrained/expert_track --set teacher_weight=${TW:-1}" ;;
+    dagger4) X="--set teacher_from=pretrained/expert_track --set teacher_weight=${TW:-1} --set qpg_weight=0
+                --set imitation_epochs=${IE:-4} --set imitation_minibatches=${IM:-4}" ;; esac
   if [ -n "$SEQ" ]; then timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1
   else timeout $T python3 -m train.visual $C $X --out runs/s29/ft_$v > runs/s29/ft_$v.log 2>&1 & fi
 done

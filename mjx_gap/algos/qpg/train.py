@@ -103,6 +103,12 @@ class QPGConfig:
     qpg_weight: float = 1.0
     """Weight of the QPG loss in the actor's loss (0 with teacher_weight > 0: on-policy imitation alone; the critic is
     still trained on the flights unless frozen)."""
+    imitation_epochs: int = 0
+    """With qpg_weight = 0: after the rollout's own step, this many further passes of Adam steps on the same
+    rollout's imitation loss, the actor replayed over the stored observations and labels (its recurrent state from
+    the horizon's start, reset where episodes ended): several updates per batch of on-policy labels (DEVIATIONS 27)."""
+    imitation_minibatches: int = 1
+    """Steps per imitation pass: the worlds split into this many minibatches (num_envs must divide into it)."""
     critic_epochs: int = 8
     critic_minibatches: int = 4
     target_alpha: float = 0.2
@@ -200,6 +206,15 @@ class QPGConfig:
             raise ValueError("teacher_weight > 0 needs teacher_from (a privileged run directory)")
         if self.qpg_weight == 0 and self.teacher_weight == 0:
             raise ValueError("qpg_weight = 0 leaves the actor nothing to learn: set teacher_weight > 0")
+        if self.imitation_epochs < 0 or self.imitation_minibatches < 1:
+            raise ValueError("imitation_epochs must be >= 0 and imitation_minibatches positive")
+        if self.imitation_epochs > 0 and not (
+            self.teacher_weight > 0 and self.qpg_weight == 0 and not self.obs_gradient
+        ):
+            raise ValueError("imitation_epochs replays the imitation loss alone: it needs teacher_weight > 0, "
+                             "qpg_weight = 0 and obs_gradient off")  # fmt: skip
+        if self.num_envs % self.imitation_minibatches:
+            raise ValueError("num_envs must divide into imitation_minibatches")
 
 
 # CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
@@ -338,10 +353,12 @@ def value_grad_weight(cfg: QPGConfig, iteration):
 
 
 def lr_schedules(cfg: QPGConfig):
-    """Linear decay to 0 over the run. Schedules count optimiser updates: one per iteration for the actor,
-    critic_epochs x critic_minibatches per iteration for the critic."""
+    """Linear decay to 0 over the run. Schedules count optimiser updates: one per iteration for the actor (plus
+    imitation_epochs x imitation_minibatches with those), critic_epochs x critic_minibatches per iteration for the
+    critic."""
+    actor_updates = cfg.iterations * (1 + cfg.imitation_epochs * cfg.imitation_minibatches)
     critic_updates = cfg.iterations * cfg.critic_epochs * cfg.critic_minibatches
-    return (optax.linear_schedule(cfg.actor_lr, 0.0, cfg.iterations),
+    return (optax.linear_schedule(cfg.actor_lr, 0.0, actor_updates),
             optax.linear_schedule(cfg.critic_lr, 0.0, critic_updates))  # fmt: skip
 
 
@@ -428,6 +445,9 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             if teacher is not None:  # against the teacher's deterministic action at this state, a constant label
                 label = jax.lax.stop_gradient(jnp.tanh(teacher(obs_all)))
                 out["imitation"] = jnp.sum((jnp.tanh(mu) - label) ** 2, -1)  # (E,)
+                if cfg.imitation_epochs > 0:  # what imitation_replay reads again
+                    keys = ("mask", "lowdim") if actor.visual else ("privileged",)
+                    out["replay"] = dict(obs={k: obs_all[k] for k in keys}, label=label, done=stepped.done)
             return (nxt, hc), out
 
         # detached at the horizon boundary
@@ -438,6 +458,48 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         if teacher is not None:
             loss = cfg.qpg_weight * loss + cfg.teacher_weight * jnp.mean(traj["imitation"])
         return loss, ((env_final, carry_final), traj)
+
+    def imitation_replay(actor_params, ts: TrainState, replay, carry0):
+        """teacher_weight × the mean imitation error of the actor replayed over a rollout's stored observations
+        (``traj["replay"]``: obs, label (h, E', 4), done (h, E')) from the recurrent state ``carry0`` (E', carry);
+        at the rollout's own parameters the rollout's imitation term, value and gradient (qpg_weight = 0). The visual
+        actor's encoder runs once over all the stored masks (they are constants), its GRU step by step."""
+
+        obs = replay["obs"]
+        if actor.visual:  # the masks are constants here: the encoder runs once over the horizon, outside the scan
+            obs = dict(lowdim=obs["lowdim"], features=encode_masks(actor.net, actor_params, obs["mask"]))
+
+        def body(hc, xs):
+            o, label, done = xs
+            if actor.visual:
+                mu, _, hc = actor.apply_features(actor_params, o["lowdim"], hc, o["features"])
+            else:
+                mu, _, hc = actor.apply(actor_params, o, ts.obs_stats, hc)
+            return jnp.where(done[:, None], 0.0, hc), jnp.sum((jnp.tanh(mu) - label) ** 2, -1)
+
+        _, err = jax.lax.scan(body, carry0, (obs, replay["label"], replay["done"]))
+        return cfg.teacher_weight * jnp.mean(err)
+
+    def imitation_passes(ap, aopt, ts: TrainState, replay, key):
+        """``imitation_epochs`` passes of ``imitation_minibatches`` Adam steps each on imitation_replay, the worlds
+        shuffled every pass; returns the parameters, optimiser state and the last pass's mean loss."""
+        mb = e // cfg.imitation_minibatches
+        carry0 = jax.lax.stop_gradient(ts.actor_carry)
+
+        def step(carry, idx):
+            ap, aopt = carry
+            sub = jax.tree.map(lambda x: x[:, idx], replay)
+            loss, g = jax.value_and_grad(imitation_replay)(ap, ts, sub, carry0[idx])
+            upd, aopt = actor_opt.update(g, aopt, ap)
+            return (optax.apply_updates(ap, upd), aopt), loss
+
+        def epoch(carry, k):
+            perm = jax.random.permutation(k, e).reshape(cfg.imitation_minibatches, mb)
+            carry, losses = jax.lax.scan(step, carry, perm)
+            return carry, losses.mean()
+
+        (ap, aopt), losses = jax.lax.scan(epoch, (ap, aopt), jax.random.split(key, cfg.imitation_epochs))
+        return ap, aopt, losses[-1]
 
     def critic_update(ts: TrainState, traj, key):
         targets = td_lambda(
@@ -514,6 +576,10 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             extra = dict(bc_loss=bc_val, bc_weight=w_bc)
         upd, aopt = actor_opt.update(grads, ts.actor_opt, ts.actor_params)
         ap = optax.apply_updates(ts.actor_params, upd)
+        if cfg.imitation_epochs > 0:
+            replay = traj.pop("replay")
+            ap, aopt, replay_loss = imitation_passes(ap, aopt, ts, replay, jax.random.fold_in(k_c, 2))
+            extra = dict(extra, imitation_replay=replay_loss / cfg.teacher_weight)
         if cfg.actor_warmup > 0:  # the critic learns the current policy first
             hold = lambda new, old: jnp.where(ts.iteration < cfg.actor_warmup, old, new)  # noqa: E731
             ap, aopt = jax.tree.map(hold, ap, ts.actor_params), jax.tree.map(hold, aopt, ts.actor_opt)
@@ -541,7 +607,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         return new, metrics
 
     return dict(init=init, rollout_loss=rollout_loss, actor_gradient=actor_gradient, critic_update=critic_update,
-                iteration=iteration, bc_term=bc_term)  # fmt: skip
+                iteration=iteration, bc_term=bc_term, imitation_replay=imitation_replay)  # fmt: skip
 
 
 def add_bc_gradient(grads, bc_grads, weight, clip: float):
