@@ -440,7 +440,7 @@ def test_imitation_epochs_replay_the_rollouts_imitation_loss_and_lower_it():
     # the exploration noise the iteration draws from ts.key, so that the rollout below is the iteration's own
     eps = jax.random.normal(jax.random.split(ts.key, 3)[1], (cfg.horizon, cfg.num_envs, 4))
     (loss, (_, traj)), grad = jax.value_and_grad(parts["rollout_loss"], has_aux=True)(ts.actor_params, ts, eps)
-    replay = traj["replay"]
+    replay = parts["replay_data"](dict(traj))
     assert replay["label"].shape == (4, 4, 4) and set(replay["obs"]) == {"privileged"}
     replayed = lambda ap: parts["imitation_replay"](ap, ts, replay, ts.actor_carry)  # noqa: E731
     r_loss, r_grad = jax.value_and_grad(replayed)(ts.actor_params)

@@ -128,7 +128,7 @@ def test_imitation_replay_resets_the_recurrent_state_where_the_rollout_did():
     ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
     eps = jax.random.normal(jax.random.PRNGKey(3), (cfg.horizon, cfg.num_envs, 4))
     loss, (_, traj) = jax.jit(parts["rollout_loss"])(ts.actor_params, ts, eps)
-    replay = traj["replay"]
+    replay = parts["replay_data"](dict(traj))
     assert bool(replay["done"][2].all()) and not bool(replay["done"][:2].any())
     assert set(replay["obs"]) == {"mask", "lowdim"} and replay["obs"]["mask"].dtype == jnp.bool_
     replayed = jax.jit(parts["imitation_replay"])

@@ -440,14 +440,15 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                        terminated=stepped.terminated, success=m["success"] & stepped.done,
                        collision=m["collision"] & stepped.done, traversed=m["traversed"] & stepped.done,
                        raw_reward=stepped.reward)  # fmt: skip
-            if off_k is not None:
+            if off_k is not None or (actor.visual and cfg.imitation_epochs > 0):
                 out["mask"] = obs_all["mask"]
             if teacher is not None:  # against the teacher's deterministic action at this state, a constant label
                 label = jax.lax.stop_gradient(jnp.tanh(teacher(obs_all)))
                 out["imitation"] = jnp.sum((jnp.tanh(mu) - label) ** 2, -1)  # (E,)
-                if cfg.imitation_epochs > 0:  # what imitation_replay reads again
-                    keys = ("mask", "lowdim") if actor.visual else ("privileged",)
-                    out["replay"] = dict(obs={k: obs_all[k] for k in keys}, label=label, done=stepped.done)
+                if cfg.imitation_epochs > 0:  # what imitation_replay reads beyond obs, mask and done (replay_data)
+                    out["label"] = label
+                    if actor.visual:
+                        out["lowdim"] = obs_all["lowdim"]
             return (nxt, hc), out
 
         # detached at the horizon boundary
@@ -459,9 +460,16 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             loss = cfg.qpg_weight * loss + cfg.teacher_weight * jnp.mean(traj["imitation"])
         return loss, ((env_final, carry_final), traj)
 
+    def replay_data(traj):
+        """What imitation_replay reads, taken out of a rollout's trajectory (imitation_epochs > 0): the actor's
+        observations (the masks as bool and the low-dim values, or the privileged observation), the teacher's labels
+        and the episode ends."""
+        obs = dict(mask=traj.pop("mask"), lowdim=traj.pop("lowdim")) if actor.visual else dict(privileged=traj["obs"])
+        return dict(obs=obs, label=traj.pop("label"), done=traj["done"])
+
     def imitation_replay(actor_params, ts: TrainState, replay, carry0):
         """teacher_weight × the mean imitation error of the actor replayed over a rollout's stored observations
-        (``traj["replay"]``: obs, label (h, E', 4), done (h, E')) from the recurrent state ``carry0`` (E', carry);
+        (``replay_data``: obs, label (h, E', 4), done (h, E')) from the recurrent state ``carry0`` (E', carry);
         at the rollout's own parameters the rollout's imitation term, value and gradient (qpg_weight = 0). The visual
         actor's encoder runs once over all the stored masks (they are constants), its GRU step by step."""
 
@@ -556,7 +564,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             actor_params, ts, eps, offsets
         )
         traj = dict(aux[1])
-        masks = traj.pop("mask")  # (h, E, 84, W)
+        masks = traj["mask"] if cfg.imitation_epochs > 0 else traj.pop("mask")  # (h, E, 84, W); passes reread them
         _, vjp = jax.vjp(lambda p: encode_masks(actor.net, p, masks), actor_params)
         grads = jax.tree.map(jnp.add, grads, vjp(g_feat)[0])  # the encoder's leaves: zero in grads
         return (loss, (aux[0], traj)), grads
@@ -577,7 +585,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         upd, aopt = actor_opt.update(grads, ts.actor_opt, ts.actor_params)
         ap = optax.apply_updates(ts.actor_params, upd)
         if cfg.imitation_epochs > 0:
-            replay = traj.pop("replay")
+            replay = replay_data(traj)
             ap, aopt, replay_loss = imitation_passes(ap, aopt, ts, replay, jax.random.fold_in(k_c, 2))
             extra = dict(extra, imitation_replay=replay_loss / cfg.teacher_weight)
         if cfg.actor_warmup > 0:  # the critic learns the current policy first
@@ -607,7 +615,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         return new, metrics
 
     return dict(init=init, rollout_loss=rollout_loss, actor_gradient=actor_gradient, critic_update=critic_update,
-                iteration=iteration, bc_term=bc_term, imitation_replay=imitation_replay)  # fmt: skip
+                iteration=iteration, bc_term=bc_term, replay_data=replay_data, imitation_replay=imitation_replay)  # fmt: skip
 
 
 def add_bc_gradient(grads, bc_grads, weight, clip: float):
