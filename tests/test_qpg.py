@@ -183,6 +183,33 @@ def test_evaluation_compiles_once_per_architecture():
     assert r1["episodes"] == r2["episodes"] == 4
 
 
+def test_eval_same_episodes_evaluates_every_iteration_on_one_set_of_episodes(tmp_path):
+    """With ``eval_same_episodes`` the periodic evaluations of one policy after different iterations are the same
+    episodes (identical rows but the iteration); without it each iteration draws its own."""
+    import csv
+
+    from mjx_gap.algos.qpg.train import PRESETS, _evaluate_run, make_trainer
+
+    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4)
+    base = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1,
+                               eval_envs=8, roll_curriculum=False)  # fmt: skip
+    ts = make_trainer(base)[0](jax.random.PRNGKey(0))
+    quiet = lambda *_: None  # noqa: E731
+    rows = {}
+    for same in (False, True):
+        out = tmp_path / str(same)
+        out.mkdir()
+        cfg = dataclasses.replace(base, eval_same_episodes=same)
+        for it in (9, 19):
+            _evaluate_run(cfg, str(out), ts, it, env.gate_roll_max, 0.0, None, quiet)
+        with open(out / "eval.csv") as f:
+            rows[same] = [{k: v for k, v in r.items() if k not in ("iteration",)} for r in csv.DictReader(f)]
+    assert rows[True][0] == rows[True][1]
+    assert rows[False][0]["mean_speed"] != rows[False][1]["mean_speed"]
+    # the shared episodes are those an evaluation after iteration 1 draws (key 10,000), not iteration 10's
+    assert rows[True][0]["mean_speed"] != rows[False][0]["mean_speed"]
+
+
 def test_roll_curriculum_widens_on_success_and_caps():
     import math
 

@@ -168,6 +168,10 @@ class QPGConfig:
     """Evaluate every K iterations (0: never during training)."""
     eval_envs: int = 256
     """Episodes per evaluation during training."""
+    eval_same_episodes: bool = False
+    """Every periodic evaluation on the same episodes (those of an evaluation after iteration 1), so that
+    consecutive evaluations compare the policies alone, not the policies and the episode draws (diagnosis; False:
+    each evaluation draws its own episodes, key 10,000 + iteration - 1)."""
     desync: bool = True
     """Start the worlds at random points of their first episode (step counter uniform in [0, 500)), so that
     every batch mixes all phases of an episode (docs/DEVIATIONS.md)."""
@@ -1168,8 +1172,9 @@ def _evaluate_run(cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: f
             cw.writerow([it + 1, train_seconds / 60, math.degrees(roll), sev["success"], sev["clean"],
                          sev["collision"], sev["stalled"], math.degrees(new_roll)])  # fmt: skip
     # always on the full reset distribution, whatever curriculum trains
-    ev = evaluate(full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, jax.random.PRNGKey(10_000 + it),
-                  cfg.eval_envs, batch=cfg.eval_envs)  # fmt: skip
+    key = jax.random.PRNGKey(10_000 + (0 if cfg.eval_same_episodes else it))
+    ev = evaluate(full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, key, cfg.eval_envs,
+                  batch=cfg.eval_envs)  # fmt: skip
     erow = dict(
         iteration=it + 1, minutes=train_seconds / 60, **{k: v for k, v in ev.items() if not isinstance(v, dict)}
     )
