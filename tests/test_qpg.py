@@ -210,6 +210,33 @@ def test_eval_same_episodes_evaluates_every_iteration_on_one_set_of_episodes(tmp
     assert rows[True][0]["mean_speed"] != rows[False][0]["mean_speed"]
 
 
+def test_sgd_actor_optimizer_steps_actor_lr_along_the_clipped_gradient():
+    """actor_optimizer="sgd": an update is -actor_lr x the gradient clipped to grad_clip (a step of length
+    actor_lr x grad_clip along it when larger); Adam's first step moves every weight by about actor_lr instead;
+    the critic keeps Adam; unknown names are refused."""
+    import optax
+
+    from mjx_gap.algos.qpg.train import QPGConfig, _optimizers
+
+    g = {"a": jnp.array([3.0, -4.0]), "b": jnp.array([[0.0, 12.0]])}  # |g| = 13
+    params = jax.tree.map(jnp.zeros_like, g)
+    cfg = QPGConfig(actor_optimizer="sgd", actor_lr=0.01, grad_clip=1.0)
+    actor_opt, critic_opt = _optimizers(cfg)
+    upd, _ = actor_opt.update(g, actor_opt.init(params), params)
+    new = optax.apply_updates(params, upd)
+    np.testing.assert_allclose(new["a"], [-0.01 * 3 / 13, 0.01 * 4 / 13], rtol=1e-5)
+    np.testing.assert_allclose(new["b"], [[0.0, -0.01 * 12 / 13]], rtol=1e-5)
+    small = jax.tree.map(lambda x: x / 130, g)  # |g| = 0.1 < grad_clip: not rescaled
+    upd, _ = actor_opt.update(small, actor_opt.init(params), params)
+    np.testing.assert_allclose(upd["a"], -0.01 * small["a"], rtol=1e-5)
+    # Adam (the default, and the critic's in both): its first step is about lr x sign(g) for every weight
+    for opt, lr in ((_optimizers(QPGConfig(actor_lr=0.01))[0], 0.01), (critic_opt, cfg.critic_lr)):
+        upd, _ = opt.update(g, opt.init(params), params)
+        np.testing.assert_allclose(np.abs(upd["a"]), lr, rtol=1e-3)
+    with pytest.raises(ValueError, match="actor_optimizer"):
+        QPGConfig(actor_optimizer="rmsprop")
+
+
 def test_roll_curriculum_widens_on_success_and_caps():
     import math
 

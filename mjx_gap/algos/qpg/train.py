@@ -66,6 +66,12 @@ class QPGConfig:
     betas: tuple[float, float] = (0.7, 0.95)
     """Adam betas (SHAC's reference)."""
     grad_clip: float = 1.0
+    actor_optimizer: str = "adam"
+    """The actor's optimiser after the global-norm clip: "adam" (SPEC §10), or "sgd", plain descent on the clipped
+    gradient: with gradients above ``grad_clip`` every step then has length actor_lr × grad_clip in weight space
+    along the gradient (normalised gradient descent), where Adam's first steps move every weight by about actor_lr
+    along its gradient's sign; for fine-tuning a clone whose success lasts only a short way along QPG's
+    gradient (DEVIATIONS 28). The critic's optimiser is Adam either way."""
     critic: bool = True
     """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
     value_grad: bool = True
@@ -210,6 +216,8 @@ class QPGConfig:
             raise ValueError("teacher_weight > 0 needs teacher_from (a privileged run directory)")
         if self.qpg_weight == 0 and self.teacher_weight == 0:
             raise ValueError("qpg_weight = 0 leaves the actor nothing to learn: set teacher_weight > 0")
+        if self.actor_optimizer not in ("adam", "sgd"):
+            raise ValueError(f"actor_optimizer must be 'adam' or 'sgd', not {self.actor_optimizer!r}")
         if self.imitation_epochs < 0 or self.imitation_minibatches < 1:
             raise ValueError("imitation_epochs must be >= 0 and imitation_minibatches positive")
         if self.imitation_epochs > 0 and not (
@@ -367,11 +375,12 @@ def lr_schedules(cfg: QPGConfig):
 
 
 def _optimizers(cfg: QPGConfig):
-    def opt(sched):
-        return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(sched, *cfg.betas))
+    def opt(sched, kind="adam"):
+        step = optax.adam(sched, *cfg.betas) if kind == "adam" else optax.sgd(sched)
+        return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), step)
 
     actor_sched, critic_sched = lr_schedules(cfg)
-    return opt(actor_sched), opt(critic_sched)
+    return opt(actor_sched, cfg.actor_optimizer), opt(critic_sched)
 
 
 @functools.lru_cache(maxsize=8)
