@@ -159,7 +159,7 @@ def main():
         print(f"alpha {alpha:+.3f}: L {same[0]:+.5f} (R {same[1]:+.5f} V {same[2]:+.5f}; {int(same[3])} collisions, "
               f"{int(same[4])} successes in the batch) | fresh L {fresh[0]:+.5f} | success {ev['success']:.3f} "
               f"collision {ev['collision']:.3f} return {ev['return']:+.1f} ({a.episodes} episodes)  [{time.time() - t0:.0f} s]", flush=True)  # fmt: skip
-    l0 = next(r["loss"] for r in rows if r["alpha"] == 0.0) if 0.0 in a.alphas else rows[0]["loss"]
+    l0 = float(losses(ts0.actor_params, ts0, eps0)[0])  # the clone's own loss, whatever --alphas holds
     for r in rows:
         r["loss_linear"] = l0 - r["alpha"] * slope
     with open(a.out, "w") as f:
