@@ -2,6 +2,7 @@
 
     python docs/results/stage2/s22_cpu/sequence_readout.py OUT.json [--episodes 384] [--steps 96] [--updates 3000]
         [--batch 2] [--lr 1e-3] [--memory 1] [--noise 0.1] [--fly-episodes 0] [--seed 0]
+        [--chunk 1024] [--max-minutes 0] [--device-data] [--fly-physics jax]
 
 ``pretrained/expert_track`` flies SPEC's full distribution in the visual environment (pure-JAX physics, action
 noise 0.1) and the first ``--steps`` steps of every episode are kept: the two-camera masks, the student's 12
@@ -69,11 +70,17 @@ def main():
     ap.add_argument("--noise", type=float, default=0.1)
     ap.add_argument("--fly-episodes", type=int, default=0, help="then fly the teacher on the readout's corners")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-minutes", type=float, default=0.0, help="end the fit after this long (0: no limit)")
+    ap.add_argument("--chunk", type=int, default=1024, help="episodes recorded at once")
+    ap.add_argument("--fly-physics", choices=("jax", "mjx"), default="jax", help="physics of the flights")
+    ap.add_argument("--device-data", action="store_true", help="keep the recorded flights on the accelerator")
     a = ap.parse_args()
 
     tcfg, actor, stats, _, _ = load_policy(TEACHER)
     env_cfg = dataclasses.replace(full_distribution(tcfg.env), physics="jax", visual=True, lowdim_prev_action=True)
-    env, n = GapEnv(env_cfg), a.episodes
+    env, n = GapEnv(env_cfg), min(a.episodes, a.chunk)
+    if a.episodes % n:
+        raise SystemExit(f"--episodes {a.episodes} must be a multiple of --chunk {a.chunk}")
     teacher = make_policy(tcfg, actor, stats)
     scale = jnp.maximum(jnp.sqrt(stats.var[CORNERS]), 0.1)
     key = jax.random.PRNGKey(a.seed)
@@ -98,7 +105,10 @@ def main():
         return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec)
 
     t0 = time.time()
-    rec = jax.device_get(fly(key))
+    chunks = [jax.device_get(fly(jax.random.fold_in(key, c))) for c in range(a.episodes // n)]
+    rec = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+    del chunks
+    n = a.episodes
     n_val = max(1, n // 8)
     val = {k: v[:n_val] for k, v in rec.items()}
     train = {k: v[n_val:] for k, v in rec.items()}
@@ -151,10 +161,13 @@ def main():
 
     rng, history = np.random.default_rng(a.seed), []
     n_train = len(train["valid"])
+    fitted = {k: jnp.asarray(train[k]) if a.device_data else train[k] for k in FITTED}
+    t_fit = time.time()
     for i in range(a.updates):
         pick = rng.integers(0, n_train, a.batch)
-        params, opt_state, loss = update(params, opt_state, {k: train[k][pick] for k in FITTED})
-        if (i + 1) % max(1, a.updates // 6) == 0:
+        params, opt_state, loss = update(params, opt_state, {k: v[pick] for k, v in fitted.items()})
+        out_of_time = a.max_minutes > 0 and time.time() - t_fit > 60 * a.max_minutes
+        if (i + 1) % max(1, a.updates // 6) == 0 or out_of_time:
             r = held_out(params)
             history.append(dict(update=i + 1, train_loss=float(loss), **r))
             by_distance = ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in r["median_cm_by_distance"].items())
@@ -165,9 +178,13 @@ def main():
                   f"({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
             with open(a.out, "w") as f:
                 json.dump(dict(args=vars(a), history=history), f, indent=2)
+        if out_of_time:
+            print(f"fit stopped after {i + 1} updates (--max-minutes {a.max_minutes})", flush=True)
+            break
 
     if a.fly_episodes:
-        flights = fly_on_readout(env_cfg, teacher, net, params, stats, scale, a.fly_episodes, jax.random.PRNGKey(7))
+        fly_cfg = dataclasses.replace(env_cfg, physics=a.fly_physics)
+        flights = fly_on_readout(fly_cfg, teacher, net, params, stats, scale, a.fly_episodes, jax.random.PRNGKey(7))
         with open(a.out, "w") as f:
             json.dump(dict(args=vars(a), history=history, flights=flights), f, indent=2)
 
