@@ -183,6 +183,40 @@ def test_evaluation_compiles_once_per_architecture():
     assert r1["episodes"] == r2["episodes"] == 4
 
 
+def test_evaluate_mean_return_equals_a_plain_loop_over_single_world_steps():
+    """``evaluate``'s mean return is SPEC §6's reward summed over each episode's steps (its last one included, none
+    after it): the same as stepping each of its episodes alone, unbatched, until ``done``. One policy flies the whole
+    episodes, another cuts the thrust so that episodes end early on the floor."""
+    from mjx_gap.algos.qpg.train import PRESETS, evaluate, make_policy, make_trainer
+    from mjx_gap.env import GapEnv
+
+    env_cfg = dataclasses.replace(PRESETS["cpu"].env, physics="jax", episode_steps=60, goal_hold_steps=4)
+    cfg = dataclasses.replace(PRESETS["cpu"], env=env_cfg, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1)
+    ts = make_trainer(cfg)[0](jax.random.PRNGKey(3))
+    actor = make_policy(cfg, ts.actor_params, ts.obs_stats)
+    env, key = GapEnv(env_cfg), jax.random.PRNGKey(5)
+    step = jax.jit(env.step)
+    _, k = jax.random.split(key)  # evaluate's key for its one batch
+    cut = jnp.array([-1.0, 0.0, 0.0, 0.0])
+    for policy, act, early in (
+        (actor, jax.jit(lambda o: actor.step(o, jnp.zeros(0))[0]), False),
+        (lambda p: cut + 0.0 * p[:4], lambda o: cut, True),
+    ):
+        ev = evaluate(env_cfg, policy, key, 3, batch=3)
+        returns, lengths = [], []
+        for kk in jax.random.split(k, 3):
+            s, ret, t = env.reset(kk), 0.0, 0
+            while t < env_cfg.episode_steps and not bool(s.done):
+                s = step(s, act(s.obs))
+                ret, t = ret + float(s.reward), t + 1
+            returns.append(ret)
+            lengths.append(t)
+        assert any(r != 0.0 for r in returns)
+        if early:  # the thrust cut ends episodes before the last step, so steps after `done` would count
+            assert min(lengths) < env_cfg.episode_steps
+        assert ev["mean_return"] == pytest.approx(np.mean(returns), rel=1e-4, abs=1e-3)
+
+
 def test_eval_same_episodes_evaluates_every_iteration_on_one_set_of_episodes(tmp_path):
     """With ``eval_same_episodes`` the periodic evaluations of one policy after different iterations are the same
     episodes (identical rows but the iteration); without it each iteration draws its own."""

@@ -108,7 +108,8 @@ def main(argv=None):
               f"traversed {res['traversed']:.3f}  speed mean {res['mean_speed']:.2f} max {res['max_speed']:.2f} m/s  "
               f"time to pass {res['time_to_pass_s']:.2f} s  ({res['episodes']} episodes, physics={a.physics})")  # fmt: skip
         print(f"           stalled in front {res['stalled']:.3f}  flew around {res['missed']:.3f}  floor {res['floor']:.3f}  out of bounds "
-              f"{res['out_of_bounds']:.3f}  median end distance to goal {res['median_d_goal_end']:.2f} m")  # fmt: skip
+              f"{res['out_of_bounds']:.3f}  median end distance to goal {res['median_d_goal_end']:.2f} m  mean return "
+              f"{res['mean_return']:.0f}")  # fmt: skip
         print(
             "           success by |gate roll| [deg]: "
             + "  ".join(f"{k}: {v:.2f}" for k, v in res["success_by_roll_deg"].items())

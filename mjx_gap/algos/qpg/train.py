@@ -762,18 +762,19 @@ def _eval_runner(env_cfg: EnvConfig, apply, carry_dim: int, batch: int):
         step = jax.vmap(lambda o, c: apply(params, o, c))
 
         def body(carry, _):
-            s, final, vmax, hc = carry
+            s, final, vmax, ret, hc = carry
             a, hc = step(s.obs, hc)
             nxt = step_frozen(env, s, a)  # finished worlds (s.done) stay as they were
             fin = s.done
             final = jax.tree.map(lambda f, x: jnp.where(nxt.done & ~fin, x, f), final, nxt.metrics)
             vmax = jnp.where(fin, vmax, jnp.maximum(vmax, nxt.metrics["speed"]))
-            return (nxt, final, vmax, hc), nxt.metrics["speed"] * ~fin
+            ret = ret + jnp.where(fin, 0.0, nxt.reward)  # the episode's steps only, its last one included
+            return (nxt, final, vmax, ret, hc), nxt.metrics["speed"] * ~fin
 
-        init = (s0, s0.metrics, jnp.zeros(n), jnp.zeros((n, carry_dim)))
-        (s, final, vmax, _), speeds = jax.lax.scan(body, init, None, length=steps)
+        init = (s0, s0.metrics, jnp.zeros(n), jnp.zeros(n), jnp.zeros((n, carry_dim)))
+        (s, final, vmax, ret, _), speeds = jax.lax.scan(body, init, None, length=steps)
         roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
-        final = dict(final, d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1),
+        final = dict(final, d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1), episode_return=ret,
                      x_gate_end=jax.vmap(lambda g, p: g.to_gate_frame(p)[0])(s.gate, s.quad.pos))  # fmt: skip
         return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), roll
 
@@ -785,7 +786,8 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
     privileged observation).
 
     Returns SPEC §11's metrics: success, clean-traversal, collision rates, speeds, time to pass, and
-    success per |gate roll| bin."""
+    success per |gate roll| bin; beside them where the drones end up (stalled, distance to the goal) and the mean
+    undiscounted return of the episodes (``mean_return``: SPEC §6's reward summed over each episode's steps)."""
     pol = as_policy(policy)
     batch = min(batch, episodes)
     run = _eval_runner(env_cfg, pol.apply, pol.carry_dim, batch)
@@ -817,7 +819,7 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
         median_d_goal_end=float(np.median(final["d_goal_end"])),
         # crossed the gate plane outside the opening without touching the frame (flew around it)
         missed=float((final["traversed"] & ~final["clean"] & ~final["collision"]).mean()),
-        under_roll_deg=_nanmedian(under),
+        under_roll_deg=_nanmedian(under), mean_return=float(final["episode_return"].mean()),
     )  # fmt: skip
     res.update(roll_tables(roll, final["success"], under))
     return res
@@ -1191,5 +1193,6 @@ def _evaluate_run(cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: f
     _tb_scalars(tb, "eval", erow, it + 1, flush=True)
     log(f"  {prefix}eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
         f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
-        f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m ({cfg.eval_envs} episodes)")  # fmt: skip
+        f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m return {ev['mean_return']:.0f} "
+        f"({cfg.eval_envs} episodes)")  # fmt: skip
     return new_roll

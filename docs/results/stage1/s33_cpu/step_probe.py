@@ -32,7 +32,7 @@ import numpy as np
 
 from mjx_gap.algos.qpg.losses import actor_objective
 from mjx_gap.algos.qpg.train import PRESETS, evaluate, init_from_run, make_policy, trainer_parts
-from mjx_gap.env import GapEnv, full_distribution, step_frozen
+from mjx_gap.env import full_distribution
 
 
 def probe_config(num_envs: int, horizon: int, grad_model: str = "surrogate"):
@@ -126,22 +126,6 @@ def main():
     print(f"direction {a.direction}: the gradient's slope of the loss along it {-slope:+.4g} per unit step "
           f"(reward part {-slope_r:+.4g}, terminal-value part {slope_r - slope:+.4g})", flush=True)  # fmt: skip
     env = full_distribution(cfg.env)
-    genv = GapEnv(env)
-
-    @jax.jit
-    def episode_return(params, key):
-        """Mean undiscounted return of whole episodes of ``env`` (the deterministic policy; the evaluation's episodes)."""
-        pol = make_policy(cfg, params, ts0.obs_stats)
-        s = jax.vmap(genv.reset)(jax.random.split(key, a.episodes))
-
-        def body(carry, _):
-            s, ret = carry
-            act, _ = jax.vmap(lambda o: pol.apply(pol.params, o, jnp.zeros(0)))(s.obs)
-            nxt = step_frozen(genv, s, act)
-            return (nxt, ret + jnp.where(s.done, 0.0, nxt.reward)), None
-
-        (_, ret), _ = jax.lax.scan(body, (s, jnp.zeros(a.episodes)), None, length=env.episode_steps)
-        return ret.mean()
 
     rows = []
     for alpha in a.alphas:
@@ -149,16 +133,15 @@ def main():
         same = np.asarray(losses(p, ts0, eps0))
         fresh = np.mean([np.asarray(losses(p, t, k)) for t, k in batches[1:]], 0) if a.fresh else same * np.nan
         ev = evaluate(env, make_policy(cfg, p, ts0.obs_stats), jax.random.PRNGKey(0), a.episodes, batch=a.episodes)
-        ev["return"] = float(episode_return(p, jax.random.split(jax.random.PRNGKey(0))[1]))
         row = dict(alpha=alpha, loss=float(same[0]), loss_linear=None, reward_part=float(same[1]),
                    value_part=float(same[2]), collisions=int(same[3]), successes=int(same[4]),
                    fresh_loss=float(fresh[0]), fresh_reward_part=float(fresh[1]), fresh_value_part=float(fresh[2]),
                    success=ev["success"], collision=ev["collision"], traversed=ev["traversed"],
-                   stalled=ev["stalled"], episode_return=ev["return"])  # fmt: skip
+                   stalled=ev["stalled"], episode_return=ev["mean_return"])  # fmt: skip
         rows.append(row)
         print(f"alpha {alpha:+.3f}: L {same[0]:+.5f} (R {same[1]:+.5f} V {same[2]:+.5f}; {int(same[3])} collisions, "
               f"{int(same[4])} successes in the batch) | fresh L {fresh[0]:+.5f} | success {ev['success']:.3f} "
-              f"collision {ev['collision']:.3f} return {ev['return']:+.1f} ({a.episodes} episodes)  [{time.time() - t0:.0f} s]", flush=True)  # fmt: skip
+              f"collision {ev['collision']:.3f} return {ev['mean_return']:+.1f} ({a.episodes} episodes)  [{time.time() - t0:.0f} s]", flush=True)  # fmt: skip
     l0 = float(losses(ts0.actor_params, ts0, eps0)[0])  # the clone's own loss, whatever --alphas holds
     for r in rows:
         r["loss_linear"] = l0 - r["alpha"] * slope
