@@ -217,6 +217,38 @@ def test_evaluate_mean_return_equals_a_plain_loop_over_single_world_steps():
         assert ev["mean_return"] == pytest.approx(np.mean(returns), rel=1e-4, abs=1e-3)
 
 
+def test_reset_each_iteration_starts_every_rollout_from_fresh_episodes():
+    """With ``reset_each_iteration`` each rollout flies the first h steps of fresh episodes: no world is past step h
+    after an iteration, and an iteration's outcome (weights, worlds) does not depend on where the last rollout left
+    the worlds; without it the desynchronised worlds continue from there."""
+    from mjx_gap.algos.qpg.train import PRESETS, trainer_parts
+
+    env = dataclasses.replace(PRESETS["cpu"].env, physics="jax")
+    base = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=6, hidden=(16, 16), critic_epochs=1)
+    for on in (True, False):
+        cfg = dataclasses.replace(base, reset_each_iteration=on)
+        parts = trainer_parts(cfg)
+        step = jax.jit(parts["iteration"])
+        ts, _ = step(parts["init"](jax.random.PRNGKey(0)))
+        # the same training state with its worlds moved elsewhere
+        moved = ts.replace(
+            env_state=ts.env_state.replace(quad=ts.env_state.quad.replace(pos=ts.env_state.quad.pos + 0.2))
+        )
+        a, _ = step(ts)
+        b, _ = step(moved)
+        same_worlds = np.allclose(np.asarray(a.env_state.quad.pos), np.asarray(b.env_state.quad.pos))
+        same_actor = all(
+            np.allclose(x, y) for x, y in zip(jax.tree.leaves(a.actor_params), jax.tree.leaves(b.actor_params))
+        )
+        steps = np.asarray(a.env_state.step)
+        if on:
+            assert same_worlds and same_actor
+            assert steps.max() <= cfg.horizon and (steps == cfg.horizon).any()
+        else:
+            assert not same_worlds and not same_actor
+            assert steps.max() > cfg.horizon  # desynchronised step counters, continued
+
+
 def test_eval_same_episodes_evaluates_every_iteration_on_one_set_of_episodes(tmp_path):
     """With ``eval_same_episodes`` the periodic evaluations of one policy after different iterations are the same
     episodes (identical rows but the iteration); without it each iteration draws its own."""

@@ -181,6 +181,11 @@ class QPGConfig:
     desync: bool = True
     """Start the worlds at random points of their first episode (step counter uniform in [0, 500)), so that
     every batch mixes all phases of an episode (docs/DEVIATIONS.md)."""
+    reset_each_iteration: bool = False
+    """Every iteration's rollout starts all worlds from fresh resets at their episode's first step (``desync`` then
+    only shapes the first one), so that the h-step window always holds the first h steps of episodes: their
+    approach and, for h past the crossing (about 80 steps), the crossing itself, with the terminal value after it
+    (DEVIATIONS 29; False: each rollout continues the worlds where the last one left them, SPEC §10)."""
     eval_full: bool = True
     """Evaluate on SPEC §5's full reset distribution (False: on the training distribution, for diagnosis)."""
     checkpoint_every: int = 50
@@ -586,6 +591,11 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         """One iteration; ``demos`` (dict of obs (N, 29), action (N, 4): ``load_bc_demos``) when bc_weight > 0."""
         key, k_eps, k_c = jax.random.split(ts.key, 3)
         eps = jax.random.normal(k_eps, (h, e, 4))
+        if cfg.reset_each_iteration:
+            fresh = venv.reset(
+                jax.random.fold_in(k_c, 3), gate_roll_max=ts.gate_roll_max if cfg.roll_curriculum else None
+            )
+            ts = ts.replace(env_state=fresh, actor_carry=jnp.zeros_like(ts.actor_carry))
         (loss, ((env_final, carry_final), traj)), grads = actor_gradient(ts.actor_params, ts, eps)
         extra = {}
         if cfg.bc_weight > 0:

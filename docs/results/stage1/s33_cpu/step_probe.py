@@ -35,11 +35,15 @@ from mjx_gap.algos.qpg.train import PRESETS, evaluate, init_from_run, make_polic
 from mjx_gap.env import full_distribution
 
 
-def probe_config(num_envs: int, horizon: int, grad_model: str = "surrogate"):
+def probe_config(num_envs: int, horizon: int, grad_model: str = "surrogate", from_reset: bool = False):
     base = PRESETS["gpu_continue"]
+    env = dataclasses.replace(base.env, physics="jax", grad_model=grad_model)
+    if from_reset:  # SPEC's starts alone, every world at its episode's first step
+        env = dataclasses.replace(env, start_near_gate=0.0, start_past_gate=0.0)
     return dataclasses.replace(
         base,
-        env=dataclasses.replace(base.env, physics="jax", grad_model=grad_model),
+        env=env,
+        desync=not from_reset,
         hidden=(512, 512, 512),
         roll_start_deg=90.0,
         value_grad_warmup=0,
@@ -73,10 +77,18 @@ def main():
         default="grad",
         help="the unit step: g / |g|, sign(g) / sqrt(n) (what Adam's first steps take), or a random one (control)",
     )
+    ap.add_argument(
+        "--from-reset",
+        action="store_true",
+        help="every batch from fresh resets of SPEC's starts (no desync, no near- or past-gate starts; --spread 0): "
+        "the h-step window covers each episode's approach and crossing",
+    )
     ap.add_argument("--out", default="step_probe.json")
     a = ap.parse_args()
+    if a.from_reset and a.spread:
+        raise SystemExit("--from-reset flies its batches from fresh resets: give --spread 0")
 
-    cfg = probe_config(a.num_envs, a.horizon, a.grad_model)
+    cfg = probe_config(a.num_envs, a.horizon, a.grad_model, a.from_reset)
     parts = trainer_parts(cfg)
     ts = parts["init"](jax.random.PRNGKey(cfg.seed))
     ts = init_from_run(ts, a.checkpoint)
@@ -96,7 +108,9 @@ def main():
     key = jax.random.PRNGKey(1)
     t0 = time.time()
     batches = []
-    for _ in range(1 + a.fresh):
+    for b in range(1 + a.fresh):
+        if a.from_reset:  # other worlds for every batch
+            ts = init_from_run(parts["init"](jax.random.PRNGKey(cfg.seed + 1000 * b)), a.checkpoint)
         for _s in range(a.spread):
             key, k = jax.random.split(key)
             env_state, carry = advance(ts.actor_params, ts, jax.random.normal(k, (h, e, 4)))
