@@ -224,7 +224,8 @@ def test_reset_each_iteration_starts_every_rollout_from_fresh_episodes():
     from mjx_gap.algos.qpg.train import PRESETS, trainer_parts
 
     env = dataclasses.replace(PRESETS["cpu"].env, physics="jax")
-    base = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=6, hidden=(16, 16), critic_epochs=1)
+    # no critic: the option touches the rollout's start alone, and a critic-free iteration compiles faster
+    base = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=6, hidden=(16, 16), critic=False)
     for on in (True, False):
         cfg = dataclasses.replace(base, reset_each_iteration=on)
         parts = trainer_parts(cfg)
