@@ -4,7 +4,7 @@ source scripts/device_setup.sh || exit 1; unset XLA_PYTHON_CLIENT_MEM_FRACTION; 
 # window at 1,024 worlds (pure-JAX physics, the full model's gradient; M1 minutes, resumed when runs/s34/sgd_h128
 # exists on the machine; M1 = 0 skips it); (2) stage 2, the GRU's reading of the gate at GPU scale (4,096 teacher flights, fit for M2
 # minutes) and the teacher flown on it with MJX physics (sequence_readout.py; T2 s in all). Then the 1,000-episode
-# MJX evaluation of the fine-tune is left to the next call (s34_eval.sh).
+# MJX evaluation of the fine-tune is left to the next call (docs/results/stage1/s34_job2.sh).
 M1=${1:-7}; M2=${2:-4}; T2=${3:-520}
 mkdir -p runs/s34
 [ "$M1" = 0 ] || python3 -m train.expert --preset gpu_continue --init-from pretrained/expert_track --set hidden=512,512,512 \
