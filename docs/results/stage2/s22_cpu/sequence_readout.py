@@ -78,8 +78,8 @@ def main():
 
     tcfg, actor, stats, _, _ = load_policy(TEACHER)
     env_cfg = dataclasses.replace(full_distribution(tcfg.env), physics="jax", visual=True, lowdim_prev_action=True)
-    env, n = GapEnv(env_cfg), min(a.episodes, a.chunk)
-    if a.episodes % n:
+    env, m = GapEnv(env_cfg), min(a.episodes, a.chunk)  # m episodes recorded at once
+    if a.episodes % m:
         raise SystemExit(f"--episodes {a.episodes} must be a multiple of --chunk {a.chunk}")
     teacher = make_policy(tcfg, actor, stats)
     scale = jnp.maximum(jnp.sqrt(stats.var[CORNERS]), 0.1)
@@ -87,15 +87,15 @@ def main():
 
     @jax.jit
     def fly(key):
-        """(n, steps, ...): mask uint8, lowdim, corners (m), valid (before the crossing), in_view."""
+        """(m episodes, steps, ...): mask uint8, lowdim, corners (m), valid (before the crossing), in_view."""
         k_reset, k_run = jax.random.split(key)
-        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, m))
 
         def body(s, k):
             act, _ = jax.vmap(lambda o: teacher.step(o, jnp.zeros(0)))(s.obs)
             act = jnp.clip(act + a.noise * jax.random.normal(k, act.shape), -1.0, 1.0)
             corners = s.obs["privileged"][:, CORNERS]
-            ahead = corners.reshape(n, 4, 3)[:, :, 0].min(-1) > 0.05
+            ahead = corners.reshape(m, 4, 3)[:, :, 0].min(-1) > 0.05
             seen = jax.vmap(lambda p, q, g: corners_in_view(p, q, g).all())(s.quad.pos, s.quad.quat, s.gate)
             rec = dict(mask=s.obs["mask"].astype(jnp.uint8), lowdim=s.obs["lowdim"], corners=corners,
                        valid=~s.done & ahead, in_view=seen)  # fmt: skip
@@ -105,7 +105,7 @@ def main():
         return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec)
 
     t0 = time.time()
-    chunks = [jax.device_get(fly(jax.random.fold_in(key, c))) for c in range(a.episodes // n)]
+    chunks = [jax.device_get(fly(jax.random.fold_in(key, c))) for c in range(a.episodes // m)]
     rec = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
     del chunks
     n = a.episodes
