@@ -22,12 +22,14 @@ def test_short_video_frames_not_blank(tmp_path):
     assert len(traj["pos"]) == 41 and traj["mask"].shape == (41, 84, 300)
     frames = render_frames(traj, every=2, width=320, height=180)
     assert len(frames) == 21
+    # 180 px of scene, 320 * 84 / 300 = 89 px of masks, padded to the codec's 16-pixel blocks: never resized
+    assert frames[0].shape == (272, 320, 3)
     path = str(tmp_path / "v.mp4")
     write_video(frames, path, fps=25)
     video = iio.imread(path, plugin="pyav") if _has_pyav() else None
     assert os.path.getsize(path) > 1000
     if video is not None:
-        assert video.shape[0] == 21
+        assert video.shape[:3] == (21, 272, 320)
     f = np.asarray(frames[5], np.float32)
     assert f.std() > 10.0  # a scene, not a blank frame
     assert np.ptp(f[:180].mean(axis=(0, 1))) > 1.0  # coloured (floor, gate, drone)

@@ -138,7 +138,8 @@ def render_frames(traj, shape="rectangle", width=640, height=360, every=2, dt=0.
             mask = traj["mask"][k] * 255
             mask_img = Image.fromarray(mask.astype(np.uint8)).resize((width, int(width * mask.shape[0] / mask.shape[1])),
                                                                     Image.NEAREST)  # fmt: skip
-            canvas = Image.new("RGB", (width, height + mask_img.height))
+            # H.264 codes 16-pixel macroblocks: black strips right and below keep the frame as drawn, never resized
+            canvas = Image.new("RGB", (-(-width // 16) * 16, -(-(height + mask_img.height) // 16) * 16))
             canvas.paste(Image.fromarray(rgb), (0, 0))
             canvas.paste(mask_img.convert("RGB"), (0, height))
             draw = ImageDraw.Draw(canvas)
@@ -166,7 +167,7 @@ def write_video(frames, path, fps=50):
         raise ValueError("no frames to write")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = path + ".part.mp4"
-    with imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=8, quality=7) as w:
+    with imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=16, quality=7) as w:
         for f in frames:
             w.append_data(f)
     os.replace(tmp, path)
