@@ -302,6 +302,13 @@ def test_sgd_actor_optimizer_steps_actor_lr_along_the_clipped_gradient():
         np.testing.assert_allclose(np.abs(upd["a"]), lr, rtol=1e-3)
     with pytest.raises(ValueError, match="actor_optimizer"):
         QPGConfig(actor_optimizer="rmsprop")
+    # rates and factors out of their ranges are refused where the config is made, not found mid-run
+    for bad, match in ((dict(gamma=0.0), "gamma"), (dict(lam=1.5), "lam"), (dict(actor_lr=-1e-3), "actor_lr"),
+                       (dict(critic_lr=0.0), "critic_lr"), (dict(grad_clip=0.0), "grad_clip"),
+                       (dict(target_alpha=1.5), "target_alpha"), (dict(reward_scale=0.0), "reward_scale")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            QPGConfig(**bad)
+    QPGConfig(gamma=1.0, lam=0.0, target_alpha=0.0)  # the ranges' ends are allowed
 
 
 def test_roll_curriculum_widens_on_success_and_caps():

@@ -85,9 +85,14 @@ def test_seeds_in_one_program_match_single_runs_and_resume(tmp_path, cfg):
         train_seeds(cfg, str(tmp_path / "m"), [3, 7], log=quiet)
 
 
-def test_cli_seeds_errors():
+def test_cli_seeds_errors(capsys):
     from train.expert import main
 
+    # the config's own checks reach the user as usage errors, before anything is written
+    for bad, said in ((["--num-envs", "0"], "must be positive"), (["--set", "actor_lr=-1"], "actor_lr")):
+        with pytest.raises(SystemExit):
+            main(["--preset", "cpu", "--out", "/nonexistent/never_written", *bad])
+        assert said in capsys.readouterr().err
     with pytest.raises(SystemExit, match="run PPO once per --seed"):
         main(["--preset", "cpu", "--algo", "ppo", "--seeds", "0", "1"])
     with pytest.raises(SystemExit, match="--final-eval takes one run"):

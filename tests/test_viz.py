@@ -44,6 +44,14 @@ def _has_pyav():
         return False
 
 
+def test_rollout_cli_rejects_a_missing_checkpoint(tmp_path, capsys):
+    from viz.rollout import main
+
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", str(tmp_path / "none"), "--out", str(tmp_path / "v.mp4")])
+    assert "no config.json" in capsys.readouterr().err and not (tmp_path / "v.mp4").exists()
+
+
 def test_curves_png(tmp_path):
     from viz.curves import plot
 

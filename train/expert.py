@@ -130,8 +130,12 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None):
-    a = make_parser().parse_args(argv)
-    cfg = build_config(a)
+    ap = make_parser()
+    a = ap.parse_args(argv)
+    try:
+        cfg = build_config(a)
+    except ValueError as e:  # the config's own checks (a wrong size, a rate out of range): a usage error
+        ap.error(str(e))
     out = a.out or f"runs/expert_{a.preset}"
     if a.seeds and a.algo == "ppo":
         raise SystemExit("--seeds is for QPG and its baselines; run PPO once per --seed")

@@ -85,7 +85,10 @@ def main(argv=None):
         ap.error("--frozen-critic needs a warm-started critic (--critic-from without --cold-start)")
     if a.critic_from and not os.path.exists(os.path.join(a.critic_from, "config.json")):
         ap.error(f"--critic-from {a.critic_from}: no config.json there (not a stage-1 run directory)")
-    cfg = build_config(a)
+    try:
+        cfg = build_config(a)
+    except ValueError as e:  # the config's own checks (a wrong size, a rate out of range): a usage error
+        ap.error(str(e))
     if cfg.init_from and not os.path.exists(os.path.join(cfg.init_from, "policy.msgpack")):
         ap.error(f"init_from={cfg.init_from}: no policy.msgpack there (not a run directory)")
     print(f"stage 2 (visual, {'warm' if cfg.critic_from else 'cold'} critic{', frozen' if not cfg.train_critic else ''}, "

@@ -195,6 +195,8 @@ def main(argv=None):
                     help="limit the gate roll to the range the checkpoint was trained on (for a roll-curriculum run: "
                          "the widest range its curriculum evaluation passed)")  # fmt: skip
     a = ap.parse_args(argv)
+    if a.checkpoint and not os.path.exists(os.path.join(a.checkpoint, "config.json")):
+        ap.error(f"--checkpoint {a.checkpoint}: no config.json there (not a run directory)")
     _ensure_gl()  # before mujoco is first imported
     import jax
 

@@ -198,6 +198,14 @@ class QPGConfig:
     def __post_init__(self):
         if self.horizon < 1 or self.num_envs < 1 or self.iterations < 1:
             raise ValueError("horizon, num_envs and iterations must be positive")
+        if not (0.0 < self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
+            raise ValueError(f"gamma must lie in (0, 1] and lam in [0, 1], got gamma={self.gamma}, lam={self.lam}")
+        if not (self.actor_lr > 0 and self.critic_lr > 0 and self.grad_clip > 0):
+            raise ValueError(f"actor_lr, critic_lr and grad_clip must be positive, got {self.actor_lr}, "
+                             f"{self.critic_lr}, {self.grad_clip} (train_critic=False freezes the critic)")  # fmt: skip
+        if not (0.0 <= self.target_alpha <= 1.0 and self.reward_scale > 0):
+            raise ValueError(f"target_alpha must lie in [0, 1] and reward_scale be positive, got {self.target_alpha}, "
+                             f"{self.reward_scale}")  # fmt: skip
         if self.actor not in ("mlp", "visual"):
             raise ValueError(f"actor must be 'mlp' or 'visual', got {self.actor!r}")
         if self.actor == "visual" and not self.env.visual:
