@@ -3,6 +3,7 @@
     python docs/results/stage2/s22_cpu/sequence_readout.py OUT.json [--episodes 384] [--steps 96] [--updates 3000]
         [--batch 2] [--lr 1e-3] [--memory 1] [--noise 0.1] [--fly-episodes 0] [--seed 0]
         [--chunk 1024] [--max-minutes 0] [--device-data] [--fly-physics jax]
+        [--fit-after-crossing] [--lr-decay] [--save DIR] [--fly-suites spec|train|real ...] [--fly-batch 64] [--load DIR]
 
 ``pretrained/expert_track`` flies SPEC's full distribution in the visual environment (pure-JAX physics, action
 noise 0.1) and the first ``--steps`` steps of every episode are kept: the two-camera masks, the student's 12
@@ -15,6 +16,15 @@ whether every corner is in some camera's view at that step (``render.corners_in_
 control: the GRU state is zeroed before every step, so each step's estimate comes from that step's inputs alone.
 The twenty-first session's ``mask_readout.py`` read single masks to 16-19 cm; most masks before the crossing leave
 a corner out of view. ``--fly-episodes N`` then flies the teacher on the readout's estimates (``fly_on_readout``).
+
+Thirty-fifth session: ``--fit-after-crossing`` fits the steps after the crossing too (the corners behind the drone,
+out of view: the GRU must carry them from memory and the low-dimensional values), so that the teacher can fly the
+whole episode on the reading without the oracle switch; the held-out errors are still those before the crossing,
+with the error after it beside them. ``--lr-decay`` decays the rate linearly to zero over ``--updates``. ``--save
+DIR`` writes the fitted readout (``readout.msgpack``, flax serialisation, and ``readout.json``); ``--load DIR``
+starts from one (``--updates 0``: no fit, only the held-out report and the flights). ``--fly-suites``
+flies on train.evaluate's suites (``train``, ``real``) instead of the teacher's own distribution (``spec``, the
+default, the same episodes as the first GPU runs).
 """
 
 from __future__ import annotations
@@ -22,9 +32,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import time
 
 import flax.linen as nn
+import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -37,7 +49,7 @@ from mjx_gap.render import corners_in_view
 
 TEACHER = "pretrained/expert_track"
 CORNERS = slice(10, 22)
-FITTED = ("mask", "lowdim", "corners", "valid")  # what a draw of the fit reads
+FITTED = ("mask", "lowdim", "corners", "valid")  # what a draw of the fit reads (valid: the steps fitted)
 
 
 class SequenceReadout(nn.Module):
@@ -74,7 +86,22 @@ def main():
     ap.add_argument("--chunk", type=int, default=1024, help="episodes recorded at once")
     ap.add_argument("--fly-physics", choices=("jax", "mjx"), default="jax", help="physics of the flights")
     ap.add_argument("--device-data", action="store_true", help="keep the recorded flights on the accelerator")
+    ap.add_argument("--fit-after-crossing", action="store_true", help="fit the steps after the crossing too")
+    ap.add_argument("--lr-decay", action="store_true", help="decay the learning rate linearly to 0 over --updates")
+    ap.add_argument("--fly-batch", type=int, default=64, help="episodes flown at once")
+    ap.add_argument("--load", default=None, metavar="DIR", help="start from the readout written here (--save)")
+    ap.add_argument("--save", default=None, metavar="DIR", help="write the fitted readout here")
+    ap.add_argument("--fly-suites", nargs="+", default=["spec"], choices=("spec", "train", "real"),
+                    help="where the teacher flies on the reading (spec: the teacher's own full distribution)")  # fmt: skip
     a = ap.parse_args()
+    if a.load and not os.path.exists(os.path.join(a.load, "readout.msgpack")):
+        raise SystemExit(f"--load {a.load}: no readout.msgpack there")
+    if a.load:
+        with open(os.path.join(a.load, "readout.json")) as f:
+            if bool(json.load(f)["memory"]) != bool(a.memory):
+                raise SystemExit(f"--load {a.load}: written with another --memory")
+    if a.save and os.path.exists(os.path.join(a.save, "readout.msgpack")):
+        raise SystemExit(f"--save {a.save}: a readout is already there (not overwritten)")
 
     tcfg, actor, stats, _, _ = load_policy(TEACHER)
     env_cfg = dataclasses.replace(full_distribution(tcfg.env), physics="jax", visual=True, lowdim_prev_action=True)
@@ -87,7 +114,8 @@ def main():
 
     @jax.jit
     def fly(key):
-        """(m episodes, steps, ...): mask uint8, lowdim, corners (m), valid (before the crossing), in_view."""
+        """(m episodes, steps, ...): mask uint8, lowdim, corners (m), alive, ahead (every corner ahead: before the
+        crossing), in_view."""
         k_reset, k_run = jax.random.split(key)
         s0 = jax.vmap(env.reset)(jax.random.split(k_reset, m))
 
@@ -97,8 +125,8 @@ def main():
             corners = s.obs["privileged"][:, CORNERS]
             ahead = corners.reshape(m, 4, 3)[:, :, 0].min(-1) > 0.05
             seen = jax.vmap(lambda p, q, g: corners_in_view(p, q, g).all())(s.quad.pos, s.quad.quat, s.gate)
-            rec = dict(mask=s.obs["mask"].astype(jnp.uint8), lowdim=s.obs["lowdim"], corners=corners,
-                       valid=~s.done & ahead, in_view=seen)  # fmt: skip
+            rec = dict(mask=s.obs["mask"].astype(jnp.uint8), lowdim=s.obs["lowdim"], corners=corners, alive=~s.done,
+                       ahead=ahead, in_view=seen)  # fmt: skip
             return step_frozen(env, s, act), rec
 
         _, rec = jax.lax.scan(body, s0, jax.random.split(k_run, a.steps))
@@ -108,19 +136,28 @@ def main():
     chunks = [jax.device_get(fly(jax.random.fold_in(key, c))) for c in range(a.episodes // m)]
     rec = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
     del chunks
+    before = rec["alive"] & rec["ahead"]  # the steps before the crossing, where the errors are reported
+    rec["valid"] = rec["alive"] if a.fit_after_crossing else before
+    rec["before"], rec["after"] = before, rec["alive"] & ~rec["ahead"]
     n = a.episodes
     n_val = max(1, n // 8)
     val = {k: v[:n_val] for k, v in rec.items()}
     train = {k: v[n_val:] for k, v in rec.items()}
-    cut = rec["valid"][:, -1].mean()  # episodes still before the crossing at the last kept step
-    print(f"{int(train['valid'].sum())} training and {int(val['valid'].sum())} held-out steps before the crossing "
+    cut = rec["before"][:, -1].mean()  # episodes still before the crossing at the last kept step
+    print(f"{int(train['valid'].sum())} training and {int(val['before'].sum())} held-out steps "
+          f"{'(all steps alive; held out: before the crossing)' if a.fit_after_crossing else 'before the crossing'} "
           f"in {n} episodes of {a.steps} steps ({cut:.2f} still before it at the last; "
           f"{time.time() - t0:.0f} s)", flush=True)  # fmt: skip
 
     net = SequenceReadout(bool(a.memory))
     params = net.init(jax.random.fold_in(key, 1), train["mask"][:1], train["lowdim"][:1])
+    if a.load:
+        with open(os.path.join(a.load, "readout.msgpack"), "rb") as f:
+            params = flax.serialization.from_bytes(params, f.read())
+        print(f"readout read from {a.load}", flush=True)
     target = lambda c: (c - stats.mean[CORNERS]) / scale  # noqa: E731
-    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(a.lr))
+    lr = optax.linear_schedule(a.lr, 0.0, a.updates) if a.lr_decay else a.lr
+    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(lr))
     opt_state = opt.init(params)
 
     def loss_fn(p, b):
@@ -139,7 +176,7 @@ def main():
     def held_out(p):
         pred = np.concatenate([np.asarray(predict(p, val["mask"][i : i + 8], val["lowdim"][i : i + 8]))
                                for i in range(0, n_val, 8)])  # fmt: skip
-        v, c = val["valid"], val["corners"]
+        v, c = val["before"], val["corners"]
         d = (pred - c)[v].reshape(-1, 4, 3)
         err = np.linalg.norm(d, axis=-1).mean(-1)  # mean corner distance, m
         seen = val["in_view"][v]
@@ -150,8 +187,10 @@ def main():
             if sel.any():
                 per[f"{lo}-{hi} m"] = (float(np.median(err[sel]) * 100), int(sel.sum()))
         med = lambda x: float(np.median(x) * 100) if x.size else float("nan")  # noqa: E731
+        after = np.linalg.norm((pred - c)[val["after"]].reshape(-1, 4, 3), axis=-1).mean(-1)
         return dict(
             held_out_median_cm=med(err),
+            held_out_median_cm_after_crossing=med(after),
             in_view_fraction=float(seen.mean()),
             median_cm_in_view=med(err[seen]),
             median_cm_not_in_view=med(err[~seen]),
@@ -163,6 +202,13 @@ def main():
     n_train = len(train["valid"])
     fitted = {k: jnp.asarray(train[k]) if a.device_data else train[k] for k in FITTED}
     t_fit = time.time()
+    if a.updates == 0:  # a loaded readout, reported as it is
+        r = held_out(params)
+        history.append(dict(update=0, train_loss=float("nan"), **r))
+        print(f"held-out median corner error {r['held_out_median_cm']:.1f} cm before the crossing, "
+              f"{r['held_out_median_cm_after_crossing']:.1f} cm after it", flush=True)  # fmt: skip
+        with open(a.out, "w") as f:
+            json.dump(dict(args=vars(a), history=history), f, indent=2)
     for i in range(a.updates):
         pick = rng.integers(0, n_train, a.batch)
         params, opt_state, loss = update(params, opt_state, {k: v[pick] for k, v in fitted.items()})
@@ -174,7 +220,8 @@ def main():
             print(f"update {i + 1}: train {float(loss):.4f}, held-out median corner error {r['held_out_median_cm']:.1f} "
                   f"cm; every corner in view at {r['in_view_fraction']:.2f} of the steps: {r['median_cm_in_view']:.1f} "
                   f"cm, else {r['median_cm_not_in_view']:.1f} cm; rms x/y/z "
-                  f"{'/'.join(f'{x:.0f}' for x in r['rms_cm_xyz'])} cm; by distance ahead {by_distance} "
+                  f"{'/'.join(f'{x:.0f}' for x in r['rms_cm_xyz'])} cm; by distance ahead {by_distance}; after the "
+                  f"crossing {r['held_out_median_cm_after_crossing']:.1f} cm "
                   f"({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
             with open(a.out, "w") as f:
                 json.dump(dict(args=vars(a), history=history), f, indent=2)
@@ -182,14 +229,32 @@ def main():
             print(f"fit stopped after {i + 1} updates (--max-minutes {a.max_minutes})", flush=True)
             break
 
+    if a.save:
+        os.makedirs(a.save, exist_ok=True)
+        with open(os.path.join(a.save, "readout.json"), "w") as f:
+            json.dump(dict(args=vars(a), teacher=TEACHER, memory=bool(a.memory), scale=np.asarray(scale).tolist(),
+                           history=history), f, indent=2)  # fmt: skip
+        with open(os.path.join(a.save, "readout.msgpack.part"), "wb") as f:
+            f.write(flax.serialization.to_bytes(params))
+        os.replace(os.path.join(a.save, "readout.msgpack.part"), os.path.join(a.save, "readout.msgpack"))
+        print(f"readout written to {a.save}", flush=True)
     if a.fly_episodes:
-        fly_cfg = dataclasses.replace(env_cfg, physics=a.fly_physics)
-        flights = fly_on_readout(fly_cfg, teacher, net, params, stats, scale, a.fly_episodes, jax.random.PRNGKey(7))
-        with open(a.out, "w") as f:
-            json.dump(dict(args=vars(a), history=history, flights=flights), f, indent=2)
+        from train.evaluate import suite_configs
+
+        flights = {}
+        for suite in a.fly_suites:
+            base = dataclasses.replace(env_cfg, physics=a.fly_physics)
+            fly_cfg = base if suite == "spec" else suite_configs(base, suite)[0][1]
+            if len(a.fly_suites) > 1:
+                print(f"suite {suite}:", flush=True)
+            r = fly_on_readout(fly_cfg, teacher, net, params, stats, scale, a.fly_episodes, jax.random.PRNGKey(7),
+                               a.fly_batch)  # fmt: skip
+            flights.update(r) if a.fly_suites == ["spec"] else flights.update({suite: r})
+            with open(a.out, "w") as f:
+                json.dump(dict(args=vars(a), history=history, flights=flights), f, indent=2)
 
 
-def fly_on_readout(env_cfg, teacher, net, params, stats, scale, episodes, key):
+def fly_on_readout(env_cfg, teacher, net, params, stats, scale, episodes, key, batch=64):
     """The teacher flown with the 12 corner values of its observation replaced by the readout's estimates (the GRU
     carried through the episode), deterministic, on ``episodes`` episodes of SPEC's distribution; beside it the
     teacher on the same episodes with the true corners, and with the estimates only until the drone has crossed
@@ -210,7 +275,7 @@ def fly_on_readout(env_cfg, teacher, net, params, stats, scale, episodes, key):
     out = {}
     for name, pol in (("teacher", teacher), ("readout", make(False)), ("readout_until_crossed", make(True))):
         t0 = time.time()
-        r = evaluate(env_cfg, pol, key, episodes, batch=min(64, episodes))
+        r = evaluate(env_cfg, pol, key, episodes, batch=min(batch, episodes))
         out[name] = {k: r[k] for k in ("success", "clean", "traversed", "collision", "floor", "out_of_bounds")}
         print(f"{name}: success {r['success']:.3f}, clean traversal {r['clean']:.3f}, collision "
               f"{r['collision']:.3f}, floor {r['floor']:.3f} ({episodes} episodes, {time.time() - t0:.0f} s)",
