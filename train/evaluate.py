@@ -49,7 +49,9 @@ def main(argv=None):
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
-        "--checkpoint", required=True, help="run directory with config.json and policy.msgpack (QPG, BPTT or PPO)"
+        "--checkpoint",
+        required=True,
+        help="run directory: config.json and policy.msgpack (QPG, BPTT, PPO, distillation) or readout.msgpack (readout)",
     )
     ap.add_argument("--suite", default="train", choices=SUITES)
     ap.add_argument("--episodes", type=int, default=1000)
@@ -70,10 +72,17 @@ def main(argv=None):
         ap.error("--episodes must be positive")
     if not os.path.isdir(a.checkpoint):
         ap.error(f"checkpoint directory not found: {a.checkpoint}")
+    from mjx_gap.algos.readout.train import is_readout_run, load_readout_policy
+
     if _is_ppo_run(a.checkpoint):
         from mjx_gap.algos.ppo.train import load_ppo_policy
 
         cfg, policy = load_ppo_policy(a.checkpoint)
+    elif is_readout_run(a.checkpoint):
+        try:
+            cfg, policy = load_readout_policy(a.checkpoint)
+        except FileNotFoundError as e:
+            ap.error(str(e))
     else:
         cfg, actor_params, stats, _, _ = load_policy(a.checkpoint)
         policy = make_policy(cfg, actor_params, stats)

@@ -205,9 +205,14 @@ def main(argv=None):
 
     if a.checkpoint:
         from mjx_gap.algos.qpg.train import load_policy, make_policy, mastered_roll
+        from mjx_gap.algos.readout.train import is_readout_run, load_readout_policy
 
-        cfg, ap_, stats, _, _ = load_policy(a.checkpoint)
-        env_cfg, policy = cfg.env, make_policy(cfg, ap_, stats)
+        if is_readout_run(a.checkpoint):
+            cfg, policy = load_readout_policy(a.checkpoint)
+            env_cfg = cfg.env
+        else:
+            cfg, ap_, stats, _, _ = load_policy(a.checkpoint)
+            env_cfg, policy = cfg.env, make_policy(cfg, ap_, stats)
         trained_roll = mastered_roll(a.checkpoint, cfg)
     else:
         env_cfg = EnvConfig()

@@ -1,0 +1,489 @@
+"""A visual policy that reads the privileged expert's inputs from the student's: fit by supervision, flown by the expert.
+
+SPEC §10's mask encoder (``networks.MaskEncoder``, 32 features) and a 256-unit GRU run over the two-camera masks and
+the 12 low-dimensional values (previous action included); a linear layer reads from the GRU's state the values of the
+privileged observation that the student's inputs lack: the gate's 12 body-frame corners (``read="corners"``) and, with
+``read="state"``, the body velocity (3) and the attitude with its yaw measured from the gate's (4; no absolute yaw is
+observable). ``reading_to_privileged`` assembles SPEC §7's 29-value observation from that reading and the low-dim values
+(acceleration, goal and previous action are in both; roll and pitch are exact in the low-dim values and replace the
+read ones), and the frozen privileged expert acts on it (``readout_policy``). With ``read="state"`` the policy reads
+nothing privileged; ``read="corners"`` keeps the true velocity and attitude (a diagnosis, not a visual policy).
+
+The targets are the true values, which the simulator knows wherever the drone flies, so no teacher labels are needed
+and the data can come from the policy's own flights (``rounds``): round 0 is flown by the expert on the true values,
+round r ≥ 1 by this policy in a fraction 1 − beta ** r of its episodes (the expert in the rest), all with Gaussian
+action noise ``noise``; the fit sees every round's flights (DAgger's aggregation, here on the state rather than the
+action). The readout is fitted over whole recorded sequences of ``steps`` steps from the zero GRU state, ``batch``
+episodes a draw, on every step alive (``fit_after_crossing``) or only those before the crossing; the targets are
+normalised (corners as the expert's normaliser does, the velocity and attitude by round 0's own spread) and the loss is
+their mean squared error. ``val_fraction`` of each round's episodes are held out and report the median corner,
+velocity and yaw errors.
+
+Masks are stored bit-packed (``np.packbits`` along the image width: 3.2 kB a two-camera step instead of 25 kB), so
+8,192 flights of 96 steps take 2.5 GB. The run directory holds config.json (``algo: "readout"``, the expert's config
+with the visual environment, this config), readout.msgpack (weights and the targets' normalisation) and readout.json
+(per-round history), each written atomically after every round; ``train.evaluate`` and ``viz.rollout`` accept it. A
+run resumes after its last round written: the earlier rounds' flights are flown again under their keys, round 0's
+(the expert's) exactly, later ones with the saved readout (so they are new flights; the log says so).
+
+Shapes: n episodes a round, T = ``steps``, masks (T, 84, W) with W = 300 (two cameras) or 150, readings (T, 12 | 19).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import os
+import time
+
+import flax.linen as nn
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mjx_gap import math as qm
+from mjx_gap.algos.qpg.train import Policy, QPGConfig, _atomic_write, config_to_dict, load_policy, make_policy
+from mjx_gap.env import LOWDIM_GAIN, EnvConfig, GapEnv, full_distribution, step_frozen
+from mjx_gap.networks import MaskEncoder
+
+READ_SIZES = {"corners": 12, "state": 19}
+CORNERS = slice(10, 22)
+"""The corners' place in the privileged observation (v_b 0-3, q 3-7, acc 7-10, corners 10-22, goal 22-25, a 25-29)."""
+HIDDEN = 256
+
+
+@dataclasses.dataclass(frozen=True)
+class ReadoutConfig:
+    teacher: str = "pretrained/expert_track"
+    """Stage-1 run directory of the privileged expert that flies round 0 and acts on the reading."""
+    read: str = "state"
+    """"state": corners, body velocity and gate-relative attitude (19); "corners": the 12 corners alone."""
+    rounds: int = 1
+    """Rounds of flights and fit; round r ≥ 1 lets this policy fly a fraction 1 − beta ** r of its episodes."""
+    beta: float = 0.5
+    episodes: int = 64
+    """Episodes flown a round (every round's are kept for the fit)."""
+    steps: int = 96
+    """Steps kept of each episode, from its start (SPEC's starts reach the gate within about 100)."""
+    updates: int = 300
+    """Adam updates after each round."""
+    batch: int = 2
+    """Episodes a draw (each a whole sequence of ``steps``)."""
+    lr: float = 1e-3
+    lr_decay: bool = True
+    """Decay the rate linearly to 0 over each round's updates."""
+    noise: float = 0.1
+    """Gaussian noise on the flown actions (their range is ±1)."""
+    fit_after_crossing: bool = True
+    """Fit the steps after the crossing too (the corners behind the drone), so the expert can fly on the reading
+    to the goal; otherwise only the steps before it count."""
+    val_fraction: float = 0.125
+    chunk: int = 1024
+    """Episodes flown at once (``episodes`` must be a multiple of it when larger)."""
+    max_minutes: float = 0.0
+    """End a round's fit after this long (0: no limit)."""
+    eval_episodes: int = 0
+    """After each round this policy flies this many train-suite episodes alone (deterministic, ``physics``)."""
+    physics: str = "jax"
+    """Physics of the recorded flights and the in-run evaluation (reported success rates: ``train.evaluate``, MJX)."""
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.read not in READ_SIZES:
+            raise ValueError(f"read={self.read!r}: expected one of {tuple(READ_SIZES)}")
+        if self.physics not in ("jax", "mjx"):
+            raise ValueError(f"physics={self.physics!r}: expected 'jax' or 'mjx'")
+        for name in ("rounds", "episodes", "steps", "batch", "chunk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)} must be at least 1")
+        for name in ("updates", "eval_episodes"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}={getattr(self, name)} must not be negative")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"beta={self.beta} must lie in [0, 1]")
+        if not self.lr > 0 or not self.noise >= 0 or not self.max_minutes >= 0:
+            raise ValueError(f"lr={self.lr} must be positive, noise={self.noise} and max_minutes={self.max_minutes} "
+                             "not negative")  # fmt: skip
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction={self.val_fraction} must lie in (0, 1)")
+        if self.episodes > self.chunk and self.episodes % self.chunk:
+            raise ValueError(f"episodes={self.episodes} must be a multiple of chunk={self.chunk}")
+        if self.episodes - n_held_out(self) < 1:
+            raise ValueError(f"episodes={self.episodes} leaves nothing to fit after the held-out episodes")
+
+
+def n_held_out(cfg: ReadoutConfig) -> int:
+    """Episodes of each round held out (the first ones)."""
+    return max(1, int(round(cfg.episodes * cfg.val_fraction)))
+
+
+class ReadoutNet(nn.Module):
+    """Masks (B, T, 84, W), low-dim values (B, T, 12), GRU state h0 (B, 256) (zero if None) -> normalised readings
+    (B, T, outputs) and the state after the last step (B, 256)."""
+
+    outputs: int = 19
+    features: int = 32
+
+    @nn.compact
+    def __call__(self, mask, lowdim, h0=None):
+        f = MaskEncoder(self.features)(mask)  # (B, T, features): the CNN once over all B·T masks
+        x = jnp.concatenate([f, lowdim], -1)
+        h0 = jnp.zeros(x.shape[:1] + (HIDDEN,)) if h0 is None else h0
+        scan = nn.scan(lambda c, h, xt: c(h, xt), variable_broadcast="params", split_rngs={"params": False},
+                       in_axes=1, out_axes=1)  # fmt: skip
+        h_last, h = scan(nn.GRUCell(HIDDEN), h0, x)
+        return nn.Dense(self.outputs)(h), h_last
+
+
+def gate_relative_attitude(quat, gate_quat):
+    """The attitude (4,) with its yaw measured from the gate's, sign fixed to w ≥ 0 (batched over leading axes)."""
+    turn = qm.axis_angle_quat(jnp.array([0.0, 0.0, 1.0]), -qm.yaw(gate_quat))
+    q = qm.quat_mul(turn, quat)
+    return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
+
+
+def targets(state, read: str):
+    """What the readout reads, from a (batched) environment state: corners (…, 12) [+ v_b (…, 3), q_rel (…, 4)]."""
+    priv = state.obs["privileged"]
+    if read == "corners":
+        return priv[..., CORNERS]
+    q_rel = gate_relative_attitude(state.quad.quat, state.gate.quat)
+    return jnp.concatenate([priv[..., CORNERS], priv[..., :3], q_rel], -1)
+
+
+def reading_to_privileged(reading, obs: dict, read: str):
+    """SPEC §7's privileged observation (29,) assembled from a de-normalised reading (12 | 19,) and the student's
+    low-dim values: acceleration, goal and previous action from ``obs["lowdim"]``, corners (and, with
+    ``read="state"``, velocity and the yaw of the attitude) from the reading, roll and pitch from the low-dim values.
+    With ``read="corners"`` the velocity and attitude are the true ones of ``obs["privileged"]``."""
+    low = obs["lowdim"] / LOWDIM_GAIN  # [roll, pitch, acc (3), goal (3), previous action (4)]
+    if read == "state":
+        vel = reading[12:15]
+        quat = qm.euler_quat(low[0], low[1], qm.yaw(qm.normalize(reading[15:19])))
+    else:
+        vel, quat = obs["privileged"][:3], obs["privileged"][3:7]
+    return jnp.concatenate([vel, quat, low[2:5], reading[:12], low[5:8], low[8:12]])
+
+
+@functools.lru_cache(maxsize=16)
+def _readout_apply(net: ReadoutNet, read: str, teacher_apply):
+    def apply(params, obs, carry):
+        net_params, mean, spread, teacher_params = params
+        est, h = net.apply(net_params, obs["mask"][None, None], obs["lowdim"][None, None], carry[None])
+        priv = reading_to_privileged(est[0, 0] * spread + mean, obs, read)
+        act, _ = teacher_apply(teacher_params, dict(privileged=priv), jnp.zeros(0))
+        return act, h[0]
+
+    return apply
+
+
+def readout_policy(teacher: Policy, net: ReadoutNet, net_params, mean, spread, read: str) -> Policy:
+    """The expert ``teacher`` (a privileged, non-recurrent Policy) flown on the reading: a recurrent Policy of the
+    visual observation (mask, lowdim), carry = the GRU state (256,)."""
+    if teacher.carry_dim != 0:
+        raise ValueError("the teacher must be a privileged (non-recurrent) policy")
+    return Policy(_readout_apply(net, read, teacher.apply), (net_params, mean, spread, teacher.params), HIDDEN)
+
+
+def visual_env(teacher_cfg: QPGConfig) -> EnvConfig:
+    """The expert's environment with SPEC's resets and the student's observation (masks, low-dim with the previous
+    action)."""
+    return dataclasses.replace(full_distribution(teacher_cfg.env), visual=True, lowdim_prev_action=True)
+
+
+def _normaliser(teacher_stats, read: str, state_values=None):
+    """(mean, spread) of the targets: corners as the expert normalises them (spread at least 10 cm), the velocity and
+    attitude by ``state_values`` (N, 7)' own mean and spread (at least 0.05)."""
+    mean = np.asarray(teacher_stats.mean[CORNERS], np.float32)
+    spread = np.maximum(np.sqrt(np.asarray(teacher_stats.var[CORNERS])), 0.1).astype(np.float32)
+    if read == "state":
+        mean = np.concatenate([mean, state_values.mean(0)]).astype(np.float32)
+        spread = np.concatenate([spread, np.maximum(state_values.std(0), 0.05)]).astype(np.float32)
+    return mean, spread
+
+
+def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, steps: int, noise: float, student: bool):
+    """jit(key, net_params, mean, spread, fraction) -> records of m episodes (m, steps, …): packed masks (uint8),
+    lowdim, target, alive, ahead (every corner ahead of the drone: before the crossing). With ``student`` an episode
+    is flown by this policy with probability ``fraction``, otherwise (and always without ``student``) by the expert on
+    the true values."""
+
+    def fly(key, net_params, mean, spread, fraction):
+        k_reset, k_pick, k_run = jax.random.split(key, 3)
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, m))
+        mine = jax.random.uniform(k_pick, (m,)) < fraction
+        pol = readout_policy(teacher, net, net_params, mean, spread, read)
+
+        def body(carry, k):
+            s, h = carry
+            act, _ = jax.vmap(lambda o: teacher.step(o, jnp.zeros(0)))(s.obs)
+            if student:
+                own, h = jax.vmap(pol.step)(s.obs, h)
+                act = jnp.where(mine[:, None], own, act)
+            act = jnp.clip(act + noise * jax.random.normal(k, act.shape), -1.0, 1.0)
+            corners = s.obs["privileged"][:, CORNERS].reshape(m, 4, 3)
+            rec = dict(mask=jnp.packbits(s.obs["mask"], axis=-1), lowdim=s.obs["lowdim"], target=targets(s, read),
+                       alive=~s.done, ahead=corners[:, :, 0].min(-1) > 0.05)  # fmt: skip
+            return (step_frozen(env, s, act), h), rec
+
+        _, rec = jax.lax.scan(body, (s0, jnp.zeros((m, HIDDEN))), jax.random.split(k_run, steps))
+        return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec)
+
+    return jax.jit(fly)
+
+
+def _unpack(packed, width: int):
+    return jnp.unpackbits(packed, axis=-1, count=width)
+
+
+def _step_errors(pred, rec: dict, read: str) -> dict:
+    """Median errors of de-normalised readings (n, T, 12 | 19) against the records: corners [cm] before and after the
+    crossing; velocity [cm/s] and yaw [deg] over the steps alive."""
+    before, after = rec["alive"] & rec["ahead"], rec["alive"] & ~rec["ahead"]
+    corner = np.linalg.norm((pred[..., :12] - rec["target"][..., :12]).reshape(pred.shape[:2] + (4, 3)), axis=-1)
+    corner = corner.mean(-1) * 100
+    med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
+    out = dict(corners_cm_before=med(corner[before]), corners_cm_after=med(corner[after]))
+    if read == "state":
+        alive = rec["alive"]
+        vel = np.linalg.norm(pred[..., 12:15] - rec["target"][..., 12:15], axis=-1) * 100
+        yaw_err = np.asarray(qm.yaw(jnp.asarray(pred[..., 15:19])) - qm.yaw(jnp.asarray(rec["target"][..., 15:19])))
+        yaw_err = np.degrees(np.abs(np.angle(np.exp(1j * yaw_err))))
+        out.update(velocity_cm_s=med(vel[alive]), yaw_deg=med(yaw_err[alive]))
+    return out
+
+
+def _round_key(cfg: ReadoutConfig, r: int):
+    return jax.random.fold_in(jax.random.PRNGKey(cfg.seed), r)
+
+
+def _check_finite(tree, what: str):
+    if not all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree)):
+        raise FloatingPointError(f"{what} is not finite; nothing of this round was written")
+
+
+def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | None = None) -> dict:
+    """Fly, fit and write ``cfg.rounds`` rounds into ``out_dir`` (resuming after the last round written there);
+    ``stop_after`` ends the run once that many rounds are written. Returns the history (readout.json)."""
+    from mjx_gap.algos.qpg.train import evaluate
+
+    t_start = time.time()
+    tcfg, actor, stats, _, _ = load_policy(cfg.teacher)
+    teacher = make_policy(tcfg, actor, stats)
+    if teacher.carry_dim != 0:
+        raise ValueError(f"teacher {cfg.teacher!r} is recurrent (a visual policy?); a privileged expert is needed")
+    env_cfg = dataclasses.replace(visual_env(tcfg), physics=cfg.physics)
+    env = GapEnv(env_cfg)
+    net = ReadoutNet(READ_SIZES[cfg.read])
+    m = min(cfg.episodes, cfg.chunk)
+    width = mask_width(env_cfg)
+    flyers = {s: _flyer(env, teacher, net, cfg.read, m, cfg.steps, cfg.noise, s) for s in (False, True)}
+
+    saved = _saved_run(out_dir, cfg)
+    history = saved["history"] if saved else dict(rounds=[])
+    done = len(history["rounds"])
+    params, mean, spread = (saved["params"], saved["mean"], saved["spread"]) if saved else (None, None, None)
+
+    def fly_round(r):
+        fraction = 0.0 if r == 0 else 1.0 - cfg.beta**r
+        use_student = r > 0 and fraction > 0
+        p = params if use_student else init_params(net, width)
+        mn = mean if use_student else jnp.zeros(READ_SIZES[cfg.read])
+        sp = spread if use_student else jnp.ones(READ_SIZES[cfg.read])
+        chunks = [jax.device_get(flyers[use_student](jax.random.fold_in(_round_key(cfg, r), c), p, mn, sp, fraction))
+                  for c in range(max(1, cfg.episodes // m))]  # fmt: skip
+        return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}, fraction
+
+    data, val = [], []
+    if done:
+        log(f"resuming {out_dir} after round {done - 1}: flying rounds 0-{done - 1} again under their keys (round 0 "
+            "exactly; later rounds with the saved readout, so new flights)")  # fmt: skip
+    for r in range(done):
+        rec, _ = fly_round(r)
+        val.append({k: v[: n_held_out(cfg)] for k, v in rec.items()})
+        data.append({k: v[n_held_out(cfg) :] for k, v in rec.items()})
+    last = cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)
+    for r in range(done, last):
+        t0 = time.time()
+        rec, fraction = fly_round(r)
+        val.append({k: v[: n_held_out(cfg)] for k, v in rec.items()})
+        data.append({k: v[n_held_out(cfg) :] for k, v in rec.items()})
+        log(f"round {r}: {cfg.episodes} episodes x {cfg.steps} steps flown ({fraction:.2f} of them by the readout "
+            f"policy, {time.time() - t0:.0f} s)")  # fmt: skip
+        if mean is None:  # round 0 fixes the normalisation for the run
+            fit_steps = data[0]["alive"]
+            mean, spread = _normaliser(stats, cfg.read, data[0]["target"][fit_steps][:, 12:] if cfg.read == "state"
+                                       else None)  # fmt: skip
+            mean, spread = jnp.asarray(mean), jnp.asarray(spread)
+        if params is None:
+            params = init_params(net, width, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000))
+        params, fit = _fit(cfg, net, params, mean, spread, data, val, width, log)
+        _check_finite(params, f"the readout after round {r}'s fit")
+        entry = dict(round=r, fraction_flown_by_readout=fraction, episodes=cfg.episodes, **fit)
+        if cfg.eval_episodes:
+            from train.evaluate import suite_configs
+
+            pol = readout_policy(teacher, net, params, mean, spread, cfg.read)
+            res = evaluate(suite_configs(env_cfg, "train")[0][1], pol, jax.random.PRNGKey(7), cfg.eval_episodes,
+                           batch=min(256, cfg.eval_episodes))  # fmt: skip
+            entry.update({f"eval_{k}": float(res[k]) for k in ("success", "clean", "collision", "floor")})
+            log(f"round {r}: alone on {cfg.eval_episodes} train-suite episodes ({cfg.physics}): success "
+                f"{res['success']:.3f}, clean traversal {res['clean']:.3f}, collision {res['collision']:.3f}, floor "
+                f"{res['floor']:.3f}")  # fmt: skip
+        entry["seconds"] = time.time() - t0
+        history["rounds"].append(entry)
+        save_readout(out_dir, cfg, tcfg, params, mean, spread, history)
+        log(f"round {r} written to {out_dir} ({time.time() - t_start:.0f} s in all)")
+    return history
+
+
+def mask_width(env_cfg: EnvConfig) -> int:
+    """Width W of the environment's mask (84, W): 150 a camera."""
+    return 150 if env_cfg.cameras == "forward" else 300
+
+
+def init_params(net: ReadoutNet, width: int, key=None):
+    return net.init(key if key is not None else jax.random.PRNGKey(0), jnp.zeros((1, 1, 84, width), jnp.uint8),
+                    jnp.zeros((1, 1, 12)))  # fmt: skip
+
+
+def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, val: list, width: int, log):
+    """Adam over every round's fitting episodes; the held-out errors before and after. Returns (params, report)."""
+    fitted = {k: np.concatenate([d[k] for d in data]) for k in ("mask", "lowdim", "target", "alive", "ahead")}
+    fitted["valid"] = fitted["alive"] if cfg.fit_after_crossing else fitted["alive"] & fitted["ahead"]
+    n_fit = int(fitted["valid"].sum())
+    fitted = {k: jnp.asarray(fitted[k]) for k in ("mask", "lowdim", "target", "valid")}  # drawn on the device
+    held = {k: np.concatenate([d[k] for d in val]) for k in ("mask", "lowdim", "target", "alive", "ahead")}
+    n = fitted["valid"].shape[0]
+    lr = optax.linear_schedule(cfg.lr, 0.0, cfg.updates) if cfg.lr_decay and cfg.updates else cfg.lr
+    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(lr))
+    opt_state = opt.init(params)
+
+    def loss_fn(p, b):
+        est = net.apply(p, _unpack(b["mask"], width), b["lowdim"])[0]
+        err = jnp.mean((est - (b["target"] - mean) / spread) ** 2, -1)
+        v = b["valid"].astype(jnp.float32)
+        return jnp.sum(err * v) / jnp.maximum(v.sum(), 1.0)
+
+    @jax.jit
+    def update(p, o, b):
+        loss, g = jax.value_and_grad(loss_fn)(p, b)
+        upd, o = opt.update(g, o, p)
+        return optax.apply_updates(p, upd), o, loss
+
+    predict = jax.jit(lambda p, mk, low: net.apply(p, _unpack(mk, width), low)[0] * spread + mean)
+
+    def held_out(p):
+        pred = np.concatenate([np.asarray(predict(p, held["mask"][i : i + 8], held["lowdim"][i : i + 8]))
+                               for i in range(0, len(held["alive"]), 8)])  # fmt: skip
+        return _step_errors(pred, held, cfg.read)
+
+    before = held_out(params)
+    rng = np.random.default_rng([cfg.seed, len(data)])
+    t0, losses, every = time.time(), [], max(1, cfg.updates // 10)
+    done = 0
+    for i in range(cfg.updates):
+        pick = jnp.asarray(np.sort(rng.choice(n, size=min(cfg.batch, n), replace=False)))
+        params, opt_state, loss = update(params, opt_state, {k: v[pick] for k, v in fitted.items()})
+        losses.append(loss)
+        done = i + 1
+        if done % every == 0 or done == cfg.updates:
+            recent = float(np.mean(np.asarray(jax.device_get(losses[-every:]))))
+            if not math.isfinite(recent):
+                raise FloatingPointError(f"the readout's fit loss is {recent} at update {done}; nothing of this "
+                                         "round was written")  # fmt: skip
+            el = time.time() - t0
+            log(f"  update {done}/{cfg.updates}: loss {recent:.4f} (last {every}), {el:.0f} s, ETA "
+                f"{el / done * (cfg.updates - done):.0f} s")  # fmt: skip
+        if cfg.max_minutes and time.time() - t0 > 60 * cfg.max_minutes:
+            log(f"  fit stopped after {done} updates (max_minutes {cfg.max_minutes})")
+            break
+    after = held_out(params)
+    fmt = lambda e: ", ".join(f"{k} {v:.2f}" for k, v in e.items())  # noqa: E731
+    log(f"  held-out median errors ({len(held['alive'])} episodes): before the fit {fmt(before)}; after {fmt(after)}")
+    last = float(np.mean(np.asarray(jax.device_get(losses[-every:])))) if losses else float("nan")
+    return params, dict(updates=done, fit_steps=n_fit, loss=last, held_out_before=before,
+                        held_out=after)  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------ run directory
+
+
+def save_readout(out_dir: str, cfg: ReadoutConfig, teacher_cfg: QPGConfig, params, mean, spread, history: dict):
+    """readout.msgpack (weights, normalisation), readout.json (history) and config.json, each atomically;
+    config.json last, so a directory with it is complete."""
+    os.makedirs(out_dir, exist_ok=True)
+    blob = flax.serialization.to_bytes(jax.device_get(dict(params=params, mean=mean, spread=spread)))
+    _atomic_write(os.path.join(out_dir, "readout.msgpack"), blob)
+    _atomic_write(os.path.join(out_dir, "readout.json"), json.dumps(history, indent=2).encode())
+    env_cfg = visual_env(teacher_cfg)
+    meta = dict(algo="readout", readout=dataclasses.asdict(cfg),
+                config=config_to_dict(dataclasses.replace(teacher_cfg, env=env_cfg)))  # fmt: skip
+    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
+
+
+def is_readout_run(run_dir: str) -> bool:
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        return False
+    with open(path) as f:
+        return json.load(f).get("algo") == "readout"
+
+
+_RESUME_FREE = ("rounds", "eval_episodes", "max_minutes")  # may change between calls of one run
+
+
+def _saved_run(out_dir: str, cfg: ReadoutConfig):
+    """The run already in ``out_dir`` (None if there is none); refuses a directory of another kind or config."""
+    if not os.path.exists(os.path.join(out_dir, "config.json")):
+        return None
+    if not is_readout_run(out_dir):
+        raise ValueError(f"{out_dir!r} holds another kind of run (not a readout run); choose another directory")
+    with open(os.path.join(out_dir, "config.json")) as f:
+        old = json.load(f)["readout"]
+    new = dataclasses.asdict(cfg)
+    diff = [k for k in new if k not in _RESUME_FREE and old.get(k) != new[k]]
+    if diff:
+        raise ValueError(f"{out_dir!r} holds a readout run with other settings ({', '.join(diff)}); resume it with "
+                         "the same ones or choose another directory")  # fmt: skip
+    _, params, mean, spread, history = load_readout(out_dir)
+    return dict(params=params, mean=mean, spread=spread, history=history)
+
+
+def load_readout(run_dir: str):
+    """(ReadoutConfig, net params, mean, spread, history) of a readout run directory."""
+    if not is_readout_run(run_dir):
+        raise FileNotFoundError(f"{run_dir!r} is not a readout run directory (no config.json with algo 'readout')")
+    with open(os.path.join(run_dir, "config.json")) as f:
+        meta = json.load(f)
+    cfg = ReadoutConfig(**meta["readout"])
+    net = ReadoutNet(READ_SIZES[cfg.read])
+    width = 150 if meta["config"]["env"].get("cameras") == "forward" else 300
+    template = dict(params=init_params(net, width), mean=jnp.zeros(READ_SIZES[cfg.read]),
+                    spread=jnp.zeros(READ_SIZES[cfg.read]))  # fmt: skip
+    path = os.path.join(run_dir, "readout.msgpack")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no readout.msgpack in {run_dir!r}")
+    with open(path, "rb") as f:
+        blob = flax.serialization.from_bytes(template, f.read())
+    history = {}
+    if os.path.exists(os.path.join(run_dir, "readout.json")):
+        with open(os.path.join(run_dir, "readout.json")) as f:
+            history = json.load(f)
+    return cfg, blob["params"], jnp.asarray(blob["mean"]), jnp.asarray(blob["spread"]), history
+
+
+def load_readout_policy(run_dir: str):
+    """(the expert's QPGConfig with the visual environment, the readout Policy) of a readout run directory; the
+    expert is read from the directory the run names (``teacher``)."""
+    cfg, params, mean, spread, _ = load_readout(run_dir)
+    if not os.path.exists(os.path.join(cfg.teacher, "config.json")):
+        raise FileNotFoundError(f"readout run {run_dir!r} names the expert {cfg.teacher!r}, which is not there")
+    tcfg, actor, stats, _, _ = load_policy(cfg.teacher)
+    policy = readout_policy(make_policy(tcfg, actor, stats), ReadoutNet(READ_SIZES[cfg.read]), params, mean, spread,
+                            cfg.read)  # fmt: skip
+    return dataclasses.replace(tcfg, env=visual_env(tcfg)), policy

@@ -1,0 +1,123 @@
+"""The state-reading visual policy (mjx_gap.algos.readout): the privileged observation rebuilt from a reading, the
+packed masks, the run directory (resume, refusals) and train.evaluate on it."""
+
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_gap import math as qm
+from mjx_gap.algos.qpg.train import load_policy
+from mjx_gap.algos.readout.train import (
+    ReadoutConfig,
+    ReadoutNet,
+    _unpack,
+    fit_readout,
+    gate_relative_attitude,
+    init_params,
+    load_readout,
+    load_readout_policy,
+    reading_to_privileged,
+    targets,
+    visual_env,
+)
+from mjx_gap.env import GapEnv
+
+TEACHER = "pretrained/expert_track"
+
+
+@pytest.fixture(scope="module")
+def states():
+    tcfg = load_policy(TEACHER)[0]
+    env = GapEnv(dataclasses.replace(visual_env(tcfg), physics="jax"))
+    return env, jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 6))
+
+
+def test_true_reading_rebuilds_the_privileged_observation(states):
+    """Reading the true values gives back SPEC §7's observation, the attitude's yaw measured from the gate's; with
+    read="corners" exactly the observation. euler(roll, pitch from the low-dim values, read yaw) is that attitude."""
+    env, s = states
+    priv = s.obs["privileged"]
+    for read in ("corners", "state"):
+        rebuilt = jax.vmap(lambda t, o, read=read: reading_to_privileged(t, o, read))(targets(s, read), s.obs)
+        want = priv if read == "corners" else priv.at[:, 3:7].set(gate_relative_attitude(s.quad.quat, s.gate.quat))
+        q = rebuilt[:, 3:7] * jnp.sign(rebuilt[:, 3:4])
+        np.testing.assert_allclose(np.asarray(rebuilt.at[:, 3:7].set(q)), np.asarray(want), atol=2e-5)
+    # the gate's yaw is removed: turning the world about z leaves the relative attitude unchanged
+    turn = qm.axis_angle_quat(jnp.array([0.0, 0.0, 1.0]), 0.7)
+    q_turned = jax.vmap(qm.quat_mul, in_axes=(None, 0))(turn, s.quad.quat)
+    g_turned = jax.vmap(qm.quat_mul, in_axes=(None, 0))(turn, s.gate.quat)
+    np.testing.assert_allclose(np.asarray(gate_relative_attitude(q_turned, g_turned)),
+                               np.asarray(gate_relative_attitude(s.quad.quat, s.gate.quat)), atol=1e-5)  # fmt: skip
+    assert float(jnp.abs(jax.vmap(qm.yaw)(s.gate.quat)).max()) > 0.05  # the check above is not at yaw 0
+
+
+def test_packed_masks_unpack_to_the_rendered_ones_and_read_the_same(states):
+    env, s = states
+    mask = s.obs["mask"]  # (6, 84, 300) bool
+    packed = jnp.packbits(mask, axis=-1)
+    assert packed.shape == (6, 84, 38) and packed.dtype == jnp.uint8
+    np.testing.assert_array_equal(np.asarray(_unpack(packed, 300)), np.asarray(mask, np.uint8))
+    net = ReadoutNet(19)
+    p = init_params(net, 300, jax.random.PRNGKey(1))
+    a, _ = net.apply(p, mask[None], s.obs["lowdim"][None])
+    b, _ = net.apply(p, _unpack(packed, 300)[None], s.obs["lowdim"][None])
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
+    assert a.shape == (1, 6, 19)
+
+
+def test_config_refuses_bad_values():
+    for bad, match in ((dict(read="pose"), "read"), (dict(beta=1.5), "beta"), (dict(episodes=0), "episodes"),
+                       (dict(episodes=1), "nothing to fit"), (dict(lr=0.0), "lr"), (dict(physics="gpu"), "physics"),
+                       (dict(episodes=96, chunk=64), "multiple"), (dict(val_fraction=1.0), "val_fraction")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            ReadoutConfig(**bad)
+
+
+def test_run_resumes_exactly_after_a_round_and_evaluates(tmp_path, capsys):
+    """Two rounds (the second flown half by the readout policy) in one call and in two (stop after round 0): the same
+    weights; the fit lowers the held-out corner error; another config in the directory is refused; train.evaluate
+    flies the run."""
+    from train.evaluate import main as evaluate_main
+
+    cfg = ReadoutConfig(episodes=6, steps=12, updates=4, batch=2, rounds=2, val_fraction=0.34, lr=3e-3)
+    logs = []
+    h_full = fit_readout(cfg, str(tmp_path / "full"), log=logs.append)
+    fit_readout(cfg, str(tmp_path / "split"), log=logs.append, stop_after=1)
+    assert len(load_readout(str(tmp_path / "split"))[4]["rounds"]) == 1
+    h_split = fit_readout(cfg, str(tmp_path / "split"), log=logs.append)
+    assert any("resuming" in line for line in logs)
+    assert [r["fraction_flown_by_readout"] for r in h_full["rounds"]] == [0.0, 0.5]
+    for a, b in zip(jax.tree.leaves(load_readout(str(tmp_path / "full"))[1]),
+                    jax.tree.leaves(load_readout(str(tmp_path / "split"))[1]), strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    same = lambda h: json.dumps({k: v for k, v in h["rounds"][1].items() if k != "seconds"})  # noqa: E731 (NaN-safe)
+    assert same(h_full) == same(h_split)
+    r0 = h_full["rounds"][0]
+    assert r0["held_out"]["corners_cm_before"] < r0["held_out_before"]["corners_cm_before"]
+    assert np.isfinite(r0["held_out"]["velocity_cm_s"]) and np.isfinite(r0["held_out"]["yaw_deg"])
+    with open(tmp_path / "full" / "config.json") as f:
+        meta = json.load(f)
+    assert meta["algo"] == "readout" and meta["config"]["env"]["visual"] and meta["readout"]["episodes"] == 6
+    with pytest.raises(ValueError, match="other settings"):
+        fit_readout(dataclasses.replace(cfg, steps=16), str(tmp_path / "full"))
+    os.makedirs(tmp_path / "other")
+    with open(tmp_path / "other" / "config.json", "w") as f:
+        json.dump(dict(config={}), f)
+    with pytest.raises(ValueError, match="another kind"):
+        fit_readout(cfg, str(tmp_path / "other"))
+    out = str(tmp_path / "ev.json")
+    assert evaluate_main(["--checkpoint", str(tmp_path / "full"), "--episodes", "2", "--physics", "jax",
+                          "--json", out]) == 0  # fmt: skip
+    with open(out) as f:
+        res = json.load(f)["results"]["train"]
+    assert res["episodes"] == 2 and 0.0 <= res["success"] <= 1.0
+    from viz.rollout import rollout  # viz.rollout films it: the masks the policy saw
+
+    run_cfg, policy = load_readout_policy(str(tmp_path / "full"))
+    traj = rollout(dataclasses.replace(run_cfg.env, physics="jax"), policy, jax.random.PRNGKey(0), steps=3)
+    assert traj["mask"].shape[1:] == (84, 300) and traj["mask"].any()
