@@ -377,10 +377,10 @@ def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, 
 
     predict = jax.jit(lambda p, mk, low: net.apply(p, _unpack(mk, width), low)[0] * spread + mean)
 
-    def held_out(p):
-        pred = np.concatenate([np.asarray(predict(p, held["mask"][i : i + 8], held["lowdim"][i : i + 8]))
-                               for i in range(0, len(held["alive"]), 8)])  # fmt: skip
-        return _step_errors(pred, held, cfg.read)
+    def held_out(p, rec=held):
+        pred = np.concatenate([np.asarray(predict(p, rec["mask"][i : i + 8], rec["lowdim"][i : i + 8]))
+                               for i in range(0, len(rec["alive"]), 8)])  # fmt: skip
+        return _step_errors(pred, rec, cfg.read)
 
     before = held_out(params)
     rng = np.random.default_rng([cfg.seed, len(data)])
@@ -406,8 +406,11 @@ def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, 
     fmt = lambda e: ", ".join(f"{k} {v:.2f}" for k, v in e.items())  # noqa: E731
     log(f"  held-out median errors ({len(held['alive'])} episodes): before the fit {fmt(before)}; after {fmt(after)}")
     last = float(np.mean(np.asarray(jax.device_get(losses[-every:])))) if losses else float("nan")
-    return params, dict(updates=done, fit_steps=n_fit, loss=last, held_out_before=before,
-                        held_out=after)  # fmt: skip
+    report = dict(updates=done, fit_steps=n_fit, loss=last, held_out_before=before, held_out=after)
+    if len(val) > 1:  # this round's own held-out flights (partly the policy's) beside every round's
+        report["held_out_this_round"] = held_out(params, val[-1])
+        log(f"  of them this round's {len(val[-1]['alive'])}: {fmt(report['held_out_this_round'])}")
+    return params, report
 
 
 # ------------------------------------------------------------------------------------------ run directory
