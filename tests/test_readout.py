@@ -70,6 +70,36 @@ def test_packed_masks_unpack_to_the_rendered_ones_and_read_the_same(states):
     assert a.shape == (1, 6, 19)
 
 
+def test_policy_carries_the_gru_as_the_fit_unrolls_it(states):
+    """Step by step with its carry, the policy acts as the expert does on the reading that the sequence model gives
+    for the same observations unrolled from the zero state (what the fit fits is what flies)."""
+    from mjx_gap.algos.qpg.train import make_policy
+    from mjx_gap.algos.readout.train import readout_policy
+    from mjx_gap.env import step_batch
+
+    env, s = states
+    tcfg, actor, stats, _, _ = load_policy(TEACHER)
+    teacher = make_policy(tcfg, actor, stats)
+    net = ReadoutNet(19)
+    params = init_params(net, 300, jax.random.PRNGKey(2))
+    mean, spread = jnp.linspace(-1.0, 1.0, 19), jnp.linspace(0.5, 1.5, 19)
+    policy = readout_policy(teacher, net, params, mean, spread, "state")
+    obs, carry, acts = [], jnp.zeros(256), []
+    for _ in range(4):  # world 0, actions of the policy itself
+        o = jax.tree.map(lambda x: x[0], s.obs)
+        a, carry = jax.jit(policy.step)(o, carry)
+        obs.append(o)
+        acts.append(a)
+        s = step_batch(env, s, jnp.broadcast_to(a, (s.obs["lowdim"].shape[0], 4)))
+    seq = jax.tree.map(lambda *x: jnp.stack(x), *obs)
+    est = net.apply(params, seq["mask"][None], seq["lowdim"][None])[0][0] * spread + mean  # (4, 19)
+    for t in range(4):
+        priv = reading_to_privileged(est[t], jax.tree.map(lambda x, t=t: x[t], seq), "state")
+        want, _ = teacher.step(dict(privileged=priv), jnp.zeros(0))
+        np.testing.assert_allclose(np.asarray(acts[t]), np.asarray(want), atol=2e-5)
+    assert float(jnp.abs(acts[3] - acts[0]).max()) > 1e-4  # the steps differ, so the carry is tested
+
+
 def test_config_refuses_bad_values():
     for bad, match in ((dict(read="pose"), "read"), (dict(beta=1.5), "beta"), (dict(episodes=0), "episodes"),
                        (dict(episodes=1), "nothing to fit"), (dict(lr=0.0), "lr"), (dict(physics="gpu"), "physics"),

@@ -36,11 +36,9 @@ def suite_configs(env_cfg, suite: str):
 
 
 def _is_ppo_run(run_dir: str) -> bool:
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        return False
-    with open(path) as f:
-        return json.load(f).get("algo") == "ppo"
+    from mjx_gap.algos.qpg.train import run_algo
+
+    return run_algo(run_dir) == "ppo"
 
 
 def main(argv=None):

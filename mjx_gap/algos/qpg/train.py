@@ -924,6 +924,16 @@ def save_policy_run(
     _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(data, indent=2).encode())
 
 
+def run_algo(run_dir: str) -> str | None:
+    """The ``algo`` a run directory's config.json names ("ppo", "readout"; None for QPG, BPTT, cloning and
+    distillation runs, or where there is no config.json)."""
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f).get("algo")
+
+
 def load_config(ckpt_dir: str) -> QPGConfig:
     path = os.path.join(ckpt_dir, "config.json")
     if not os.path.exists(path):

@@ -46,7 +46,15 @@ import numpy as np
 import optax
 
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import Policy, QPGConfig, _atomic_write, config_to_dict, load_policy, make_policy
+from mjx_gap.algos.qpg.train import (
+    Policy,
+    QPGConfig,
+    _atomic_write,
+    config_to_dict,
+    load_policy,
+    make_policy,
+    run_algo,
+)
 from mjx_gap.env import LOWDIM_GAIN, EnvConfig, GapEnv, full_distribution, step_frozen
 from mjx_gap.networks import MaskEncoder
 
@@ -430,11 +438,7 @@ def save_readout(out_dir: str, cfg: ReadoutConfig, teacher_cfg: QPGConfig, param
 
 
 def is_readout_run(run_dir: str) -> bool:
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        return False
-    with open(path) as f:
-        return json.load(f).get("algo") == "readout"
+    return run_algo(run_dir) == "readout"
 
 
 _RESUME_FREE = ("rounds", "eval_episodes", "max_minutes")  # may change between calls of one run
