@@ -123,6 +123,9 @@ def test_run_resumes_exactly_after_a_round_and_evaluates(tmp_path, capsys):
     assert any("resuming" in line for line in logs)
     assert [r["fraction_flown_by_readout"] for r in h_full["rounds"]] == [0.0, 0.5]
     assert "held_out_this_round" in h_full["rounds"][1] and "held_out_this_round" not in h_full["rounds"][0]
+    assert h_full["rounds"][0]["episodes_by_readout"] == 0 and 0 <= h_full["rounds"][1]["episodes_by_readout"] <= 6
+    again = fit_readout(cfg, str(tmp_path / "full"), log=logs.append)
+    assert json.dumps(again) == json.dumps(h_full) and "nothing to do" in logs[-1]
     for a, b in zip(jax.tree.leaves(load_readout(str(tmp_path / "full"))[1]),
                     jax.tree.leaves(load_readout(str(tmp_path / "split"))[1]), strict=True):  # fmt: skip
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

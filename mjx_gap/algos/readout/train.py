@@ -216,9 +216,9 @@ def _normaliser(teacher_stats, read: str, state_values=None):
 
 def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, steps: int, noise: float, student: bool):
     """jit(key, net_params, mean, spread, fraction) -> records of m episodes (m, steps, …): packed masks (uint8),
-    lowdim, target, alive, ahead (every corner ahead of the drone: before the crossing). With ``student`` an episode
-    is flown by this policy with probability ``fraction``, otherwise (and always without ``student``) by the expert on
-    the true values."""
+    lowdim, target, alive, ahead (every corner ahead of the drone: before the crossing), and by_readout (m,). With
+    ``student`` an episode is flown by this policy with probability ``fraction``, otherwise (and always without
+    ``student``) by the expert on the true values."""
 
     def fly(key, net_params, mean, spread, fraction):
         k_reset, k_pick, k_run = jax.random.split(key, 3)
@@ -239,7 +239,7 @@ def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, ste
             return (step_frozen(env, s, act), h), rec
 
         _, rec = jax.lax.scan(body, (s0, jnp.zeros((m, HIDDEN))), jax.random.split(k_run, steps))
-        return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec)
+        return dict(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec), by_readout=mine & student)
 
     return jax.jit(fly)
 
@@ -306,6 +306,10 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
                   for c in range(max(1, cfg.episodes // m))]  # fmt: skip
         return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}, fraction
 
+    last = cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)
+    if done >= last:
+        log(f"{out_dir}: {done} round(s) already written, nothing to do")
+        return history
     data, val = [], []
     if done:
         log(f"resuming {out_dir} after round {done - 1}: flying rounds 0-{done - 1} again under their keys (round 0 "
@@ -314,14 +318,14 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
         rec, _ = fly_round(r)
         val.append({k: v[: n_held_out(cfg)] for k, v in rec.items()})
         data.append({k: v[n_held_out(cfg) :] for k, v in rec.items()})
-    last = cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)
     for r in range(done, last):
         t0 = time.time()
         rec, fraction = fly_round(r)
         val.append({k: v[: n_held_out(cfg)] for k, v in rec.items()})
         data.append({k: v[n_held_out(cfg) :] for k, v in rec.items()})
-        log(f"round {r}: {cfg.episodes} episodes x {cfg.steps} steps flown ({fraction:.2f} of them by the readout "
-            f"policy, {time.time() - t0:.0f} s)")  # fmt: skip
+        mine = int(rec["by_readout"].sum())
+        log(f"round {r}: {cfg.episodes} episodes x {cfg.steps} steps flown, {mine} of them by the readout policy "
+            f"(probability {fraction:.2f}; {time.time() - t0:.0f} s)")  # fmt: skip
         if mean is None:  # round 0 fixes the normalisation for the run
             fit_steps = data[0]["alive"]
             mean, spread = _normaliser(stats, cfg.read, data[0]["target"][fit_steps][:, 12:] if cfg.read == "state"
@@ -331,7 +335,8 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
             params = init_params(net, width, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000))
         params, fit = _fit(cfg, net, params, mean, spread, data, val, width, log)
         _check_finite(params, f"the readout after round {r}'s fit")
-        entry = dict(round=r, fraction_flown_by_readout=fraction, episodes=cfg.episodes, **fit)
+        entry = dict(round=r, fraction_flown_by_readout=fraction, episodes=cfg.episodes, episodes_by_readout=mine,
+                     **fit)  # fmt: skip
         if cfg.eval_episodes:
             from train.evaluate import suite_configs
 
