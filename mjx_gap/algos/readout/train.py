@@ -19,7 +19,7 @@ normalised (corners as the expert's normaliser does, the velocity and attitude b
 their mean squared error. ``val_fraction`` of each round's episodes are held out and report the median corner,
 velocity and yaw errors.
 
-Masks are stored bit-packed (``np.packbits`` along the image width: 3.2 kB a two-camera step instead of 25 kB), so
+Masks are stored bit-packed (``jnp.packbits`` along the image width: 3.2 kB a two-camera step instead of 25 kB), so
 8,192 flights of 96 steps take 2.5 GB. The run directory holds config.json (``algo: "readout"``, the expert's config
 with the visual environment, this config), readout.msgpack (weights and the targets' normalisation) and readout.json
 (per-round history), each written atomically after every round; ``train.evaluate`` and ``viz.rollout`` accept it. A
