@@ -30,9 +30,13 @@ os.environ["XLA_FLAGS"] = _with_fast_compile(os.environ.get("XLA_FLAGS", ""))
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-# Test-only settings: a persistent compilation cache speeds repeated CI runs.
-jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+# Test-only, opt-in: a persistent compilation cache (MJX_GAP_TEST_CACHE=1) speeds repeated local runs. It is off by
+# default, as in CI, where a clean checkout has nothing to reuse: writing an entry serialises the compiled program, and
+# in one clean-clone run of the suite (2026-12-22, jaxlib 0.10.2, 2-core CPU) that serialisation crashed a worker with
+# a segmentation fault (docs/RESULTS.md, "CPU test suite").
+if os.environ.get("MJX_GAP_TEST_CACHE", "") not in ("", "0"):
+    jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def pytest_configure(config):
