@@ -290,9 +290,8 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     correction of ψ; otherwise the fitted ψ."""
     if jnp.shape(state) != (STATE_SIZE,):
         raise ValueError(f"tracker state must have shape ({STATE_SIZE},), got {jnp.shape(state)}")
-    roll, pitch, acc_b, goal_b, prev_action = split_lowdim(lowdim, cfg)
-    steps, seen, phi_prev, cov = state[0], state[1] > 0.5, state[3], state[10:13]
-    first = steps < 0.5
+    roll, pitch, _, goal_b, prev_action = split_lowdim(lowdim, cfg)
+    seen, phi_prev, first = state[1] > 0.5, state[3], state[0] < 0.5
     psi_pred, p_pred, v_pred, rate_dot, rate = _dead_reckon(state, prev_action, cfg)
     psi_pred = jnp.where(first, state[2], psi_pred)
     uv, valid = outline_points(mask, cfg)
@@ -311,8 +310,62 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     t_cov = jnp.where(has, cov_fit, t_cov)
     t_cov = jnp.where(seen | has, t_cov, jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
     theta = theta.at[1].set(wrap_roll(theta[1], cfg))
+    return _filter(state, theta, t_cov, seen | has, lowdim, (psi_pred, p_pred, v_pred, rate_dot, rate), cfg)
 
-    # position relative to the goal in G (exact up to ψ's error), filtered into a velocity
+
+def pose_of(privileged, cfg: TrackerConfig):
+    """The pose (ψ, φ) (2,) [rad] that a privileged observation (29,) implies: the drone's yaw measured from the
+    gate's and the gate's roll (wrapped to cfg.roll_period), read from its body-frame corners and attitude. What
+    ``track`` estimates, and the target of a learned reading of it."""
+    if jnp.shape(privileged) != (29,):
+        raise ValueError(f"privileged must have shape (29,), got {jnp.shape(privileged)}")
+    quat = privileged[3:7]
+    w = privileged[10:22].reshape(4, 3) @ qm.quat_to_rot(quat).T  # corners about the drone, world axes
+    y_ax, z_ax = qm.normalize(w[0] - w[3]), qm.normalize(w[0] - w[1])  # the gate's y and z axes (bounding_corners)
+    normal = jnp.cross(y_ax, z_ax)
+    psi = qm.yaw(quat) - jnp.arctan2(normal[1], normal[0])
+    psi = jnp.mod(psi + math.pi, 2 * math.pi) - math.pi
+    return jnp.stack([psi, wrap_roll(jnp.arctan2(y_ax[2], z_ax[2]), cfg)])
+
+
+def lit_enough(mask, cfg: TrackerConfig):
+    """Whether a (H, W * n) mask lights at least cfg.min_points pixels over all views (else the tracker keeps its
+    prediction of the pose)."""
+    if jnp.shape(mask) != cfg.rig.shape:
+        raise ValueError(f"mask must have shape {cfg.rig.shape} for this rig, got {jnp.shape(mask)}")
+    return jnp.asarray(mask).astype(jnp.int32).sum() >= cfg.min_points
+
+
+def track_pose(state, pose, has, lowdim, cfg: TrackerConfig):
+    """One step of the tracker with the pose given instead of fitted: state (STATE_SIZE,), pose (2,) = (ψ, φ) [rad]
+    (a learned reading of the mask), has (bool: the mask shows the gate, ``lit_enough``), lowdim (12,) -> new state.
+
+    Where ``has`` is false the pose is the prediction (ψ dead-reckoned, φ kept), as in ``track``; the position
+    relative to the goal and its velocity are filtered as there, so the body velocity (``privileged``) does not
+    depend on the pose at all (with cfg.relative_yaw: an error of ψ turns the track and the attitude alike). The
+    pose's covariance slots are left at zero (no fit)."""
+    if jnp.shape(state) != (STATE_SIZE,):
+        raise ValueError(f"tracker state must have shape ({STATE_SIZE},), got {jnp.shape(state)}")
+    if jnp.shape(pose) != (2,):
+        raise ValueError(f"pose must have shape (2,) (psi, phi), got {jnp.shape(pose)}")
+    _, _, _, _, prev_action = split_lowdim(lowdim, cfg)
+    psi_pred, p_pred, v_pred, rate_dot, rate = _dead_reckon(state, prev_action, cfg)
+    psi_pred = jnp.where(state[0] < 0.5, state[2], psi_pred)
+    has = jnp.asarray(has, bool)
+    theta = jnp.where(has, jnp.asarray(pose, jnp.float32), jnp.stack([psi_pred, state[3]]))
+    theta = theta.at[1].set(wrap_roll(theta[1], cfg))
+    seen = (state[1] > 0.5) | has
+    return _filter(state, theta, jnp.zeros((2, 2)), seen, lowdim, (psi_pred, p_pred, v_pred, rate_dot, rate), cfg)
+
+
+def _filter(state, theta, t_cov, seen, lowdim, pred, cfg: TrackerConfig):
+    """The tracker's new state from this step's pose theta (2,) and its covariance t_cov (2, 2): the position
+    relative to the goal in G (exact up to ψ's error) filtered into a velocity, the inner loop's predicted state
+    (pred: ``_dead_reckon``'s) kept for the next step."""
+    roll, pitch, acc_b, goal_b, _ = split_lowdim(lowdim, cfg)
+    steps, cov = state[0], state[10:13]
+    first = steps < 0.5
+    psi_pred, p_pred, v_pred, rate_dot, rate = pred
     psi_z = jnp.where(first, theta[0], psi_pred) if cfg.relative_yaw else theta[0]
     rot = qm.quat_to_rot(qm.euler_quat(roll, pitch, psi_z))
     z = -rot @ goal_b
@@ -335,7 +388,7 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
         pos, vel = turn @ pos, turn @ vel
     zero3 = jnp.zeros(3)
     return jnp.concatenate([
-        jnp.stack([steps + 1, (seen | has).astype(jnp.float32)]), theta, pos, vel,
+        jnp.stack([steps + 1, jnp.asarray(seen, jnp.float32)]), theta, pos, vel,
         jnp.stack([c_out[0, 0], c_out[0, 1], c_out[1, 1]]),
         jnp.where(first, zero3, rate_dot), jnp.where(first, zero3, rate),
         jnp.stack([roll, pitch, acc_b[2] * cfg.params.mass]),

@@ -174,6 +174,55 @@ def test_relative_yaw_reads_the_velocity_within_steps(worlds):
     assert np.median(err_rel[1:6]) < 0.2 * np.median(err[1:6])
 
 
+def test_pose_of_is_the_relative_yaw_and_the_gate_roll(worlds):
+    """estimate.pose_of reads (ψ, φ) from the privileged observation alone: the drone's yaw from the gate's, the
+    gate's roll (the state's own values)."""
+    env, s = worlds
+    pose = np.asarray(jax.jit(jax.vmap(lambda p: estimate.pose_of(p, TC)))(s.obs["privileged"]))
+    np.testing.assert_allclose(pose[:, 0], relative_yaw(s), atol=2e-5)
+    d_roll = np.asarray(estimate.wrap_roll(pose[:, 1] - qm.roll_pitch(s.gate.quat)[0], TC))
+    np.testing.assert_allclose(d_roll, 0.0, atol=2e-5)
+    assert np.abs(pose[:, 1]).max() > 0.5 and np.abs(pose[:, 0]).max() > 0.05  # not a trivial pose
+
+
+def test_track_pose_on_the_true_pose_gives_the_corners_and_the_tracker_velocity(worlds):
+    """Given the true pose, track_pose rebuilds the corners exactly and filters the velocity as the tracker does
+    (the pose does not enter it); given an offset pose its body velocity is unchanged (to float error); where the mask shows nothing
+    (has False) the pose is the prediction, not the one given."""
+    env, s = worlds
+    step_pose = jax.jit(jax.vmap(lambda x, p, h, lo: estimate.track_pose(x, p, h, lo, TC)))
+    true_pose = jax.jit(jax.vmap(lambda p: estimate.pose_of(p, TC)))
+    actions = jnp.broadcast_to(jnp.asarray(CFG.params.hover_action) + jnp.array([0.04, 0.03, -0.05, 0.05]), (24, 4))
+    step = jax.jit(jax.vmap(env.step))
+    yes = jnp.ones(24, bool)
+    c_true, c_off, c_trk, err_c, err_v, err_off, err_trk = (jnp.zeros((24, estimate.STATE_SIZE)),) * 3 + (
+        [],
+        [],
+        [],
+        [],
+    )
+    for _ in range(10):
+        pose = true_pose(s.obs["privileged"])
+        c_true = step_pose(c_true, pose, yes, s.obs["lowdim"])
+        c_off = step_pose(c_off, pose + jnp.array([0.05, 0.1]), yes, s.obs["lowdim"])
+        c_trk = track_batch(c_trk, s.obs["mask"], s.obs["lowdim"])
+        true = np.asarray(s.obs["privileged"])
+        est, off, trk = (np.asarray(privileged_batch(c, s.obs["lowdim"])) for c in (c_true, c_off, c_trk))
+        err_c.append(np.abs(est[:, 10:22] - true[:, 10:22]).max())
+        err_v.append(np.linalg.norm(est[:, :3] - true[:, :3], axis=-1))
+        err_off.append(np.abs(off[:, :3] - est[:, :3]).max())
+        err_trk.append(np.abs(trk[:, :3] - est[:, :3]).max())
+        s = step(s, actions)
+    assert max(err_c) < 1e-4 and max(err_off) < 1e-3  # corners exact; the velocity to 0.1 cm/s whatever the pose
+    assert np.max(np.stack(err_v)[2:]) < 0.005 and max(err_trk[2:]) < 0.005
+    # unseen: the prediction (ψ dead-reckoned, φ kept), whatever pose is given
+    ahead = step_pose(c_true, jnp.full((24, 2), 0.3), jnp.zeros(24, bool), s.obs["lowdim"])
+    kept = step_pose(c_true, jnp.full((24, 2), -0.3), jnp.zeros(24, bool), s.obs["lowdim"])
+    np.testing.assert_array_equal(np.asarray(ahead), np.asarray(kept))
+    np.testing.assert_allclose(np.asarray(ahead[:, 3]), np.asarray(c_true[:, 3]), atol=1e-6)
+    assert estimate.lit_enough(s.obs["mask"][0], TC) and not estimate.lit_enough(jnp.zeros((84, 300), bool), TC)
+
+
 def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="visual=True"):
         estimate.TrackerConfig.from_env(EnvConfig(physics="jax"))
@@ -185,3 +234,7 @@ def test_bad_inputs_are_named():
         estimate.track(jnp.zeros(estimate.STATE_SIZE), jnp.zeros((84, 300), bool), jnp.zeros(11), TC)
     with pytest.raises(ValueError, match="tracker state must have shape"):
         estimate.track(jnp.zeros(3), jnp.zeros((84, 300), bool), jnp.zeros(12), TC)
+    with pytest.raises(ValueError, match="pose must have shape"):
+        estimate.track_pose(jnp.zeros(estimate.STATE_SIZE), jnp.zeros(3), True, jnp.zeros(12), TC)
+    with pytest.raises(ValueError, match="privileged must have shape"):
+        estimate.pose_of(jnp.zeros(28), TC)

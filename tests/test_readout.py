@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjx_gap import estimate
 from mjx_gap import math as qm
 from mjx_gap.algos.qpg.train import load_policy
 from mjx_gap.algos.readout.train import (
@@ -21,6 +22,8 @@ from mjx_gap.algos.readout.train import (
     init_params,
     load_readout,
     load_readout_policy,
+    pose_to_reading,
+    reading_to_pose,
     reading_to_privileged,
     targets,
     visual_env,
@@ -101,7 +104,7 @@ def test_policy_carries_the_gru_as_the_fit_unrolls_it(states):
 
 
 def test_config_refuses_bad_values():
-    for bad, match in ((dict(read="pose"), "read"), (dict(beta=1.5), "beta"), (dict(episodes=0), "episodes"),
+    for bad, match in ((dict(read="velocity"), "read"), (dict(beta=1.5), "beta"), (dict(episodes=0), "episodes"),
                        (dict(episodes=1), "nothing to fit"), (dict(lr=0.0), "lr"), (dict(physics="gpu"), "physics"),
                        (dict(episodes=96, chunk=64), "multiple"), (dict(val_fraction=1.0), "val_fraction")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
@@ -155,3 +158,44 @@ def test_run_resumes_exactly_after_a_round_and_evaluates(tmp_path, capsys):
     run_cfg, policy = load_readout_policy(str(tmp_path / "full"))
     traj = rollout(dataclasses.replace(run_cfg.env, physics="jax"), policy, jax.random.PRNGKey(0), steps=3)
     assert traj["mask"].shape[1:] == (84, 300) and traj["mask"].any()
+
+
+def test_pose_reading_flies_the_expert_on_the_tracker_filter(tmp_path, states):
+    """read="pose": the reading (ψ, cos 2φ, sin 2φ) round-trips the pose across φ's wrap; the policy steps the
+    tracker's filter with the read pose, so with the network's reading replaced by the truth it acts as the expert on
+    estimate.track_pose of the true pose; a small run writes the pose errors and its policy loads with that carry."""
+    from mjx_gap.algos.qpg.train import make_policy
+    from mjx_gap.algos.readout.train import HIDDEN, readout_policy
+
+    env, s = states
+    tc = estimate.TrackerConfig.from_env(env.config)
+    pose = jnp.array([[0.1, 1.55], [-0.2, -1.55], [0.0, 0.3]])  # φ near ±90°: the same gate
+    back = reading_to_pose(pose_to_reading(pose, tc.roll_period) * jnp.array([1.0, 3.0, 3.0]), tc.roll_period)
+    np.testing.assert_allclose(np.asarray(back), np.asarray(pose), atol=1e-5)
+    want = jax.vmap(lambda p: estimate.pose_of(p, tc))(s.obs["privileged"])
+    np.testing.assert_allclose(np.asarray(reading_to_pose(targets(s, "pose", tc), tc.roll_period)), np.asarray(want),
+                               atol=1e-5)  # fmt: skip
+    tcfg, actor, stats, _, _ = load_policy(TEACHER)
+    teacher = make_policy(tcfg, actor, stats)
+    net = ReadoutNet(3)
+    params = init_params(net, 300, jax.random.PRNGKey(2))
+    with pytest.raises(ValueError, match="tracker"):
+        readout_policy(teacher, net, params, jnp.zeros(3), jnp.ones(3), "pose")
+    # a zero last layer and the truth as the mean: the policy reads the true pose of world 0
+    dense = jax.tree.map(jnp.zeros_like, params["params"]["Dense_0"])
+    params = {"params": {**params["params"], "Dense_0": dense}}
+    o = jax.tree.map(lambda x: x[0], s.obs)
+    policy = readout_policy(teacher, net, params, targets(s, "pose", tc)[0], jnp.ones(3), "pose", tc)
+    assert policy.carry_dim == HIDDEN + estimate.STATE_SIZE
+    act, carry = jax.jit(policy.step)(o, jnp.zeros(policy.carry_dim))
+    ts = estimate.track_pose(jnp.zeros(estimate.STATE_SIZE), want[0], True, o["lowdim"], tc)
+    np.testing.assert_allclose(np.asarray(carry[HIDDEN:]), np.asarray(ts), atol=1e-5)
+    expected, _ = teacher.step(dict(privileged=estimate.privileged(ts, o["lowdim"], tc)), jnp.zeros(0))
+    np.testing.assert_allclose(np.asarray(act), np.asarray(expected), atol=1e-5)
+    cfg = ReadoutConfig(read="pose", episodes=4, steps=8, updates=2, batch=2, val_fraction=0.25)
+    hist = fit_readout(cfg, str(tmp_path / "pose"), log=lambda _: None)
+    held = hist["rounds"][0]["held_out"]
+    assert set(held) == {"corners_cm_before", "corners_cm_after", "yaw_deg", "gate_roll_deg"}
+    assert np.isfinite(held["yaw_deg"]) and np.isfinite(held["gate_roll_deg"])
+    _, loaded = load_readout_policy(str(tmp_path / "pose"))
+    assert loaded.carry_dim == HIDDEN + estimate.STATE_SIZE

@@ -1,7 +1,7 @@
 """Stage 2 by state reading: fit SPEC §10's mask encoder and GRU to read the privileged expert's inputs from the
 student's (masks and low-dim values); the frozen expert flies on the reading.
 
-    python -m train.readout --out runs/readout [--teacher pretrained/expert_track] [--read state|corners]
+    python -m train.readout --out runs/readout [--teacher pretrained/expert_track] [--read state|pose|corners]
         [--rounds 1] [--episodes 64] [--steps 96] [--updates 300] [--batch 2] [--physics jax|mjx] [--eval-episodes 0]
     python -m train.evaluate --checkpoint runs/readout --suite train     # reported success rates (MJX)
     python -m viz.rollout --checkpoint runs/readout --out readout.mp4
@@ -28,7 +28,10 @@ def main(argv=None):
     ap.add_argument("--out", required=True, help="run directory to write (config.json, readout.msgpack, readout.json)")
     ap.add_argument("--teacher", default=d.teacher, help="stage-1 run directory of the privileged expert")
     ap.add_argument(
-        "--read", default=d.read, choices=tuple(READ_SIZES), help="what the GRU reads (corners: a diagnosis)"
+        "--read",
+        default=d.read,
+        choices=tuple(READ_SIZES),
+        help="what the GRU reads (pose: the gate alone, the tracker filters the velocity; corners: a diagnosis)",
     )
     for name in ("rounds", "episodes", "steps", "updates", "batch", "chunk", "eval_episodes", "seed"):
         ap.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))

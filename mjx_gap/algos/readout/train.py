@@ -4,10 +4,16 @@ SPEC §10's mask encoder (``networks.MaskEncoder``, 32 features) and a 256-unit 
 the 12 low-dimensional values (previous action included); a linear layer reads from the GRU's state the values of the
 privileged observation that the student's inputs lack: the gate's 12 body-frame corners (``read="corners"``) and, with
 ``read="state"``, the body velocity (3) and the attitude with its yaw measured from the gate's (4; no absolute yaw is
-observable). ``reading_to_privileged`` assembles SPEC §7's 29-value observation from that reading and the low-dim values
+observable), or, with ``read="pose"``, only the two values that the gate's pose relative to the drone lacks given the
+low-dimensional values (``mjx_gap.estimate``): the drone's yaw measured from the gate's, ψ, and the gate's roll, φ
+(as ψ, cos 2φ, sin 2φ for the rectangle, whose roll repeats every 180°). ``reading_to_privileged`` assembles SPEC §7's 29-value observation from that reading and the low-dim values
 (acceleration, goal and previous action are in both; roll and pitch are exact in the low-dim values and replace the
-read ones), and the frozen privileged expert acts on it (``readout_policy``). With ``read="state"`` the policy reads
-nothing privileged; ``read="corners"`` keeps the true velocity and attitude (a diagnosis, not a visual policy).
+read ones), and the frozen privileged expert acts on it (``readout_policy``). With ``read="pose"`` the learned pose
+replaces the tracker's fit (``estimate.track_pose``): the corners follow from it and the goal, and the velocity is
+the tracker's Kalman filter of the position relative to the goal (dead reckoning through the known plant), which
+does not depend on the pose; the policy's carry is the GRU state and the tracker state. With ``read="state"`` or
+``"pose"`` the policy reads nothing privileged; ``read="corners"`` keeps the true velocity and attitude (a diagnosis,
+not a visual policy).
 
 The targets are the true values, which the simulator knows wherever the drone flies, so no teacher labels are needed
 and the data can come from the policy's own flights (``rounds``): round 0 is flown by the expert on the true values,
@@ -17,7 +23,8 @@ action). The readout is fitted over whole recorded sequences of ``steps`` steps 
 episodes a draw, on every step alive (``fit_after_crossing``) or only those before the crossing; the targets are
 normalised (corners as the expert's normaliser does, the velocity and attitude by round 0's own spread) and the loss is
 their mean squared error. ``val_fraction`` of each round's episodes are held out and report the median corner,
-velocity and yaw errors.
+velocity and yaw errors (with ``read="pose"``: the yaw, the gate roll, and the corners that the read pose implies
+with the low-dimensional values exact).
 
 Masks are stored bit-packed (``jnp.packbits`` along the image width: 3.2 kB a two-camera step instead of 25 kB), so
 8,192 flights of 96 steps take 2.5 GB. The run directory holds config.json (``algo: "readout"``, the expert's config
@@ -26,7 +33,8 @@ with the visual environment, this config), readout.msgpack (weights and the targ
 run resumes after its last round written: the earlier rounds' flights are flown again under their keys, round 0's
 (the expert's) exactly, later ones with the saved readout (so they are new flights; the log says so).
 
-Shapes: n episodes a round, T = ``steps``, masks (T, 84, W) with W = 300 (two cameras) or 150, readings (T, 12 | 19).
+Shapes: n episodes a round, T = ``steps``, masks (T, 84, W) with W = 300 (two cameras) or 150, readings
+(T, 12 | 19 | 3).
 """
 
 from __future__ import annotations
@@ -45,6 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mjx_gap import estimate
 from mjx_gap import math as qm
 from mjx_gap.algos.qpg.train import (
     Policy,
@@ -58,7 +67,7 @@ from mjx_gap.algos.qpg.train import (
 from mjx_gap.env import LOWDIM_GAIN, EnvConfig, GapEnv, full_distribution, step_frozen
 from mjx_gap.networks import MaskEncoder
 
-READ_SIZES = {"corners": 12, "state": 19}
+READ_SIZES = {"corners": 12, "state": 19, "pose": 3}
 CORNERS = slice(10, 22)
 """The corners' place in the privileged observation (v_b 0-3, q 3-7, acc 7-10, corners 10-22, goal 22-25, a 25-29)."""
 HIDDEN = 256
@@ -69,7 +78,9 @@ class ReadoutConfig:
     teacher: str = "pretrained/expert_track"
     """Stage-1 run directory of the privileged expert that flies round 0 and acts on the reading."""
     read: str = "state"
-    """"state": corners, body velocity and gate-relative attitude (19); "corners": the 12 corners alone."""
+    """"state": corners, body velocity and gate-relative attitude (19); "pose": the gate's pose relative to the drone
+    (ψ, cos 2φ, sin 2φ), the rest from the low-dim values and the tracker's filter; "corners": the 12 corners alone
+    (the true velocity and attitude: a diagnosis)."""
     rounds: int = 1
     """Rounds of flights and fit; round r ≥ 1 lets this policy fly a fraction 1 − beta ** r of its episodes."""
     beta: float = 0.5
@@ -154,9 +165,25 @@ def gate_relative_attitude(quat, gate_quat):
     return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
 
 
-def targets(state, read: str):
-    """What the readout reads, from a (batched) environment state: corners (…, 12) [+ v_b (…, 3), q_rel (…, 4)]."""
+def pose_to_reading(pose, period: float):
+    """(…, 2) pose (ψ, φ) -> (…, 3) reading (ψ, cos, sin of φ's phase 2π φ / period): continuous where φ wraps."""
+    phase = 2 * math.pi / period * pose[..., 1]
+    return jnp.stack([pose[..., 0], jnp.cos(phase), jnp.sin(phase)], -1)
+
+
+def reading_to_pose(reading, period: float):
+    """Inverse of ``pose_to_reading`` (any scale of the cos, sin pair): (…, 3) -> (…, 2) (ψ, φ in ±period / 2)."""
+    return jnp.stack([reading[..., 0], jnp.arctan2(reading[..., 2], reading[..., 1]) * period / (2 * math.pi)], -1)
+
+
+def targets(state, read: str, tracker: estimate.TrackerConfig | None = None):
+    """What the readout reads, from a (batched) environment state: corners (…, 12) [+ v_b (…, 3), q_rel (…, 4)], or
+    with ``read="pose"`` (``tracker`` needed) the pose reading (…, 3)."""
     priv = state.obs["privileged"]
+    if read == "pose":
+        flat = priv.reshape(-1, priv.shape[-1])
+        pose = jax.vmap(lambda p: estimate.pose_of(p, tracker))(flat).reshape(priv.shape[:-1] + (2,))
+        return pose_to_reading(pose, tracker.roll_period)
     if read == "corners":
         return priv[..., CORNERS]
     q_rel = gate_relative_attitude(state.quad.quat, state.gate.quat)
@@ -178,23 +205,37 @@ def reading_to_privileged(reading, obs: dict, read: str):
 
 
 @functools.lru_cache(maxsize=16)
-def _readout_apply(net: ReadoutNet, read: str, teacher_apply):
+def _readout_apply(net: ReadoutNet, read: str, teacher_apply, tracker: estimate.TrackerConfig | None):
     def apply(params, obs, carry):
         net_params, mean, spread, teacher_params = params
-        est, h = net.apply(net_params, obs["mask"][None, None], obs["lowdim"][None, None], carry[None])
-        priv = reading_to_privileged(est[0, 0] * spread + mean, obs, read)
+        est, h = net.apply(net_params, obs["mask"][None, None], obs["lowdim"][None, None], carry[None, :HIDDEN])
+        reading = est[0, 0] * spread + mean
+        if read == "pose":
+            pose = reading_to_pose(reading, tracker.roll_period)
+            seen = estimate.lit_enough(obs["mask"], tracker)
+            ts = estimate.track_pose(carry[HIDDEN:], pose, seen, obs["lowdim"], tracker)
+            priv, new = estimate.privileged(ts, obs["lowdim"], tracker), jnp.concatenate([h[0], ts])
+        else:
+            priv, new = reading_to_privileged(reading, obs, read), h[0]
         act, _ = teacher_apply(teacher_params, dict(privileged=priv), jnp.zeros(0))
-        return act, h[0]
+        return act, new
 
     return apply
 
 
-def readout_policy(teacher: Policy, net: ReadoutNet, net_params, mean, spread, read: str) -> Policy:
+def readout_policy(
+    teacher: Policy, net: ReadoutNet, net_params, mean, spread, read: str, tracker: estimate.TrackerConfig | None = None
+) -> Policy:
     """The expert ``teacher`` (a privileged, non-recurrent Policy) flown on the reading: a recurrent Policy of the
-    visual observation (mask, lowdim), carry = the GRU state (256,)."""
+    visual observation (mask, lowdim), carry = the GRU state (256,), with ``read="pose"`` followed by the tracker
+    state (estimate.STATE_SIZE,), for which ``tracker`` (the environment's TrackerConfig) is needed."""
     if teacher.carry_dim != 0:
         raise ValueError("the teacher must be a privileged (non-recurrent) policy")
-    return Policy(_readout_apply(net, read, teacher.apply), (net_params, mean, spread, teacher.params), HIDDEN)
+    if read == "pose" and tracker is None:
+        raise ValueError('read="pose" needs the tracker configuration (estimate.TrackerConfig.from_env)')
+    carry = HIDDEN + (estimate.STATE_SIZE if read == "pose" else 0)
+    return Policy(_readout_apply(net, read, teacher.apply, tracker if read == "pose" else None),
+                  (net_params, mean, spread, teacher.params), carry)  # fmt: skip
 
 
 def visual_env(teacher_cfg: QPGConfig) -> EnvConfig:
@@ -205,7 +246,10 @@ def visual_env(teacher_cfg: QPGConfig) -> EnvConfig:
 
 def _normaliser(teacher_stats, read: str, state_values=None):
     """(mean, spread) of the targets: corners as the expert normalises them (spread at least 10 cm), the velocity and
-    attitude by ``state_values`` (N, 7)' own mean and spread (at least 0.05)."""
+    attitude (or, with ``read="pose"``, the pose reading) by ``state_values`` (N, 7 | 3)' own mean and spread (at
+    least 0.05)."""
+    if read == "pose":
+        return state_values.mean(0).astype(np.float32), np.maximum(state_values.std(0), 0.05).astype(np.float32)
     mean = np.asarray(teacher_stats.mean[CORNERS], np.float32)
     spread = np.maximum(np.sqrt(np.asarray(teacher_stats.var[CORNERS])), 0.1).astype(np.float32)
     if read == "state":
@@ -214,7 +258,8 @@ def _normaliser(teacher_stats, read: str, state_values=None):
     return mean, spread
 
 
-def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, steps: int, noise: float, student: bool):
+def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, steps: int, noise: float, student: bool,
+           tracker: estimate.TrackerConfig | None = None):  # fmt: skip
     """jit(key, net_params, mean, spread, fraction) -> records of m episodes (m, steps, …): packed masks (uint8),
     lowdim, target, alive, ahead (every corner ahead of the drone: before the crossing), and by_readout (m,). With
     ``student`` an episode is flown by this policy with probability ``fraction``, otherwise (and always without
@@ -224,7 +269,7 @@ def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, ste
         k_reset, k_pick, k_run = jax.random.split(key, 3)
         s0 = jax.vmap(env.reset)(jax.random.split(k_reset, m))
         mine = jax.random.uniform(k_pick, (m,)) < fraction
-        pol = readout_policy(teacher, net, net_params, mean, spread, read)
+        pol = readout_policy(teacher, net, net_params, mean, spread, read, tracker)
 
         def body(carry, k):
             s, h = carry
@@ -234,11 +279,11 @@ def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, ste
                 act = jnp.where(mine[:, None], own, act)
             act = jnp.clip(act + noise * jax.random.normal(k, act.shape), -1.0, 1.0)
             corners = s.obs["privileged"][:, CORNERS].reshape(m, 4, 3)
-            rec = dict(mask=jnp.packbits(s.obs["mask"], axis=-1), lowdim=s.obs["lowdim"], target=targets(s, read),
+            rec = dict(mask=jnp.packbits(s.obs["mask"], axis=-1), lowdim=s.obs["lowdim"], target=targets(s, read, tracker),
                        alive=~s.done, ahead=corners[:, :, 0].min(-1) > 0.05)  # fmt: skip
             return (step_frozen(env, s, act), h), rec
 
-        _, rec = jax.lax.scan(body, (s0, jnp.zeros((m, HIDDEN))), jax.random.split(k_run, steps))
+        _, rec = jax.lax.scan(body, (s0, jnp.zeros((m, pol.carry_dim))), jax.random.split(k_run, steps))
         return dict(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rec), by_readout=mine & student)
 
     return jax.jit(fly)
@@ -248,14 +293,38 @@ def _unpack(packed, width: int):
     return jnp.unpackbits(packed, axis=-1, count=width)
 
 
-def _step_errors(pred, rec: dict, read: str) -> dict:
-    """Median errors of de-normalised readings (n, T, 12 | 19) against the records: corners [cm] before and after the
-    crossing; velocity [cm/s] and yaw [deg] over the steps alive."""
+def _pose_corners(reading, lowdim, tracker: estimate.TrackerConfig):
+    """(n, T, 3) pose readings and (n, T, 12) low-dim values -> (n, T, 12) body-frame corners of the gate they imply."""
+
+    def one(r, low):
+        pose = reading_to_pose(r, tracker.roll_period)
+        return estimate.privileged(jnp.zeros(estimate.STATE_SIZE).at[2:4].set(pose), low, tracker)[CORNERS]
+
+    flat = jax.jit(jax.vmap(one))(jnp.asarray(reading).reshape(-1, 3), jnp.asarray(lowdim).reshape(-1, 12))
+    return np.asarray(flat).reshape(reading.shape[:2] + (12,))
+
+
+def _step_errors(pred, rec: dict, read: str, tracker: estimate.TrackerConfig | None = None) -> dict:
+    """Median errors of de-normalised readings (n, T, 12 | 19 | 3) against the records: corners [cm] before and after
+    the crossing; velocity [cm/s] and yaw [deg] over the steps alive; with ``read="pose"`` the yaw and the gate roll
+    [deg], and the corners that the read and the true pose imply with the low-dim values."""
     before, after = rec["alive"] & rec["ahead"], rec["alive"] & ~rec["ahead"]
-    corner = np.linalg.norm((pred[..., :12] - rec["target"][..., :12]).reshape(pred.shape[:2] + (4, 3)), axis=-1)
-    corner = corner.mean(-1) * 100
     med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
+    if read == "pose":
+        c_pred = _pose_corners(pred, rec["lowdim"], tracker)
+        c_true = _pose_corners(rec["target"], rec["lowdim"], tracker)
+    else:
+        c_pred, c_true = pred[..., :12], rec["target"][..., :12]
+    corner = np.linalg.norm((c_pred - c_true).reshape(pred.shape[:2] + (4, 3)), axis=-1).mean(-1) * 100
     out = dict(corners_cm_before=med(corner[before]), corners_cm_after=med(corner[after]))
+    if read == "pose":
+        p_pred = np.asarray(reading_to_pose(jnp.asarray(pred), tracker.roll_period))
+        p_true = np.asarray(reading_to_pose(jnp.asarray(rec["target"]), tracker.roll_period))
+        period = tracker.roll_period
+        d_roll = np.mod(p_pred[..., 1] - p_true[..., 1] + period / 2, period) - period / 2
+        alive = rec["alive"]
+        out.update(yaw_deg=med(np.degrees(np.abs(p_pred[..., 0] - p_true[..., 0]))[alive]),
+                   gate_roll_deg=med(np.degrees(np.abs(d_roll))[alive]))  # fmt: skip
     if read == "state":
         alive = rec["alive"]
         vel = np.linalg.norm(pred[..., 12:15] - rec["target"][..., 12:15], axis=-1) * 100
@@ -289,7 +358,8 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
     net = ReadoutNet(READ_SIZES[cfg.read])
     m = min(cfg.episodes, cfg.chunk)
     width = mask_width(env_cfg)
-    flyers = {s: _flyer(env, teacher, net, cfg.read, m, cfg.steps, cfg.noise, s) for s in (False, True)}
+    tracker = _tracker(env_cfg, cfg.read)
+    flyers = {s: _flyer(env, teacher, net, cfg.read, m, cfg.steps, cfg.noise, s, tracker) for s in (False, True)}
 
     saved = _saved_run(out_dir, cfg)
     history = saved["history"] if saved else dict(rounds=[])
@@ -328,19 +398,19 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
             f"(probability {fraction:.2f}; {time.time() - t0:.0f} s)")  # fmt: skip
         if mean is None:  # round 0 fixes the normalisation for the run
             fit_steps = data[0]["alive"]
-            mean, spread = _normaliser(stats, cfg.read, data[0]["target"][fit_steps][:, 12:] if cfg.read == "state"
-                                       else None)  # fmt: skip
+            values = {"state": data[0]["target"][fit_steps][:, 12:], "pose": data[0]["target"][fit_steps]}
+            mean, spread = _normaliser(stats, cfg.read, values.get(cfg.read))
             mean, spread = jnp.asarray(mean), jnp.asarray(spread)
         if params is None:
             params = init_params(net, width, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000))
-        params, fit = _fit(cfg, net, params, mean, spread, data, val, width, log)
+        params, fit = _fit(cfg, net, params, mean, spread, data, val, width, log, tracker)
         _check_finite(params, f"the readout after round {r}'s fit")
         entry = dict(round=r, fraction_flown_by_readout=fraction, episodes=cfg.episodes, episodes_by_readout=mine,
                      **fit)  # fmt: skip
         if cfg.eval_episodes:
             from train.evaluate import suite_configs
 
-            pol = readout_policy(teacher, net, params, mean, spread, cfg.read)
+            pol = readout_policy(teacher, net, params, mean, spread, cfg.read, tracker)
             res = evaluate(suite_configs(env_cfg, "train")[0][1], pol, jax.random.PRNGKey(7), cfg.eval_episodes,
                            batch=min(256, cfg.eval_episodes))  # fmt: skip
             entry.update({f"eval_{k}": float(res[k]) for k in ("success", "clean", "collision", "floor")})
@@ -354,6 +424,11 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
     return history
 
 
+def _tracker(env_cfg: EnvConfig, read: str) -> estimate.TrackerConfig | None:
+    """The tracker configuration that ``read="pose"`` filters with (None for the other readings)."""
+    return estimate.TrackerConfig.from_env(env_cfg) if read == "pose" else None
+
+
 def mask_width(env_cfg: EnvConfig) -> int:
     """Width W of the environment's mask (84, W): 150 a camera."""
     return 150 if env_cfg.cameras == "forward" else 300
@@ -364,7 +439,8 @@ def init_params(net: ReadoutNet, width: int, key=None):
                     jnp.zeros((1, 1, 12)))  # fmt: skip
 
 
-def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, val: list, width: int, log):
+def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, val: list, width: int, log,
+         tracker: estimate.TrackerConfig | None = None):  # fmt: skip
     """Adam over every round's fitting episodes; the held-out errors before and after. Returns (params, report)."""
     fitted = {k: np.concatenate([d[k] for d in data]) for k in ("mask", "lowdim", "target", "alive", "ahead")}
     fitted["valid"] = fitted["alive"] if cfg.fit_after_crossing else fitted["alive"] & fitted["ahead"]
@@ -393,7 +469,7 @@ def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, 
     def held_out(p, rec=held):
         pred = np.concatenate([np.asarray(predict(p, rec["mask"][i : i + 8], rec["lowdim"][i : i + 8]))
                                for i in range(0, len(rec["alive"]), 8)])  # fmt: skip
-        return _step_errors(pred, rec, cfg.read)
+        return _step_errors(pred, rec, cfg.read, tracker)
 
     before = held_out(params)
     rng = np.random.default_rng([cfg.seed, len(data)])
@@ -496,6 +572,7 @@ def load_readout_policy(run_dir: str):
     if not os.path.exists(os.path.join(cfg.teacher, "config.json")):
         raise FileNotFoundError(f"readout run {run_dir!r} names the expert {cfg.teacher!r}, which is not there")
     tcfg, actor, stats, _, _ = load_policy(cfg.teacher)
+    env_cfg = visual_env(tcfg)
     policy = readout_policy(make_policy(tcfg, actor, stats), ReadoutNet(READ_SIZES[cfg.read]), params, mean, spread,
-                            cfg.read)  # fmt: skip
-    return dataclasses.replace(tcfg, env=visual_env(tcfg)), policy
+                            cfg.read, _tracker(env_cfg, cfg.read))  # fmt: skip
+    return dataclasses.replace(tcfg, env=env_cfg), policy
