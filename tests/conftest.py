@@ -30,11 +30,12 @@ os.environ["XLA_FLAGS"] = _with_fast_compile(os.environ.get("XLA_FLAGS", ""))
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-# Test-only, opt-in: a persistent compilation cache (MJX_GAP_TEST_CACHE=1) speeds repeated local runs. It is off by
-# default, as in CI, where a clean checkout has nothing to reuse: writing an entry serialises the compiled program, and
-# in one clean-clone run of the suite (2026-12-22, jaxlib 0.10.2, 2-core CPU) that serialisation crashed a worker with
-# a segmentation fault (docs/RESULTS.md, "CPU test suite").
-if os.environ.get("MJX_GAP_TEST_CACHE", "") not in ("", "0"):
+# Test-only: a persistent compilation cache in .jax_cache (MJX_GAP_TEST_CACHE=0 turns it off). Even in a clean
+# checkout the suite reuses it, since several tests compile the same programs: a clean-clone run without it took
+# 23 min 6 s against 15 min 12 s with it (2026-12-22, docs/RESULTS.md "CPU test suite"). Writing an entry once crashed
+# a worker (a segmentation fault in executable.serialize); so did a compilation without the cache: the rerun below
+# covers both.
+if os.environ.get("MJX_GAP_TEST_CACHE", "1") != "0":
     jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 

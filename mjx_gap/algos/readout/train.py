@@ -261,7 +261,8 @@ def _normaliser(teacher_stats, read: str, state_values=None):
 def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, steps: int, noise: float, student: bool,
            tracker: estimate.TrackerConfig | None = None):  # fmt: skip
     """jit(key, net_params, mean, spread, fraction) -> records of m episodes (m, steps, …): packed masks (uint8),
-    lowdim, target, alive, ahead (every corner ahead of the drone: before the crossing), and by_readout (m,). With
+    lowdim, target, alive, ahead (every corner ahead of the drone: before the crossing), with a ``tracker``
+    (read="pose") seen (the mask shows the gate: ``estimate.lit_enough``), and by_readout (m,). With
     ``student`` an episode is flown by this policy with probability ``fraction``, otherwise (and always without
     ``student``) by the expert on the true values."""
 
@@ -281,6 +282,8 @@ def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, ste
             corners = s.obs["privileged"][:, CORNERS].reshape(m, 4, 3)
             rec = dict(mask=jnp.packbits(s.obs["mask"], axis=-1), lowdim=s.obs["lowdim"], target=targets(s, read, tracker),
                        alive=~s.done, ahead=corners[:, :, 0].min(-1) > 0.05)  # fmt: skip
+            if tracker is not None:  # read="pose": the steps whose mask shows the gate (the only ones read)
+                rec["seen"] = jax.vmap(lambda mk: estimate.lit_enough(mk, tracker))(s.obs["mask"])
             return (step_frozen(env, s, act), h), rec
 
         _, rec = jax.lax.scan(body, (s0, jnp.zeros((m, pol.carry_dim))), jax.random.split(k_run, steps))
@@ -307,8 +310,10 @@ def _pose_corners(reading, lowdim, tracker: estimate.TrackerConfig):
 def _step_errors(pred, rec: dict, read: str, tracker: estimate.TrackerConfig | None = None) -> dict:
     """Median errors of de-normalised readings (n, T, 12 | 19 | 3) against the records: corners [cm] before and after
     the crossing; velocity [cm/s] and yaw [deg] over the steps alive; with ``read="pose"`` the yaw and the gate roll
-    [deg], and the corners that the read and the true pose imply with the low-dim values."""
-    before, after = rec["alive"] & rec["ahead"], rec["alive"] & ~rec["ahead"]
+    [deg], and the corners that the read and the true pose imply with the low-dim values, over the steps alive whose
+    mask shows the gate (the only ones the policy reads; the tracker predicts the pose on the others)."""
+    alive = rec["alive"] & rec["seen"] if read == "pose" else rec["alive"]
+    before, after = alive & rec["ahead"], alive & ~rec["ahead"]
     med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
     if read == "pose":
         c_pred = _pose_corners(pred, rec["lowdim"], tracker)
@@ -322,7 +327,6 @@ def _step_errors(pred, rec: dict, read: str, tracker: estimate.TrackerConfig | N
         p_true = np.asarray(reading_to_pose(jnp.asarray(rec["target"]), tracker.roll_period))
         period = tracker.roll_period
         d_roll = np.mod(p_pred[..., 1] - p_true[..., 1] + period / 2, period) - period / 2
-        alive = rec["alive"]
         out.update(yaw_deg=med(np.degrees(np.abs(p_pred[..., 0] - p_true[..., 0]))[alive]),
                    gate_roll_deg=med(np.degrees(np.abs(d_roll))[alive]))  # fmt: skip
     if read == "state":
@@ -442,11 +446,14 @@ def init_params(net: ReadoutNet, width: int, key=None):
 def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, val: list, width: int, log,
          tracker: estimate.TrackerConfig | None = None):  # fmt: skip
     """Adam over every round's fitting episodes; the held-out errors before and after. Returns (params, report)."""
-    fitted = {k: np.concatenate([d[k] for d in data]) for k in ("mask", "lowdim", "target", "alive", "ahead")}
+    keys = ("mask", "lowdim", "target", "alive", "ahead") + (("seen",) if cfg.read == "pose" else ())
+    fitted = {k: np.concatenate([d[k] for d in data]) for k in keys}
     fitted["valid"] = fitted["alive"] if cfg.fit_after_crossing else fitted["alive"] & fitted["ahead"]
+    if cfg.read == "pose":  # the pose is read only where the mask shows the gate (else the tracker predicts it)
+        fitted["valid"] = fitted["valid"] & fitted["seen"]
     n_fit = int(fitted["valid"].sum())
     fitted = {k: jnp.asarray(fitted[k]) for k in ("mask", "lowdim", "target", "valid")}  # drawn on the device
-    held = {k: np.concatenate([d[k] for d in val]) for k in ("mask", "lowdim", "target", "alive", "ahead")}
+    held = {k: np.concatenate([d[k] for d in val]) for k in keys}
     n = fitted["valid"].shape[0]
     lr = optax.linear_schedule(cfg.lr, 0.0, cfg.updates) if cfg.lr_decay and cfg.updates else cfg.lr
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(lr))
