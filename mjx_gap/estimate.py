@@ -91,6 +91,10 @@ class TrackerConfig:
     """Kalman filter: standard deviation of the unmodelled acceleration [m/s²] (drag, contacts, thrust lag)."""
     vel_std0: float = 1.0
     """Kalman filter: prior standard deviation of the initial velocity [m/s]."""
+    pose_std: tuple[float, float] = (0.0, 0.0)
+    """``track_pose``: standard deviations of the given pose's errors (ψ, φ) [rad]. (0, 0): the pose is taken as
+    given; otherwise it is a measurement, fused with the prediction (ψ dead-reckoned, φ kept; their random walks
+    ``yaw_rate_std``, ``roll_rate_std``) by a Kalman update, which averages a reading's step-to-step noise."""
     relative_yaw: bool = True
     """Kalman filter: measure the position with the dead-reckoned ψ, then turn the estimate by the fit's correction
     of ψ. The error of ψ then moves the whole track as one rotation instead of entering every step's measurement as
@@ -340,10 +344,12 @@ def track_pose(state, pose, has, lowdim, cfg: TrackerConfig):
     """One step of the tracker with the pose given instead of fitted: state (STATE_SIZE,), pose (2,) = (ψ, φ) [rad]
     (a learned reading of the mask), has (bool: the mask shows the gate, ``lit_enough``), lowdim (12,) -> new state.
 
-    Where ``has`` is false the pose is the prediction (ψ dead-reckoned, φ kept), as in ``track``; the position
-    relative to the goal and its velocity are filtered as there, so the body velocity (``privileged``) does not
-    depend on the pose at all (with cfg.relative_yaw: an error of ψ turns the track and the attitude alike). The
-    pose's covariance slots are left at zero (no fit)."""
+    Where ``has`` is false the pose is the prediction (ψ dead-reckoned, φ kept), as in ``track``. With cfg.pose_std
+    (0, 0) the pose is taken as given where ``has``; otherwise it is fused with the prediction by a Kalman update
+    (the first pose seen is taken as given: the prior is wide), the covariance in the state's last three slots. The
+    position relative to the goal and its velocity are filtered as in ``track``, so the body velocity
+    (``privileged``) does not depend on the pose at all (with cfg.relative_yaw: an error of ψ turns the track and the
+    attitude alike)."""
     if jnp.shape(state) != (STATE_SIZE,):
         raise ValueError(f"tracker state must have shape ({STATE_SIZE},), got {jnp.shape(state)}")
     if jnp.shape(pose) != (2,):
@@ -351,11 +357,24 @@ def track_pose(state, pose, has, lowdim, cfg: TrackerConfig):
     _, _, _, _, prev_action = split_lowdim(lowdim, cfg)
     psi_pred, p_pred, v_pred, rate_dot, rate = _dead_reckon(state, prev_action, cfg)
     psi_pred = jnp.where(state[0] < 0.5, state[2], psi_pred)
-    has = jnp.asarray(has, bool)
-    theta = jnp.where(has, jnp.asarray(pose, jnp.float32), jnp.stack([psi_pred, state[3]]))
+    has, pose = jnp.asarray(has, bool), jnp.asarray(pose, jnp.float32)
+    prior = jnp.stack([psi_pred, state[3]])
+    seen_before = state[1] > 0.5
+    if cfg.pose_std == (0.0, 0.0):
+        theta, t_cov = jnp.where(has, pose, prior), jnp.zeros((2, 2))
+    else:
+        tc = state[22:25]
+        t_cov = jnp.array([[tc[0], tc[1]], [tc[1], tc[2]]]) + jnp.diag(
+            jnp.array([cfg.yaw_rate_std, cfg.roll_rate_std]) ** 2 * cfg.dt
+        )
+        t_cov = jnp.where(seen_before, t_cov, jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
+        innovation = (pose - prior).at[1].set(wrap_roll(pose[1] - prior[1], cfg))
+        gain = t_cov @ jnp.linalg.inv(t_cov + jnp.diag(jnp.asarray(cfg.pose_std, jnp.float32) ** 2))
+        updated = jnp.where(seen_before, prior + gain @ innovation, pose)  # the first pose seen: as given
+        t_upd = jnp.where(seen_before, (jnp.eye(2) - gain) @ t_cov, jnp.diag(jnp.asarray(cfg.pose_std) ** 2))
+        theta, t_cov = jnp.where(has, updated, prior), jnp.where(has, t_upd, t_cov)
     theta = theta.at[1].set(wrap_roll(theta[1], cfg))
-    seen = (state[1] > 0.5) | has
-    return _filter(state, theta, jnp.zeros((2, 2)), seen, lowdim, (psi_pred, p_pred, v_pred, rate_dot, rate), cfg)
+    return _filter(state, theta, t_cov, seen_before | has, lowdim, (psi_pred, p_pred, v_pred, rate_dot, rate), cfg)
 
 
 def _filter(state, theta, t_cov, seen, lowdim, pred, cfg: TrackerConfig):

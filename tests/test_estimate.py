@@ -223,6 +223,34 @@ def test_track_pose_on_the_true_pose_gives_the_corners_and_the_tracker_velocity(
     assert estimate.lit_enough(s.obs["mask"][0], TC) and not estimate.lit_enough(jnp.zeros((84, 300), bool), TC)
 
 
+def test_track_pose_with_pose_std_averages_a_noisy_reading(worlds):
+    """With TrackerConfig.pose_std the given pose is a measurement fused with the dead-reckoned prediction: a pose
+    read with white noise of 1° in ψ and 3° in φ a step is held within a fraction of that noise after some steps,
+    where taken as given its error is the noise itself."""
+    env, s = worlds
+    std = (np.radians(1.0), np.radians(3.0))
+    fused = dataclasses.replace(TC, pose_std=std)
+    steps = {c: jax.jit(jax.vmap(lambda x, p, lo, c=c: estimate.track_pose(x, p, True, lo, c))) for c in (TC, fused)}
+    true_pose = jax.jit(jax.vmap(lambda p: estimate.pose_of(p, TC)))
+    actions = jnp.broadcast_to(jnp.asarray(CFG.params.hover_action) + jnp.array([0.03, 0.02, -0.03, 0.04]), (24, 4))
+    step = jax.jit(jax.vmap(env.step))
+    carry = {c: jnp.zeros((24, estimate.STATE_SIZE)) for c in steps}
+    err = {c: [] for c in steps}
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        truth = np.asarray(true_pose(s.obs["privileged"]))
+        noisy = jnp.asarray(truth + rng.normal(size=truth.shape) * np.asarray(std), jnp.float32)
+        for c in steps:
+            carry[c] = steps[c](carry[c], noisy, s.obs["lowdim"])
+            d = np.asarray(carry[c][:, 2:4]) - truth
+            d[:, 1] = np.asarray(estimate.wrap_roll(d[:, 1], TC))
+            err[c].append(np.degrees(np.abs(d)))
+        s = step(s, actions)
+    given, filtered = np.stack(err[TC])[20:], np.stack(err[fused])[20:]  # (20, 24, 2) [deg]
+    assert np.median(given[..., 0]) > 0.5 and np.median(given[..., 1]) > 1.5  # the noise itself
+    assert np.median(filtered[..., 0]) < 0.3 and np.median(filtered[..., 1]) < 0.8
+
+
 def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="visual=True"):
         estimate.TrackerConfig.from_env(EnvConfig(physics="jax"))

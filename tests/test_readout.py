@@ -106,7 +106,7 @@ def test_policy_carries_the_gru_as_the_fit_unrolls_it(states):
 def test_config_refuses_bad_values():
     for bad, match in ((dict(read="velocity"), "read"), (dict(beta=1.5), "beta"), (dict(episodes=0), "episodes"),
                        (dict(episodes=1), "nothing to fit"), (dict(lr=0.0), "lr"), (dict(physics="gpu"), "physics"),
-                       (dict(episodes=96, chunk=64), "multiple"), (dict(val_fraction=1.0), "val_fraction")):  # fmt: skip
+                       (dict(episodes=96, chunk=64), "multiple"), (dict(pose_std_deg=(1.0, 0.0)), "pose_std_deg"), (dict(val_fraction=1.0), "val_fraction")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             ReadoutConfig(**bad)
 
@@ -192,10 +192,12 @@ def test_pose_reading_flies_the_expert_on_the_tracker_filter(tmp_path, states):
     np.testing.assert_allclose(np.asarray(carry[HIDDEN:]), np.asarray(ts), atol=1e-5)
     expected, _ = teacher.step(dict(privileged=estimate.privileged(ts, o["lowdim"], tc)), jnp.zeros(0))
     np.testing.assert_allclose(np.asarray(act), np.asarray(expected), atol=1e-5)
-    cfg = ReadoutConfig(read="pose", episodes=4, steps=8, updates=2, batch=2, val_fraction=0.25)
+    cfg = ReadoutConfig(read="pose", episodes=4, steps=8, updates=2, batch=2, val_fraction=0.25, pose_std_deg=(0.5, 2))
     hist = fit_readout(cfg, str(tmp_path / "pose"), log=lambda _: None)
     held = hist["rounds"][0]["held_out"]
     assert set(held) == {"corners_cm_before", "corners_cm_after", "yaw_deg", "gate_roll_deg"}
     assert np.isfinite(held["yaw_deg"]) and np.isfinite(held["gate_roll_deg"])
-    _, loaded = load_readout_policy(str(tmp_path / "pose"))
-    assert loaded.carry_dim == HIDDEN + estimate.STATE_SIZE
+    _, loaded = load_readout_policy(str(tmp_path / "pose"))  # its filter fuses the read pose (pose_std_deg)
+    assert loaded.carry_dim == HIDDEN + estimate.STATE_SIZE and load_readout(str(tmp_path / "pose"))[0] == cfg
+    act, carry = jax.jit(loaded.step)(o, jnp.zeros(loaded.carry_dim))
+    assert np.all(np.isfinite(np.asarray(act))) and float(carry[HIDDEN + 24]) > 0  # the pose's covariance kept

@@ -37,6 +37,8 @@ def main(argv=None):
         ap.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
     for name in ("beta", "lr", "noise", "val_fraction", "max_minutes"):
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
+    ap.add_argument("--pose-std-deg", type=float, nargs=2, default=d.pose_std_deg, metavar=("PSI", "PHI"),
+                    help="with --read pose: fuse the read pose with the prediction, these its errors [deg] (0 0: as read)")  # fmt: skip
     ap.add_argument("--no-lr-decay", dest="lr_decay", action="store_false", help="keep the learning rate constant")
     ap.add_argument("--before-crossing-only", dest="fit_after_crossing", action="store_false",
                     help="fit only the steps before the crossing")  # fmt: skip

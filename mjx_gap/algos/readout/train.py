@@ -97,6 +97,9 @@ class ReadoutConfig:
     """Decay the rate linearly to 0 over each round's updates."""
     noise: float = 0.1
     """Gaussian noise on the flown actions (their range is ±1)."""
+    pose_std_deg: tuple[float, float] = (0.0, 0.0)
+    """read="pose": the policy's filter takes the read (ψ, φ) as measurements with these standard deviations [deg]
+    (``estimate.TrackerConfig.pose_std``), averaging their step-to-step noise; (0, 0): as read."""
     fit_after_crossing: bool = True
     """Fit the steps after the crossing too (the corners behind the drone), so the expert can fly on the reading
     to the goal; otherwise only the steps before it count."""
@@ -112,6 +115,13 @@ class ReadoutConfig:
     seed: int = 0
 
     def __post_init__(self):
+        object.__setattr__(self, "pose_std_deg", tuple(float(x) for x in self.pose_std_deg))  # from JSON: a list
+        if (
+            len(self.pose_std_deg) != 2
+            or min(self.pose_std_deg) < 0
+            or (0.0 in self.pose_std_deg and max(self.pose_std_deg) > 0)
+        ):
+            raise ValueError(f"pose_std_deg={self.pose_std_deg}: two standard deviations, both positive or both 0")
         if self.read not in READ_SIZES:
             raise ValueError(f"read={self.read!r}: expected one of {tuple(READ_SIZES)}")
         if self.physics not in ("jax", "mjx"):
@@ -362,7 +372,7 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
     net = ReadoutNet(READ_SIZES[cfg.read])
     m = min(cfg.episodes, cfg.chunk)
     width = mask_width(env_cfg)
-    tracker = _tracker(env_cfg, cfg.read)
+    tracker = _tracker(env_cfg, cfg)
     flyers = {s: _flyer(env, teacher, net, cfg.read, m, cfg.steps, cfg.noise, s, tracker) for s in (False, True)}
 
     saved = _saved_run(out_dir, cfg)
@@ -428,9 +438,11 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
     return history
 
 
-def _tracker(env_cfg: EnvConfig, read: str) -> estimate.TrackerConfig | None:
+def _tracker(env_cfg: EnvConfig, cfg: ReadoutConfig) -> estimate.TrackerConfig | None:
     """The tracker configuration that ``read="pose"`` filters with (None for the other readings)."""
-    return estimate.TrackerConfig.from_env(env_cfg) if read == "pose" else None
+    if cfg.read != "pose":
+        return None
+    return estimate.TrackerConfig.from_env(env_cfg, pose_std=tuple(math.radians(d) for d in cfg.pose_std_deg))
 
 
 def mask_width(env_cfg: EnvConfig) -> int:
@@ -529,7 +541,7 @@ def is_readout_run(run_dir: str) -> bool:
     return run_algo(run_dir) == "readout"
 
 
-_RESUME_FREE = ("rounds", "eval_episodes", "max_minutes")  # may change between calls of one run
+_RESUME_FREE = ("rounds", "eval_episodes", "max_minutes", "pose_std_deg")  # may change between calls of one run
 
 
 def _saved_run(out_dir: str, cfg: ReadoutConfig):
@@ -581,5 +593,5 @@ def load_readout_policy(run_dir: str):
     tcfg, actor, stats, _, _ = load_policy(cfg.teacher)
     env_cfg = visual_env(tcfg)
     policy = readout_policy(make_policy(tcfg, actor, stats), ReadoutNet(READ_SIZES[cfg.read]), params, mean, spread,
-                            cfg.read, _tracker(env_cfg, cfg.read))  # fmt: skip
+                            cfg.read, _tracker(env_cfg, cfg))  # fmt: skip
     return dataclasses.replace(tcfg, env=env_cfg), policy
