@@ -195,9 +195,30 @@ def test_pose_reading_flies_the_expert_on_the_tracker_filter(tmp_path, states):
     cfg = ReadoutConfig(read="pose", episodes=4, steps=8, updates=2, batch=2, val_fraction=0.25, pose_std_deg=(0.5, 2))
     hist = fit_readout(cfg, str(tmp_path / "pose"), log=lambda _: None)
     held = hist["rounds"][0]["held_out"]
-    assert set(held) == {"corners_cm_before", "corners_cm_after", "yaw_deg", "gate_roll_deg"}
+    assert set(held) == {"corners_cm_before", "corners_cm_after", "yaw_deg", "gate_roll_deg", "yaw_held_deg"}
     assert np.isfinite(held["yaw_deg"]) and np.isfinite(held["gate_roll_deg"])
     _, loaded = load_readout_policy(str(tmp_path / "pose"))  # its filter fuses the read pose (pose_std_deg)
     assert loaded.carry_dim == HIDDEN + estimate.STATE_SIZE and load_readout(str(tmp_path / "pose"))[0] == cfg
     act, carry = jax.jit(loaded.step)(o, jnp.zeros(loaded.carry_dim))
     assert np.all(np.isfinite(np.asarray(act))) and float(carry[HIDDEN + 24]) > 0  # the pose's covariance kept
+
+
+def test_pose_errors_are_the_hand_worked_ones(states):
+    """_step_errors with read="pose": episode 0 read 1° off in ψ at every step, episode 1 alternately +1° and -1°, the
+    gate roll 2° off in both, the last step unseen (not counted): median |yaw error| 1°, gate roll 2°, yaw held over an
+    episode median(1°, mean(+1°, -1°, +1°) = 1/3°) = 2/3°."""
+    from mjx_gap.algos.readout.train import _step_errors
+
+    env, s = states
+    tc = estimate.TrackerConfig.from_env(env.config)
+    true = np.asarray(targets(s, "pose", tc))[:2]  # (2, 3): two episodes' poses, held for 4 steps
+    pose = np.asarray(reading_to_pose(jnp.asarray(true), tc.roll_period))
+    sign = np.array([[1, 1, 1, 1], [1, -1, 1, -1]], np.float32)
+    read = np.repeat(pose[:, None], 4, 1) + np.radians(np.stack([sign, 2 * np.ones_like(sign)], -1))
+    rec = dict(target=np.repeat(true[:, None], 4, 1), lowdim=np.repeat(np.asarray(s.obs["lowdim"])[:2, None], 4, 1),
+               alive=np.ones((2, 4), bool), ahead=np.ones((2, 4), bool), seen=np.ones((2, 4), bool))  # fmt: skip
+    rec["seen"][:, 3] = False
+    err = _step_errors(np.asarray(pose_to_reading(jnp.asarray(read), tc.roll_period)), rec, "pose", tc)
+    np.testing.assert_allclose([err["yaw_deg"], err["gate_roll_deg"]], [1.0, 2.0], atol=1e-3)
+    np.testing.assert_allclose(err["yaw_held_deg"], (1.0 + 1.0 / 3) / 2, atol=1e-3)
+    assert err["corners_cm_before"] > 0 and np.isnan(err["corners_cm_after"])

@@ -321,7 +321,8 @@ def _step_errors(pred, rec: dict, read: str, tracker: estimate.TrackerConfig | N
     """Median errors of de-normalised readings (n, T, 12 | 19 | 3) against the records: corners [cm] before and after
     the crossing; velocity [cm/s] and yaw [deg] over the steps alive; with ``read="pose"`` the yaw and the gate roll
     [deg], and the corners that the read and the true pose imply with the low-dim values, over the steps alive whose
-    mask shows the gate (the only ones the policy reads; the tracker predicts the pose on the others)."""
+    mask shows the gate (the only ones the policy reads; the tracker predicts the pose on the others), and the median
+    over episodes of the yaw error's mean over those steps (yaw_held_deg: what a filter cannot average away)."""
     alive = rec["alive"] & rec["seen"] if read == "pose" else rec["alive"]
     before, after = alive & rec["ahead"], alive & ~rec["ahead"]
     med = lambda x: float(np.median(x)) if x.size else float("nan")  # noqa: E731
@@ -337,8 +338,12 @@ def _step_errors(pred, rec: dict, read: str, tracker: estimate.TrackerConfig | N
         p_true = np.asarray(reading_to_pose(jnp.asarray(rec["target"]), tracker.roll_period))
         period = tracker.roll_period
         d_roll = np.mod(p_pred[..., 1] - p_true[..., 1] + period / 2, period) - period / 2
-        out.update(yaw_deg=med(np.degrees(np.abs(p_pred[..., 0] - p_true[..., 0]))[alive]),
-                   gate_roll_deg=med(np.degrees(np.abs(d_roll))[alive]))  # fmt: skip
+        d_yaw = np.degrees(p_pred[..., 0] - p_true[..., 0])
+        # the part of the yaw error held over an episode (a filter cannot average it away): |its mean| per episode
+        n_seen = np.maximum(alive.sum(1), 1)
+        held = np.abs((d_yaw * alive).sum(1) / n_seen)[alive.any(1)]
+        out.update(yaw_deg=med(np.abs(d_yaw)[alive]), gate_roll_deg=med(np.degrees(np.abs(d_roll))[alive]),
+                   yaw_held_deg=med(held))  # fmt: skip
     if read == "state":
         alive = rec["alive"]
         vel = np.linalg.norm(pred[..., 12:15] - rec["target"][..., 12:15], axis=-1) * 100
