@@ -40,7 +40,7 @@ if os.environ.get("MJX_GAP_TEST_CACHE", "1") != "0":
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
-# A worker that dies (a segmentation fault inside XLA's compiler or its serialiser, seen in two clean-clone runs of
+# A worker that dies (a segmentation fault inside XLA's compiler or its serialiser, seen in three clean-clone runs of
 # the suite on 2026-12-22, each time in a test that then passed alone) fails its test with xdist's "crashed while
 # running" report. When such reports are the run's only failures, the controller writes their test ids to
 # CRASHED_FILE, and `make test` runs those tests once more, alone, in one process (Makefile); any other failure
