@@ -282,6 +282,13 @@ def _dead_reckon(state, prev_action, cfg: TrackerConfig):
     return qm.yaw(quat), pos, vel, rate_dot, rate
 
 
+def _pose_cov_pred(state, cfg: TrackerConfig):
+    """The covariance (2, 2) of the predicted pose (ψ, φ): the state's last one grown by the random walks."""
+    tc = state[22:25]
+    walk = jnp.array([cfg.yaw_rate_std, cfg.roll_rate_std]) ** 2 * cfg.dt
+    return jnp.array([[tc[0], tc[1]], [tc[1], tc[2]]]) + jnp.diag(walk)
+
+
 def track(state, mask, lowdim, cfg: TrackerConfig):
     """One step of the tracker: state (STATE_SIZE,) (zeros at an episode's start), mask (H, W * n), lowdim (12,) ->
     new state.
@@ -301,10 +308,7 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     uv, valid = outline_points(mask, cfg)
     has = valid.sum() >= cfg.min_points
     # (ψ, φ): the prediction as prior, its covariance grown by the random walks; a search when first seen
-    tc = state[22:25]
-    t_cov = jnp.array([[tc[0], tc[1]], [tc[1], tc[2]]]) + jnp.diag(
-        jnp.array([cfg.yaw_rate_std, cfg.roll_rate_std]) ** 2 * cfg.dt
-    )
+    t_cov = _pose_cov_pred(state, cfg)
     prior = jnp.stack([psi_pred, phi_prev])
     searched = search_pose_where(~seen & has, uv, valid, roll, pitch, goal_b, cfg)
     start = jnp.where(seen, prior, searched)
@@ -363,11 +367,7 @@ def track_pose(state, pose, has, lowdim, cfg: TrackerConfig):
     if cfg.pose_std == (0.0, 0.0):
         theta, t_cov = jnp.where(has, pose, prior), jnp.zeros((2, 2))
     else:
-        tc = state[22:25]
-        t_cov = jnp.array([[tc[0], tc[1]], [tc[1], tc[2]]]) + jnp.diag(
-            jnp.array([cfg.yaw_rate_std, cfg.roll_rate_std]) ** 2 * cfg.dt
-        )
-        t_cov = jnp.where(seen_before, t_cov, jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
+        t_cov = jnp.where(seen_before, _pose_cov_pred(state, cfg), jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
         innovation = (pose - prior).at[1].set(wrap_roll(pose[1] - prior[1], cfg))
         gain = t_cov @ jnp.linalg.inv(t_cov + jnp.diag(jnp.asarray(cfg.pose_std, jnp.float32) ** 2))
         updated = jnp.where(seen_before, prior + gain @ innovation, pose)  # the first pose seen: as given
