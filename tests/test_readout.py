@@ -222,3 +222,30 @@ def test_pose_errors_are_the_hand_worked_ones(states):
     np.testing.assert_allclose([err["yaw_deg"], err["gate_roll_deg"]], [1.0, 2.0], atol=1e-3)
     np.testing.assert_allclose(err["yaw_held_deg"], (1.0 + 1.0 / 3) / 2, atol=1e-3)
     assert err["corners_cm_before"] > 0 and np.isnan(err["corners_cm_after"])
+
+
+def test_fit_draws_the_same_batches_from_host_or_device_memory(tmp_path, monkeypatch):
+    """Data too large for the device's free memory stay on the host (a round of 4,096 flights x 300 steps is 3.9 GB
+    of packed masks): the fit gives the same weights either way; the choice follows the device's reported memory."""
+    import mjx_gap.algos.readout.train as rt
+
+    class Device:
+        def __init__(self, stats):
+            self.stats = stats
+
+        def memory_stats(self):
+            return self.stats
+
+    data = dict(mask=np.zeros((4, 2**20), np.uint8))  # 4 MiB
+    assert rt._fits_device(data, device=Device(dict(bytes_limit=10 * 2**20, bytes_in_use=1 * 2**20)))
+    assert not rt._fits_device(data, device=Device(dict(bytes_limit=10 * 2**20, bytes_in_use=3 * 2**20)))
+    assert not rt._fits_device(data, device=Device(None))  # the CPU reports nothing: host memory
+    cfg = ReadoutConfig(episodes=4, steps=8, updates=3, batch=2, val_fraction=0.25, lr=3e-3)
+    weights, logs = [], []
+    for where in (True, False):
+        monkeypatch.setattr(rt, "_fits_device", lambda arrays, where=where: where)
+        fit_readout(cfg, str(tmp_path / str(where)), log=logs.append)
+        weights.append(jax.tree.leaves(load_readout(str(tmp_path / str(where)))[1]))
+    for a, b in zip(*weights, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert sum("stay in host memory" in line for line in logs) == 1

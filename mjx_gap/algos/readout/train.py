@@ -460,6 +460,20 @@ def init_params(net: ReadoutNet, width: int, key=None):
                     jnp.zeros((1, 1, 12)))  # fmt: skip
 
 
+def _gib(arrays: dict) -> float:
+    return sum(np.asarray(v).nbytes for v in arrays.values()) / 2**30
+
+
+def _fits_device(arrays: dict, fraction: float = 0.5, device=None) -> bool:
+    """Whether ``arrays`` take at most ``fraction`` of the device's free memory (the rest is the fit's working room).
+    False where the device does not report its memory (the CPU, where host and device memory are one)."""
+    stats = (device or jax.devices()[0]).memory_stats()
+    if not stats or "bytes_limit" not in stats:
+        return False
+    free = stats["bytes_limit"] - stats.get("bytes_in_use", 0)
+    return _gib(arrays) * 2**30 <= fraction * free
+
+
 def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, val: list, width: int, log,
          tracker: estimate.TrackerConfig | None = None):  # fmt: skip
     """Adam over every round's fitting episodes; the held-out errors before and after. Returns (params, report)."""
@@ -469,7 +483,12 @@ def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, 
     if cfg.read == "pose":  # the pose is read only where the mask shows the gate (else the tracker predicts it)
         fitted["valid"] = fitted["valid"] & fitted["seen"]
     n_fit = int(fitted["valid"].sum())
-    fitted = {k: jnp.asarray(fitted[k]) for k in ("mask", "lowdim", "target", "valid")}  # drawn on the device
+    fitted = {k: fitted[k] for k in ("mask", "lowdim", "target", "valid")}
+    on_device = _fits_device(fitted)
+    if on_device:  # batches are drawn on the device; otherwise from host memory (the same values, copied each update)
+        fitted = {k: jnp.asarray(v) for k, v in fitted.items()}
+    else:
+        log(f"  the fitting data ({_gib(fitted):.1f} GiB) stay in host memory: the device reports too little free")
     held = {k: np.concatenate([d[k] for d in val]) for k in keys}
     n = fitted["valid"].shape[0]
     lr = optax.linear_schedule(cfg.lr, 0.0, cfg.updates) if cfg.lr_decay and cfg.updates else cfg.lr
@@ -500,7 +519,8 @@ def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, 
     t0, losses, every = time.time(), [], max(1, cfg.updates // 10)
     done = 0
     for i in range(cfg.updates):
-        pick = jnp.asarray(np.sort(rng.choice(n, size=min(cfg.batch, n), replace=False)))
+        pick = np.sort(rng.choice(n, size=min(cfg.batch, n), replace=False))
+        pick = jnp.asarray(pick) if on_device else pick
         params, opt_state, loss = update(params, opt_state, {k: v[pick] for k, v in fitted.items()})
         losses.append(loss)
         done = i + 1
