@@ -377,6 +377,45 @@ def track_pose(state, pose, has, lowdim, cfg: TrackerConfig):
     return _filter(state, theta, t_cov, seen_before | has, lowdim, (psi_pred, p_pred, v_pred, rate_dot, rate), cfg)
 
 
+def track_refine(state, pose, mask, lowdim, cfg: TrackerConfig):
+    """One step of the tracker with a given pose (a learned reading of the mask) refined on the mask's pixels: state
+    (STATE_SIZE,), pose (2,) = (ψ, φ) [rad], mask (H, W * n), lowdim (12,) -> new state.
+
+    As ``track``, but the given pose, of standard deviations cfg.pose_std (both must be positive), is a measurement:
+    fused with the prediction by a Kalman update (taken as the start where the gate is first seen, in place of the
+    coarse search), and that fused pose is both the start and the Gaussian prior of the pixel fit (``fit_pose``).
+    The pixels sharpen a reading that is right to a degree or so; the reading keeps the fit in the right basin where
+    few pixels are lit. Where fewer than cfg.min_points pixels are lit the prediction is kept and the given pose is
+    not used (``track_pose`` reads it there too only where ``has``, which ``lit_enough`` computes the same way)."""
+    if jnp.shape(state) != (STATE_SIZE,):
+        raise ValueError(f"tracker state must have shape ({STATE_SIZE},), got {jnp.shape(state)}")
+    if jnp.shape(pose) != (2,):
+        raise ValueError(f"pose must have shape (2,) (psi, phi), got {jnp.shape(pose)}")
+    if min(cfg.pose_std) <= 0:
+        raise ValueError(f"track_refine weighs the given pose by cfg.pose_std, which must be positive: {cfg.pose_std}")
+    roll, pitch, _, goal_b, prev_action = split_lowdim(lowdim, cfg)
+    seen = state[1] > 0.5
+    psi_pred, p_pred, v_pred, rate_dot, rate = _dead_reckon(state, prev_action, cfg)
+    psi_pred = jnp.where(state[0] < 0.5, state[2], psi_pred)
+    uv, valid = outline_points(mask, cfg)
+    has = valid.sum() >= cfg.min_points
+    prior = jnp.stack([psi_pred, state[3]])
+    t_cov = _pose_cov_pred(state, cfg)
+    r = jnp.diag(jnp.asarray(cfg.pose_std, jnp.float32) ** 2)
+    pose = jnp.asarray(pose, jnp.float32)
+    innovation = (pose - prior).at[1].set(wrap_roll(pose[1] - prior[1], cfg))
+    gain = t_cov @ jnp.linalg.inv(t_cov + r)
+    fused = jnp.where(seen, prior + gain @ innovation, pose)
+    fused = fused.at[1].set(wrap_roll(fused[1], cfg))
+    f_cov = jnp.where(seen, (jnp.eye(2) - gain) @ t_cov, r)
+    theta_fit, cov_fit = fit_pose(fused, uv, valid, roll, pitch, goal_b, cfg, prior=(fused, jnp.linalg.inv(f_cov)))
+    theta = jnp.where(has, theta_fit, prior)
+    t_cov = jnp.where(has, cov_fit, t_cov)
+    t_cov = jnp.where(seen | has, t_cov, jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
+    theta = theta.at[1].set(wrap_roll(theta[1], cfg))
+    return _filter(state, theta, t_cov, seen | has, lowdim, (psi_pred, p_pred, v_pred, rate_dot, rate), cfg)
+
+
 def _filter(state, theta, t_cov, seen, lowdim, pred, cfg: TrackerConfig):
     """The tracker's new state from this step's pose theta (2,) and its covariance t_cov (2, 2): the position
     relative to the goal in G (exact up to ψ's error) filtered into a velocity, the inner loop's predicted state

@@ -48,6 +48,14 @@ def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--checkpoint", str(tmp_path / "nope"), "--episodes", "1"])
     assert "checkpoint directory not found" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # the readout's flying options on an expert's run
+        main(["--checkpoint", "pretrained/expert_track", "--episodes", "1", "--refine-pixels"])
+    assert "readout runs (train.readout) only" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # refine_pixels without a pose noise to weigh the reading by
+        main(
+            ["--checkpoint", "pretrained/visual_pose", "--episodes", "1", "--refine-pixels", "--pose-std-deg", "0", "0"]
+        )
+    assert "refine_pixels" in capsys.readouterr().err
 
 
 def test_load_policy_names_the_missing_file(tmp_path):

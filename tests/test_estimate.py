@@ -251,6 +251,41 @@ def test_track_pose_with_pose_std_averages_a_noisy_reading(worlds):
     assert np.median(filtered[..., 0]) < 0.3 and np.median(filtered[..., 1]) < 0.8
 
 
+def test_track_refine_corrects_a_held_reading_error_on_the_pixels(worlds):
+    """track_refine: a pose read with an error held over the flight (ψ + 1.5°, φ + 4°) is pulled to the truth by the
+    pixel fit, where track_pose, fusing the same reading, keeps the error; where no pixel is lit it keeps the
+    prediction, as track_pose does; it refuses a zero pose_std."""
+    env, s = worlds
+    fused = dataclasses.replace(TC, pose_std=(np.radians(1.0), np.radians(3.0)))
+    refine = jax.jit(jax.vmap(lambda x, p, m, lo: estimate.track_refine(x, p, m, lo, fused)))
+    given = jax.jit(jax.vmap(lambda x, p, h, lo: estimate.track_pose(x, p, h, lo, fused)))
+    true_pose = jax.jit(jax.vmap(lambda p: estimate.pose_of(p, TC)))
+    actions = jnp.broadcast_to(jnp.asarray(CFG.params.hover_action) + jnp.array([0.03, 0.02, -0.03, 0.04]), (24, 4))
+    step = jax.jit(jax.vmap(env.step))
+    c_ref, c_giv = jnp.zeros((24, estimate.STATE_SIZE)), jnp.zeros((24, estimate.STATE_SIZE))
+    err_ref, err_giv = [], []
+    for _ in range(12):
+        truth = true_pose(s.obs["privileged"])
+        read = truth + jnp.radians(jnp.array([1.5, 4.0]))
+        lit = jax.vmap(lambda m: estimate.lit_enough(m, TC))(s.obs["mask"])
+        c_ref = refine(c_ref, read, s.obs["mask"], s.obs["lowdim"])
+        c_giv = given(c_giv, read, lit, s.obs["lowdim"])
+        for c, err in ((c_ref, err_ref), (c_giv, err_giv)):
+            d = np.array(c[:, 2:4] - truth)
+            d[:, 1] = np.asarray(estimate.wrap_roll(d[:, 1], TC))
+            err.append(np.degrees(np.abs(d))[np.asarray(lit)])
+        s = step(s, actions)
+    ref, giv = np.concatenate(err_ref[4:]), np.concatenate(err_giv[4:])
+    assert np.median(giv[:, 0]) > 1.2 and np.median(giv[:, 1]) > 3.0  # the held error stays
+    assert np.median(ref[:, 0]) < 0.3 and np.median(ref[:, 1]) < 1.0  # the pixels remove it
+    dark = jnp.zeros((24, 84, 300), bool)
+    a = refine(c_ref, jnp.full((24, 2), 0.3), dark, s.obs["lowdim"])
+    b = given(c_ref, jnp.full((24, 2), -0.3), jnp.zeros(24, bool), s.obs["lowdim"])
+    np.testing.assert_allclose(np.asarray(a[:, :22]), np.asarray(b[:, :22]), atol=1e-6)
+    with pytest.raises(ValueError, match="pose_std"):
+        estimate.track_refine(jnp.zeros(estimate.STATE_SIZE), jnp.zeros(2), dark[0], jnp.zeros(12), TC)
+
+
 def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="visual=True"):
         estimate.TrackerConfig.from_env(EnvConfig(physics="jax"))

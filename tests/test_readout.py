@@ -106,7 +106,8 @@ def test_policy_carries_the_gru_as_the_fit_unrolls_it(states):
 def test_config_refuses_bad_values():
     for bad, match in ((dict(read="velocity"), "read"), (dict(beta=1.5), "beta"), (dict(episodes=0), "episodes"),
                        (dict(episodes=1), "nothing to fit"), (dict(lr=0.0), "lr"), (dict(physics="gpu"), "physics"),
-                       (dict(episodes=96, chunk=64), "multiple"), (dict(pose_std_deg=(1.0, 0.0)), "pose_std_deg"), (dict(val_fraction=1.0), "val_fraction")):  # fmt: skip
+                       (dict(episodes=96, chunk=64), "multiple"), (dict(pose_std_deg=(1.0, 0.0)), "pose_std_deg"),
+                       (dict(refine_pixels=True), "refine_pixels"), (dict(read="pose", refine_pixels=True), "refine_pixels"), (dict(val_fraction=1.0), "val_fraction")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             ReadoutConfig(**bad)
 
@@ -201,6 +202,11 @@ def test_pose_reading_flies_the_expert_on_the_tracker_filter(tmp_path, states):
     assert loaded.carry_dim == HIDDEN + estimate.STATE_SIZE and load_readout(str(tmp_path / "pose"))[0] == cfg
     act, carry = jax.jit(loaded.step)(o, jnp.zeros(loaded.carry_dim))
     assert np.all(np.isfinite(np.asarray(act))) and float(carry[HIDDEN + 24]) > 0  # the pose's covariance kept
+    _, refined = load_readout_policy(str(tmp_path / "pose"), refine_pixels=True)  # the pixels refine the reading
+    act, carry = jax.jit(refined.step)(o, jnp.zeros(refined.carry_dim))
+    assert np.all(np.isfinite(np.asarray(act))) and float(carry[HIDDEN + 1]) == 1.0  # the gate seen
+    with pytest.raises(ValueError, match="only pose_std_deg and refine_pixels"):
+        load_readout_policy(str(tmp_path / "pose"), episodes=8)
 
 
 def test_pose_errors_are_the_hand_worked_ones(states):

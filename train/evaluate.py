@@ -63,6 +63,10 @@ def main(argv=None):
                     help="diagnosis only: the gate roll is exactly ±each of these [deg], as in the real suite")  # fmt: skip
     ap.add_argument("--tracker", action="store_true",
                     help="fly the (privileged) expert on mjx_gap.estimate's reading of the masks and low-dim values")  # fmt: skip
+    ap.add_argument("--pose-std-deg", type=float, nargs=2, default=None, metavar=("PSI", "PHI"),
+                    help="a readout run (read pose) flown with these pose noises for its filter instead of its own")  # fmt: skip
+    ap.add_argument("--refine-pixels", action="store_true",
+                    help="a readout run (read pose) whose tracker refines the read pose on the mask's pixels")  # fmt: skip
     a = ap.parse_args(argv)
     if a.gate_roll_max_deg is not None and a.gate_roll_deg:
         ap.error("--gate-roll-max-deg and --gate-roll-deg exclude each other")
@@ -72,15 +76,23 @@ def main(argv=None):
         ap.error(f"checkpoint directory not found: {a.checkpoint}")
     from mjx_gap.algos.readout.train import is_readout_run, load_readout_policy
 
+    if (a.pose_std_deg is not None or a.refine_pixels) and not is_readout_run(a.checkpoint):
+        ap.error("--pose-std-deg and --refine-pixels apply to readout runs (train.readout) only")
+
     if _is_ppo_run(a.checkpoint):
         from mjx_gap.algos.ppo.train import load_ppo_policy
 
         cfg, policy = load_ppo_policy(a.checkpoint)
     elif is_readout_run(a.checkpoint):
+        over = dict(refine_pixels=True) if a.refine_pixels else {}
+        if a.pose_std_deg is not None:
+            over["pose_std_deg"] = tuple(a.pose_std_deg)
         try:
-            cfg, policy = load_readout_policy(a.checkpoint)
-        except FileNotFoundError as e:
+            cfg, policy = load_readout_policy(a.checkpoint, **over)
+        except (FileNotFoundError, ValueError) as e:
             ap.error(str(e))
+        if over:
+            print(f"note: the readout flown with {over} in place of its run's settings", file=sys.stderr)
     else:
         cfg, actor_params, stats, _, _ = load_policy(a.checkpoint)
         policy = make_policy(cfg, actor_params, stats)

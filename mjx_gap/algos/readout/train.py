@@ -100,6 +100,10 @@ class ReadoutConfig:
     pose_std_deg: tuple[float, float] = (0.0, 0.0)
     """read="pose": the policy's filter takes the read (ψ, φ) as measurements with these standard deviations [deg]
     (``estimate.TrackerConfig.pose_std``), averaging their step-to-step noise; (0, 0): as read."""
+    refine_pixels: bool = False
+    """read="pose": the read pose, fused with the filter's prediction, is the start and the prior of the tracker's
+    fit to the mask's pixels (``estimate.track_refine``; pose_std_deg must be positive), instead of the pose the
+    filter takes (``estimate.track_pose``)."""
     fit_after_crossing: bool = True
     """Fit the steps after the crossing too (the corners behind the drone), so the expert can fly on the reading
     to the goal; otherwise only the steps before it count."""
@@ -122,6 +126,9 @@ class ReadoutConfig:
             or (0.0 in self.pose_std_deg and max(self.pose_std_deg) > 0)
         ):
             raise ValueError(f"pose_std_deg={self.pose_std_deg}: two standard deviations, both positive or both 0")
+        if self.refine_pixels and (self.read != "pose" or min(self.pose_std_deg) <= 0):
+            raise ValueError("refine_pixels weighs the read pose against the pixels: it needs read='pose' and a "
+                             f"positive pose_std_deg (got read={self.read!r}, pose_std_deg={self.pose_std_deg})")  # fmt: skip
         if self.read not in READ_SIZES:
             raise ValueError(f"read={self.read!r}: expected one of {tuple(READ_SIZES)}")
         if self.physics not in ("jax", "mjx"):
@@ -215,15 +222,19 @@ def reading_to_privileged(reading, obs: dict, read: str):
 
 
 @functools.lru_cache(maxsize=16)
-def _readout_apply(net: ReadoutNet, read: str, teacher_apply, tracker: estimate.TrackerConfig | None):
+def _readout_apply(net: ReadoutNet, read: str, teacher_apply, tracker: estimate.TrackerConfig | None,
+                   refine: bool = False):  # fmt: skip
     def apply(params, obs, carry):
         net_params, mean, spread, teacher_params = params
         est, h = net.apply(net_params, obs["mask"][None, None], obs["lowdim"][None, None], carry[None, :HIDDEN])
         reading = est[0, 0] * spread + mean
         if read == "pose":
             pose = reading_to_pose(reading, tracker.roll_period)
-            seen = estimate.lit_enough(obs["mask"], tracker)
-            ts = estimate.track_pose(carry[HIDDEN:], pose, seen, obs["lowdim"], tracker)
+            if refine:
+                ts = estimate.track_refine(carry[HIDDEN:], pose, obs["mask"], obs["lowdim"], tracker)
+            else:
+                seen = estimate.lit_enough(obs["mask"], tracker)
+                ts = estimate.track_pose(carry[HIDDEN:], pose, seen, obs["lowdim"], tracker)
             priv, new = estimate.privileged(ts, obs["lowdim"], tracker), jnp.concatenate([h[0], ts])
         else:
             priv, new = reading_to_privileged(reading, obs, read), h[0]
@@ -234,17 +245,27 @@ def _readout_apply(net: ReadoutNet, read: str, teacher_apply, tracker: estimate.
 
 
 def readout_policy(
-    teacher: Policy, net: ReadoutNet, net_params, mean, spread, read: str, tracker: estimate.TrackerConfig | None = None
+    teacher: Policy,
+    net: ReadoutNet,
+    net_params,
+    mean,
+    spread,
+    read: str,
+    tracker: estimate.TrackerConfig | None = None,
+    refine: bool = False,
 ) -> Policy:
     """The expert ``teacher`` (a privileged, non-recurrent Policy) flown on the reading: a recurrent Policy of the
     visual observation (mask, lowdim), carry = the GRU state (256,), with ``read="pose"`` followed by the tracker
-    state (estimate.STATE_SIZE,), for which ``tracker`` (the environment's TrackerConfig) is needed."""
+    state (estimate.STATE_SIZE,), for which ``tracker`` (the environment's TrackerConfig) is needed; ``refine``: the
+    tracker refines the read pose on the mask's pixels (``estimate.track_refine``)."""
     if teacher.carry_dim != 0:
         raise ValueError("the teacher must be a privileged (non-recurrent) policy")
     if read == "pose" and tracker is None:
         raise ValueError('read="pose" needs the tracker configuration (estimate.TrackerConfig.from_env)')
+    if refine and (read != "pose" or min(tracker.pose_std) <= 0):
+        raise ValueError('refine needs read="pose" and a tracker with a positive pose_std')
     carry = HIDDEN + (estimate.STATE_SIZE if read == "pose" else 0)
-    return Policy(_readout_apply(net, read, teacher.apply, tracker if read == "pose" else None),
+    return Policy(_readout_apply(net, read, teacher.apply, tracker if read == "pose" else None, refine),
                   (net_params, mean, spread, teacher.params), carry)  # fmt: skip
 
 
@@ -269,7 +290,7 @@ def _normaliser(teacher_stats, read: str, state_values=None):
 
 
 def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, steps: int, noise: float, student: bool,
-           tracker: estimate.TrackerConfig | None = None):  # fmt: skip
+           tracker: estimate.TrackerConfig | None = None, refine: bool = False):  # fmt: skip
     """jit(key, net_params, mean, spread, fraction) -> records of m episodes (m, steps, …): packed masks (uint8),
     lowdim, target, alive, ahead (every corner ahead of the drone: before the crossing), with a ``tracker``
     (read="pose") seen (the mask shows the gate: ``estimate.lit_enough``), and by_readout (m,). With
@@ -280,7 +301,7 @@ def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, ste
         k_reset, k_pick, k_run = jax.random.split(key, 3)
         s0 = jax.vmap(env.reset)(jax.random.split(k_reset, m))
         mine = jax.random.uniform(k_pick, (m,)) < fraction
-        pol = readout_policy(teacher, net, net_params, mean, spread, read, tracker)
+        pol = readout_policy(teacher, net, net_params, mean, spread, read, tracker, refine)
 
         def body(carry, k):
             s, h = carry
@@ -306,14 +327,21 @@ def _unpack(packed, width: int):
     return jnp.unpackbits(packed, axis=-1, count=width)
 
 
-def _pose_corners(reading, lowdim, tracker: estimate.TrackerConfig):
-    """(n, T, 3) pose readings and (n, T, 12) low-dim values -> (n, T, 12) body-frame corners of the gate they imply."""
+@functools.lru_cache(maxsize=8)
+def _pose_corners_fn(tracker: estimate.TrackerConfig):
+    """The jitted (m, 3) readings, (m, 12) low-dim values -> (m, 12) corners, one per tracker configuration (each
+    held-out report calls it twice a round)."""
 
     def one(r, low):
         pose = reading_to_pose(r, tracker.roll_period)
         return estimate.privileged(jnp.zeros(estimate.STATE_SIZE).at[2:4].set(pose), low, tracker)[CORNERS]
 
-    flat = jax.jit(jax.vmap(one))(jnp.asarray(reading).reshape(-1, 3), jnp.asarray(lowdim).reshape(-1, 12))
+    return jax.jit(jax.vmap(one))
+
+
+def _pose_corners(reading, lowdim, tracker: estimate.TrackerConfig):
+    """(n, T, 3) pose readings and (n, T, 12) low-dim values -> (n, T, 12) body-frame corners of the gate they imply."""
+    flat = _pose_corners_fn(tracker)(jnp.asarray(reading).reshape(-1, 3), jnp.asarray(lowdim).reshape(-1, 12))
     return np.asarray(flat).reshape(reading.shape[:2] + (12,))
 
 
@@ -378,7 +406,10 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
     m = min(cfg.episodes, cfg.chunk)
     width = mask_width(env_cfg)
     tracker = _tracker(env_cfg, cfg)
-    flyers = {s: _flyer(env, teacher, net, cfg.read, m, cfg.steps, cfg.noise, s, tracker) for s in (False, True)}
+    flyers = {
+        s: _flyer(env, teacher, net, cfg.read, m, cfg.steps, cfg.noise, s, tracker, cfg.refine_pixels)
+        for s in (False, True)
+    }
 
     saved = _saved_run(out_dir, cfg)
     history = saved["history"] if saved else dict(rounds=[])
@@ -429,7 +460,7 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
         if cfg.eval_episodes:
             from train.evaluate import suite_configs
 
-            pol = readout_policy(teacher, net, params, mean, spread, cfg.read, tracker)
+            pol = readout_policy(teacher, net, params, mean, spread, cfg.read, tracker, cfg.refine_pixels)
             res = evaluate(suite_configs(env_cfg, "train")[0][1], pol, jax.random.PRNGKey(7), cfg.eval_episodes,
                            batch=min(256, cfg.eval_episodes))  # fmt: skip
             entry.update({f"eval_{k}": float(res[k]) for k in ("success", "clean", "collision", "floor")})
@@ -566,7 +597,13 @@ def is_readout_run(run_dir: str) -> bool:
     return run_algo(run_dir) == "readout"
 
 
-_RESUME_FREE = ("rounds", "eval_episodes", "max_minutes", "pose_std_deg")  # may change between calls of one run
+_RESUME_FREE = (
+    "rounds",
+    "eval_episodes",
+    "max_minutes",
+    "pose_std_deg",
+    "refine_pixels",
+)  # may change between calls of one run
 
 
 def _saved_run(out_dir: str, cfg: ReadoutConfig):
@@ -609,14 +646,21 @@ def load_readout(run_dir: str):
     return cfg, blob["params"], jnp.asarray(blob["mean"]), jnp.asarray(blob["spread"]), history
 
 
-def load_readout_policy(run_dir: str):
+def load_readout_policy(run_dir: str, **overrides):
     """(the expert's QPGConfig with the visual environment, the readout Policy) of a readout run directory; the
-    expert is read from the directory the run names (``teacher``)."""
+    expert is read from the directory the run names (``teacher``). ``overrides``: fields of the run's ReadoutConfig
+    that only change how the policy flies (pose_std_deg, refine_pixels), for evaluating the same weights otherwise."""
     cfg, params, mean, spread, _ = load_readout(run_dir)
+    bad = set(overrides) - {"pose_std_deg", "refine_pixels"}
+    if bad:
+        raise ValueError(
+            f"only pose_std_deg and refine_pixels can be overridden when flying a readout run, not {sorted(bad)}"
+        )
+    cfg = dataclasses.replace(cfg, **overrides)
     if not os.path.exists(os.path.join(cfg.teacher, "config.json")):
         raise FileNotFoundError(f"readout run {run_dir!r} names the expert {cfg.teacher!r}, which is not there")
     tcfg, actor, stats, _, _ = load_policy(cfg.teacher)
     env_cfg = visual_env(tcfg)
     policy = readout_policy(make_policy(tcfg, actor, stats), ReadoutNet(READ_SIZES[cfg.read]), params, mean, spread,
-                            cfg.read, _tracker(env_cfg, cfg))  # fmt: skip
+                            cfg.read, _tracker(env_cfg, cfg), cfg.refine_pixels)  # fmt: skip
     return dataclasses.replace(tcfg, env=env_cfg), policy
