@@ -11,7 +11,8 @@ low-dimensional values (``mjx_gap.estimate``): the drone's yaw measured from the
 read ones), and the frozen privileged expert acts on it (``readout_policy``). With ``read="pose"`` the learned pose
 replaces the tracker's fit (``estimate.track_pose``): the corners follow from it and the goal, and the velocity is
 the tracker's Kalman filter of the position relative to the goal (dead reckoning through the known plant), which
-does not depend on the pose; the policy's carry is the GRU state and the tracker state. With ``read="state"`` or
+does not depend on the pose; the policy's carry is the GRU state and the tracker state. With ``refine_pixels`` the
+read pose is instead the start and prior of the tracker's fit to the mask's pixels (``estimate.track_refine``). With ``read="state"`` or
 ``"pose"`` the policy reads nothing privileged; ``read="corners"`` keeps the true velocity and attitude (a diagnosis,
 not a visual policy).
 
