@@ -56,6 +56,11 @@ def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):
             ["--checkpoint", "pretrained/visual_pose", "--episodes", "1", "--refine-pixels", "--pose-std-deg", "0", "0"]
         )
     assert "refine_pixels" in capsys.readouterr().err
+    from viz.rollout import main as rollout_main
+
+    with pytest.raises(SystemExit):  # viz.rollout takes the same options, with the same refusal
+        rollout_main(["--checkpoint", "pretrained/expert_track", "--out", str(tmp_path / "v.mp4"), "--refine-pixels"])
+    assert "readout runs (train.readout) only" in capsys.readouterr().err
 
 
 def test_load_policy_names_the_missing_file(tmp_path):

@@ -41,6 +41,22 @@ def _is_ppo_run(run_dir: str) -> bool:
     return run_algo(run_dir) == "ppo"
 
 
+def add_readout_flying_args(ap: argparse.ArgumentParser):
+    """The options that change how a readout run (train.readout, read pose) flies, not its weights."""
+    ap.add_argument("--pose-std-deg", type=float, nargs=2, default=None, metavar=("PSI", "PHI"),
+                    help="a readout run (read pose) flown with these pose noises for its filter instead of its own")  # fmt: skip
+    ap.add_argument("--refine-pixels", action="store_true",
+                    help="a readout run (read pose) whose tracker refines the read pose on the mask's pixels")  # fmt: skip
+
+
+def readout_overrides(a) -> dict:
+    """``load_readout_policy``'s overrides from the options of ``add_readout_flying_args``."""
+    over = dict(refine_pixels=True) if a.refine_pixels else {}
+    if a.pose_std_deg is not None:
+        over["pose_std_deg"] = tuple(a.pose_std_deg)
+    return over
+
+
 def main(argv=None):
     from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
     from mjx_gap.env import limit_gate_roll
@@ -63,10 +79,7 @@ def main(argv=None):
                     help="diagnosis only: the gate roll is exactly ±each of these [deg], as in the real suite")  # fmt: skip
     ap.add_argument("--tracker", action="store_true",
                     help="fly the (privileged) expert on mjx_gap.estimate's reading of the masks and low-dim values")  # fmt: skip
-    ap.add_argument("--pose-std-deg", type=float, nargs=2, default=None, metavar=("PSI", "PHI"),
-                    help="a readout run (read pose) flown with these pose noises for its filter instead of its own")  # fmt: skip
-    ap.add_argument("--refine-pixels", action="store_true",
-                    help="a readout run (read pose) whose tracker refines the read pose on the mask's pixels")  # fmt: skip
+    add_readout_flying_args(ap)
     a = ap.parse_args(argv)
     if a.gate_roll_max_deg is not None and a.gate_roll_deg:
         ap.error("--gate-roll-max-deg and --gate-roll-deg exclude each other")
@@ -84,9 +97,7 @@ def main(argv=None):
 
         cfg, policy = load_ppo_policy(a.checkpoint)
     elif is_readout_run(a.checkpoint):
-        over = dict(refine_pixels=True) if a.refine_pixels else {}
-        if a.pose_std_deg is not None:
-            over["pose_std_deg"] = tuple(a.pose_std_deg)
+        over = readout_overrides(a)
         try:
             cfg, policy = load_readout_policy(a.checkpoint, **over)
         except (FileNotFoundError, ValueError) as e:

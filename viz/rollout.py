@@ -194,6 +194,9 @@ def main(argv=None):
     ap.add_argument("--roll-from-config", action="store_true",
                     help="limit the gate roll to the range the checkpoint was trained on (for a roll-curriculum run: "
                          "the widest range its curriculum evaluation passed)")  # fmt: skip
+    from train.evaluate import add_readout_flying_args, readout_overrides
+
+    add_readout_flying_args(ap)
     a = ap.parse_args(argv)
     if a.checkpoint and not os.path.exists(os.path.join(a.checkpoint, "config.json")):
         ap.error(f"--checkpoint {a.checkpoint}: no config.json there (not a run directory)")
@@ -207,8 +210,16 @@ def main(argv=None):
         from mjx_gap.algos.qpg.train import load_policy, make_policy, mastered_roll
         from mjx_gap.algos.readout.train import is_readout_run, load_readout_policy
 
+        if readout_overrides(a) and not is_readout_run(a.checkpoint):
+            ap.error("--pose-std-deg and --refine-pixels apply to readout runs (train.readout) only")
+
         if is_readout_run(a.checkpoint):
-            cfg, policy = load_readout_policy(a.checkpoint)
+            try:
+                cfg, policy = load_readout_policy(a.checkpoint, **readout_overrides(a))
+            except ValueError as e:
+                ap.error(str(e))
+            if readout_overrides(a):
+                print(f"note: the readout flown with {readout_overrides(a)} in place of its run's settings")
             env_cfg = cfg.env
         else:
             cfg, ap_, stats, _, _ = load_policy(a.checkpoint)
