@@ -12,9 +12,9 @@ read ones), and the frozen privileged expert acts on it (``readout_policy``). Wi
 replaces the tracker's fit (``estimate.track_pose``): the corners follow from it and the goal, and the velocity is
 the tracker's Kalman filter of the position relative to the goal (dead reckoning through the known plant), which
 does not depend on the pose; the policy's carry is the GRU state and the tracker state. With ``refine_pixels`` the
-read pose is instead the start and prior of the tracker's fit to the mask's pixels (``estimate.track_refine``). With ``read="state"`` or
-``"pose"`` the policy reads nothing privileged; ``read="corners"`` keeps the true velocity and attitude (a diagnosis,
-not a visual policy).
+read pose is instead the start and prior of the tracker's fit to the mask's pixels (``estimate.track_refine``).
+With ``read="state"`` or ``"pose"`` the policy reads nothing privileged; ``read="corners"`` keeps the true velocity
+and attitude (a diagnosis, not a visual policy).
 
 The targets are the true values, which the simulator knows wherever the drone flies, so no teacher labels are needed
 and the data can come from the policy's own flights (``rounds``): round 0 is flown by the expert on the true values,
