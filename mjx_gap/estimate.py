@@ -289,6 +289,17 @@ def _pose_cov_pred(state, cfg: TrackerConfig):
     return jnp.array([[tc[0], tc[1]], [tc[1], tc[2]]]) + jnp.diag(walk)
 
 
+def _fuse_pose(prior, t_cov, pose, seen_before, cfg: TrackerConfig):
+    """The Kalman update of the predicted pose prior (2,) of covariance t_cov (2, 2) by a given pose (2,) of
+    covariance diag(cfg.pose_std²) (φ's innovation modulo its period): (pose, covariance); before the gate was first
+    seen, the given pose and its own covariance."""
+    r = jnp.diag(jnp.asarray(cfg.pose_std, jnp.float32) ** 2)
+    innovation = (pose - prior).at[1].set(wrap_roll(pose[1] - prior[1], cfg))
+    gain = t_cov @ jnp.linalg.inv(t_cov + r)
+    return (jnp.where(seen_before, prior + gain @ innovation, pose),
+            jnp.where(seen_before, (jnp.eye(2) - gain) @ t_cov, r))  # fmt: skip
+
+
 def track(state, mask, lowdim, cfg: TrackerConfig):
     """One step of the tracker: state (STATE_SIZE,) (zeros at an episode's start), mask (H, W * n), lowdim (12,) ->
     new state.
@@ -368,10 +379,7 @@ def track_pose(state, pose, has, lowdim, cfg: TrackerConfig):
         theta, t_cov = jnp.where(has, pose, prior), jnp.zeros((2, 2))
     else:
         t_cov = jnp.where(seen_before, _pose_cov_pred(state, cfg), jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
-        innovation = (pose - prior).at[1].set(wrap_roll(pose[1] - prior[1], cfg))
-        gain = t_cov @ jnp.linalg.inv(t_cov + jnp.diag(jnp.asarray(cfg.pose_std, jnp.float32) ** 2))
-        updated = jnp.where(seen_before, prior + gain @ innovation, pose)  # the first pose seen: as given
-        t_upd = jnp.where(seen_before, (jnp.eye(2) - gain) @ t_cov, jnp.diag(jnp.asarray(cfg.pose_std) ** 2))
+        updated, t_upd = _fuse_pose(prior, t_cov, pose, seen_before, cfg)
         theta, t_cov = jnp.where(has, updated, prior), jnp.where(has, t_upd, t_cov)
     theta = theta.at[1].set(wrap_roll(theta[1], cfg))
     return _filter(state, theta, t_cov, seen_before | has, lowdim, (psi_pred, p_pred, v_pred, rate_dot, rate), cfg)
@@ -401,13 +409,8 @@ def track_refine(state, pose, mask, lowdim, cfg: TrackerConfig):
     has = valid.sum() >= cfg.min_points
     prior = jnp.stack([psi_pred, state[3]])
     t_cov = _pose_cov_pred(state, cfg)
-    r = jnp.diag(jnp.asarray(cfg.pose_std, jnp.float32) ** 2)
-    pose = jnp.asarray(pose, jnp.float32)
-    innovation = (pose - prior).at[1].set(wrap_roll(pose[1] - prior[1], cfg))
-    gain = t_cov @ jnp.linalg.inv(t_cov + r)
-    fused = jnp.where(seen, prior + gain @ innovation, pose)
+    fused, f_cov = _fuse_pose(prior, t_cov, jnp.asarray(pose, jnp.float32), seen, cfg)
     fused = fused.at[1].set(wrap_roll(fused[1], cfg))
-    f_cov = jnp.where(seen, (jnp.eye(2) - gain) @ t_cov, r)
     theta_fit, cov_fit = fit_pose(fused, uv, valid, roll, pitch, goal_b, cfg, prior=(fused, jnp.linalg.inv(f_cov)))
     theta = jnp.where(has, theta_fit, prior)
     t_cov = jnp.where(has, cov_fit, t_cov)

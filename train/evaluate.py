@@ -49,11 +49,16 @@ def add_readout_flying_args(ap: argparse.ArgumentParser):
                     help="a readout run (read pose) whose tracker refines the read pose on the mask's pixels")  # fmt: skip
 
 
-def readout_overrides(a) -> dict:
-    """``load_readout_policy``'s overrides from the options of ``add_readout_flying_args``."""
+def readout_overrides(ap: argparse.ArgumentParser, a) -> dict:
+    """``load_readout_policy``'s overrides from the options of ``add_readout_flying_args`` (a usage error where they
+    are given for a checkpoint that is not a readout run)."""
+    from mjx_gap.algos.readout.train import is_readout_run
+
     over = dict(refine_pixels=True) if a.refine_pixels else {}
     if a.pose_std_deg is not None:
         over["pose_std_deg"] = tuple(a.pose_std_deg)
+    if over and not (a.checkpoint and is_readout_run(a.checkpoint)):
+        ap.error("--pose-std-deg and --refine-pixels apply to readout runs (train.readout) only")
     return over
 
 
@@ -89,15 +94,12 @@ def main(argv=None):
         ap.error(f"checkpoint directory not found: {a.checkpoint}")
     from mjx_gap.algos.readout.train import is_readout_run, load_readout_policy
 
-    if (a.pose_std_deg is not None or a.refine_pixels) and not is_readout_run(a.checkpoint):
-        ap.error("--pose-std-deg and --refine-pixels apply to readout runs (train.readout) only")
-
+    over = readout_overrides(ap, a)
     if _is_ppo_run(a.checkpoint):
         from mjx_gap.algos.ppo.train import load_ppo_policy
 
         cfg, policy = load_ppo_policy(a.checkpoint)
     elif is_readout_run(a.checkpoint):
-        over = readout_overrides(a)
         try:
             cfg, policy = load_readout_policy(a.checkpoint, **over)
         except (FileNotFoundError, ValueError) as e:

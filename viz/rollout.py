@@ -201,6 +201,7 @@ def main(argv=None):
     if a.checkpoint and not os.path.exists(os.path.join(a.checkpoint, "config.json")):
         ap.error(f"--checkpoint {a.checkpoint}: no config.json there (not a run directory)")
     _ensure_gl()  # before mujoco is first imported
+    over = readout_overrides(ap, a)
     import jax
 
     from mjx_gap.env import EnvConfig, limit_gate_roll
@@ -210,16 +211,13 @@ def main(argv=None):
         from mjx_gap.algos.qpg.train import load_policy, make_policy, mastered_roll
         from mjx_gap.algos.readout.train import is_readout_run, load_readout_policy
 
-        if readout_overrides(a) and not is_readout_run(a.checkpoint):
-            ap.error("--pose-std-deg and --refine-pixels apply to readout runs (train.readout) only")
-
         if is_readout_run(a.checkpoint):
             try:
-                cfg, policy = load_readout_policy(a.checkpoint, **readout_overrides(a))
+                cfg, policy = load_readout_policy(a.checkpoint, **over)
             except ValueError as e:
                 ap.error(str(e))
-            if readout_overrides(a):
-                print(f"note: the readout flown with {readout_overrides(a)} in place of its run's settings")
+            if over:
+                print(f"note: the readout flown with {over} in place of its run's settings")
             env_cfg = cfg.env
         else:
             cfg, ap_, stats, _, _ = load_policy(a.checkpoint)
