@@ -266,3 +266,36 @@ def test_oversampled_repeats_the_steep_plans_after_the_library(tmp_path, capsys)
         with pytest.raises(SystemExit):
             bc.main(["--demos", str(tmp_path / "d.npz"), "--out", str(tmp_path / "o"), *bad])
         assert "--track-oversample" in capsys.readouterr().err  # refused for the option, not the missing file
+
+
+def test_library_from_policy_keeps_the_policys_successful_flights_as_plans():
+    """The committed clone flies from eight starts: the plans kept are exactly the flights that succeed, with the
+    clone's own first actions. Replayed open loop and continued by the same clone, each kept plan succeeds again and
+    each dropped start fails again (an independent path: ``record`` with a policy tail)."""
+    run, steps = "pretrained/expert_track", 60
+    key = jax.random.PRNGKey(11)
+    (g, s, go, u), rate = dm.library_from_policy(CFG, run, key, 8, steps, chunk=4)
+    gates, starts, goals = fe.sample_problem_batch(CFG, key, 8)
+    rec = dm.record(CFG, dm.fly_policy(CFG, run, gates, starts, goals, steps)[3], gates, starts, goals,
+                    tail_policy=run, tail_steps=CFG.episode_steps - steps)  # fmt: skip
+    kept = np.flatnonzero(rec["success"])
+    assert 0 < kept.size < 8  # some flights kept, some dropped: both are checked
+    assert rate == pytest.approx(kept.size / 8) and u.shape == (kept.size, steps, 4)
+    np.testing.assert_allclose(u, rec["action"][kept, :steps], atol=1e-5)
+    for a, b in zip(jax.tree.leaves((gates, starts, goals)), jax.tree.leaves((g, s, go))):
+        np.testing.assert_array_equal(np.asarray(a)[kept], np.asarray(b))
+    with pytest.raises(ValueError, match="steps"):
+        dm.library_from_policy(CFG, run, key, 8, CFG.episode_steps + 1)
+
+
+def test_train_bc_refuses_a_bad_seed_policy(tmp_path, capsys):
+    from train import bc
+
+    for bad in (["--track-seed-policy", "pretrained/expert_track", "8"],  # without --track
+                ["--track", "--track-seed-policy", str(tmp_path), "8"],  # not a run directory
+                ["--track", "--track-seed-policy", "pretrained/expert_track", "0"],
+                ["--track", "--track-seed-policy", "pretrained/expert_track", "2.5"]):  # fmt: skip
+        with pytest.raises(SystemExit):
+            bc.main([*bad, "--init-from", "pretrained/expert_track", "--out", str(tmp_path / "o")])
+        assert "--track-seed-policy" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -19,6 +19,8 @@ the critic learns first; the fine-tunes measured so far undid the clone: docs/re
 tracking of each feasible plan, then LQR hover at the goal): DART flights of the teachers with action noise, then
 ``--track-rounds`` DAgger rounds in which the clone flies and the teachers label (``bc.train.dagger_tracked``);
 ``--track-dagger-from RUN`` adds one such round flown by an existing clone to the first fit.
+``--track-seed-policy RUN N`` makes plans without a planner: RUN's policy flies N new starts and its successful
+flights become plans (``demos.library_from_policy``), to be grown, mirrored into a library file and cloned like any.
 Stored ``--demos`` need ``--demos-seeds`` (the ``--seed`` each was collected with) so that their starts can be drawn
 again; plans from ``--starts`` use ``--seed``.
 
@@ -53,6 +55,7 @@ def main(argv=None):
     ap.add_argument("--physics", choices=("mjx", "jax"), default="mjx", help="physics of the replays")
     ap.add_argument("--updates", type=int, default=3000, help="Adam updates of the fit")
     ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--batch-size", type=int, default=4096, help="demonstration steps per update of the fit")
     ap.add_argument("--keep-normaliser", action="store_true", help="keep --init-from's observation normaliser")
     ap.add_argument("--w-yaw-rate", type=float, default=1.0,
                     help="plans' yaw-rate penalty (0: as the feasibility tool, free to spin about z)")  # fmt: skip
@@ -88,6 +91,9 @@ def main(argv=None):
                          "plans (several N: successive rounds, each from the library so far)")  # fmt: skip
     ap.add_argument("--track-library", nargs="+", default=(), metavar="PATH",
                     help="with --track: start from these plan libraries (--track-library-out files) as well")  # fmt: skip
+    ap.add_argument("--track-seed-policy", nargs=2, default=None, metavar=("RUN_DIR", "N"),
+                    help="with --track: RUN_DIR's privileged policy flies N new starts; its successful flights become "
+                         "plans (a library without a planner)")  # fmt: skip
     ap.add_argument("--track-oversample", nargs=2, type=float, default=None, metavar=("DEG", "K"),
                     help="with --track: plans whose gate |roll| >= DEG appear K times (K x their flights in the fit)")  # fmt: skip
     ap.add_argument("--track-library-out", default=None, metavar="PATH",
@@ -98,6 +104,8 @@ def main(argv=None):
                     help="with --hidden a whole multiple of --init-from's sizes: widen its networks to the same "
                          "functions instead of starting afresh")  # fmt: skip
     a = ap.parse_args(argv)
+    if a.batch_size < 1:
+        ap.error(f"--batch-size must be >= 1, not {a.batch_size}")
     if a.widen and not a.hidden:
         ap.error("--widen needs --hidden (the new layer sizes)")
     if a.tail_policy and not os.path.exists(os.path.join(a.tail_policy, "policy.msgpack")):
@@ -106,12 +114,16 @@ def main(argv=None):
         ap.error("--rerecord needs one --demos file, --tail-policy and no --starts")
     if (a.track_library or a.track_library_out) and not a.track:
         ap.error("--track-library and --track-library-out go with --track")
+    if a.track_seed_policy and not (a.track and a.track_seed_policy[1].isdigit() and int(a.track_seed_policy[1]) >= 1
+                                    and os.path.exists(os.path.join(a.track_seed_policy[0], "policy.msgpack"))):  # fmt: skip
+        ap.error(f"--track-seed-policy RUN_DIR N: needs --track, a run directory with policy.msgpack and a whole N >= 1, "
+                 f"not {a.track_seed_policy}")  # fmt: skip
     if a.track_oversample and not a.track:
         ap.error("--track-oversample goes with --track")
     if a.track_oversample and not (0 <= a.track_oversample[0] <= 90 and a.track_oversample[1] >= 1
                                    and a.track_oversample[1] == int(a.track_oversample[1])):  # fmt: skip
         ap.error(f"--track-oversample DEG K: DEG in [0, 90] and K a whole number >= 1, not {a.track_oversample}")
-    if a.demos is None and a.starts <= 0 and not a.track_library:
+    if a.demos is None and a.starts <= 0 and not a.track_library and not a.track_seed_policy:
         ap.error("give --starts N (with --plans or --dagger) and/or --demos FILE.npz ...")
     if a.track and (a.dagger or a.rerecord):
         ap.error("--track plans from resets: it does not combine with --dagger or --rerecord")
@@ -194,7 +206,7 @@ def main(argv=None):
     print(f"{int(feas.sum())}/{feas.size} plans pass cleanly; by |gate roll|: "
           + ", ".join(f"{k}°: {v:.2f}" for k, v in by_bin.items() if v is not None))  # fmt: skip
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
-                   hidden=tuple(a.hidden), widen=a.widen, seed=a.seed)  # fmt: skip
+                   hidden=tuple(a.hidden), widen=a.widen, seed=a.seed, batch_size=a.batch_size)  # fmt: skip
     out = fit(cfg, demos)
     save_run(a.out, cfg, *out, summary=summary)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
@@ -208,6 +220,7 @@ def _track(a, env_cfg, parts, seeds, source):
 
     from mjx_gap.algos.bc.demos import (
         grow_library,
+        library_from_policy,
         load_library,
         mirrored,
         oversampled,
@@ -234,6 +247,14 @@ def _track(a, env_cfg, parts, seeds, source):
             raise SystemExit(f"--track-library {path}: plans of {lu.shape[1]} steps, not --steps {a.steps}")
         problems.append((lg, ls, lgo, dict(action=lu)))
         print(f"--track-library: {lgo.shape[0]} plans from {path}", flush=True)
+    if a.track_seed_policy:  # the starts' key is apart from the growth rounds' (seed + 2 + i) and the fit's
+        run, m = a.track_seed_policy[0], int(a.track_seed_policy[1])
+        key = jax.random.fold_in(jax.random.PRNGKey(a.seed), SEED_POLICY_KEY)
+        (pg, ps, pgo, pu), rate = library_from_policy(env_cfg, run, key, m, a.steps, chunk=a.chunk)
+        problems.append((pg, ps, pgo, dict(action=pu)))
+        source.update(seed_policy=run, seed_policy_starts=m, seed_policy_success=rate)
+        print(f"--track-seed-policy: {run} flew {m} new starts, {rate:.3f} of them successfully: {pgo.shape[0]} "
+              f"plans ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
     if problems:
         gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), *problems)
     if not problems or goals.shape[0] == 0:
@@ -267,7 +288,7 @@ def _track(a, env_cfg, parts, seeds, source):
     teachers = trackers_of(tcfg, env_cfg, sub, gates, starts, goals, a.steps)
     print(f"--track: {goals.shape[0]} LQR teachers ({time.time() - t0:.0f} s)", flush=True)
     cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
-                   hidden=tuple(a.hidden), widen=a.widen, seed=a.seed)  # fmt: skip
+                   hidden=tuple(a.hidden), widen=a.widen, seed=a.seed, batch_size=a.batch_size)  # fmt: skip
     _, history = dagger_tracked(cfg, env_cfg, teachers, gates, starts, goals, jax.random.PRNGKey(a.seed + 1), a.out,
                                 a.track_rounds, a.track_rollouts, a.track_noise, beta=a.track_beta,
                                 radius=a.track_radius, chunk=a.chunk, dagger_from=a.track_dagger_from)  # fmt: skip
@@ -280,6 +301,10 @@ def _track(a, env_cfg, parts, seeds, source):
         json.dump(summary, f, indent=2)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
     return 0
+
+
+SEED_POLICY_KEY = 5003
+"""``--track-seed-policy``'s starts are drawn with ``fold_in(PRNGKey(--seed), SEED_POLICY_KEY)``."""
 
 
 def _save_npz(path: str, arrays: dict):

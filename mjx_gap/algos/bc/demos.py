@@ -451,6 +451,41 @@ def grow_library(tcfg, env_cfg: EnvConfig, library, key, n: int, roll_scale_deg:
     return new, float(out["success"].mean())
 
 
+@functools.lru_cache(maxsize=4)
+def _episode_flyer(env_cfg: EnvConfig, apply):
+    env = GapEnv(env_cfg)
+
+    def one(params, gate, start, goal):
+        s0 = _start_state(env, gate, start, goal)
+        final, actions = _fly(env, apply, params, s0, env_cfg.episode_steps, lambda s, a, nxt: a)
+        return final.metrics["success"], actions
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+
+
+def library_from_policy(env_cfg: EnvConfig, run_dir: str, key, n: int, steps: int, chunk: int = 1024):
+    """Plans without a planner or a library: the privileged (mlp) policy of ``run_dir`` flies one whole episode
+    (deterministic, frozen after termination) from each of n starts of ``env_cfg``'s reset distribution (``chunk`` at a
+    time); the first ``steps`` actions of each flight that meets SPEC's success are a plan for its own start (its
+    LQR teacher then tracks the policy's own path). Returns the library ((gates, starts, goals, actions (L, steps,
+    4)), ``grow_library``'s form) and the policy's success rate."""
+    if not 1 <= steps <= env_cfg.episode_steps or n < 1:
+        raise ValueError(f"need n >= 1 and 1 <= steps <= the episode's {env_cfg.episode_steps}, got {n}, {steps}")
+    pol = _load_mlp_policy(run_dir)
+    run = _episode_flyer(env_cfg, pol.apply)
+    gates, starts, goals = sample_problem_batch(env_cfg, key, n)
+    ok, actions = [], []
+    for lo in range(0, n, chunk):
+        take = lambda t, lo=lo: jax.tree.map(lambda x: x[lo : lo + chunk], t)  # noqa: E731
+        success, u = jax.device_get(run(pol.params, take(gates), take(starts), goals[lo : lo + chunk]))
+        ok.append(np.asarray(success, bool))
+        actions.append(np.asarray(u[:, :steps], np.float32))
+    ok, actions = np.concatenate(ok), np.concatenate(actions)
+    keep = np.flatnonzero(ok)
+    take = lambda t: jax.tree.map(lambda x: np.asarray(x)[keep], t)  # noqa: E731
+    return (take(gates), take(starts), np.asarray(goals)[keep], actions[keep]), float(ok.mean())
+
+
 LIBRARY_VERSION = 1
 """Format of ``save_library``'s files (a key ``version`` in the .npz)."""
 
