@@ -61,6 +61,19 @@ def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):
     with pytest.raises(SystemExit):  # viz.rollout takes the same options, with the same refusal
         rollout_main(["--checkpoint", "pretrained/expert_track", "--out", str(tmp_path / "v.mp4"), "--refine-pixels"])
     assert "readout runs (train.readout) only" in capsys.readouterr().err
+    import argparse
+
+    from train.evaluate import add_readout_flying_args, readout_overrides
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--checkpoint")
+    add_readout_flying_args(ap)
+    for flags, want in (([], {}), (["--refine-pixels"], {"refine_pixels": True}),
+                        (["--no-refine-pixels"], {"refine_pixels": False})):  # fmt: skip
+        assert readout_overrides(ap, ap.parse_args(["--checkpoint", "pretrained/visual_pose", *flags])) == want
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", "pretrained/expert_track", "--episodes", "1", "--no-refine-pixels"])
+    assert "readout runs (train.readout) only" in capsys.readouterr().err
 
 
 def test_load_policy_names_the_missing_file(tmp_path):

@@ -269,10 +269,10 @@ def test_oversampled_repeats_the_steep_plans_after_the_library(tmp_path, capsys)
 
 
 def test_library_from_policy_keeps_the_policys_successful_flights_as_plans():
-    """The committed clone flies from eight starts: the plans kept are exactly the flights that succeed, with the
-    clone's own first actions. Replayed open loop and continued by the same clone, each kept plan succeeds again and
+    """The committed QPG expert flies from eight starts: the plans kept are exactly the flights that succeed, with the
+    policy's own first actions. Replayed open loop and continued by the same policy, each kept plan succeeds again and
     each dropped start fails again (an independent path: ``record`` with a policy tail)."""
-    run, steps = "pretrained/expert_track", 60
+    run, steps = "pretrained/expert", 60  # the QPG expert: about half its flights succeed
     key = jax.random.PRNGKey(11)
     (g, s, go, u), rate = dm.library_from_policy(CFG, run, key, 8, steps, chunk=4)
     gates, starts, goals = fe.sample_problem_batch(CFG, key, 8)

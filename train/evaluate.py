@@ -45,8 +45,9 @@ def add_readout_flying_args(ap: argparse.ArgumentParser):
     """The options that change how a readout run (train.readout, read pose) flies, not its weights."""
     ap.add_argument("--pose-std-deg", type=float, nargs=2, default=None, metavar=("PSI", "PHI"),
                     help="a readout run (read pose) flown with these pose noises for its filter instead of its own")  # fmt: skip
-    ap.add_argument("--refine-pixels", action="store_true",
-                    help="a readout run (read pose) whose tracker refines the read pose on the mask's pixels")  # fmt: skip
+    ap.add_argument("--refine-pixels", action=argparse.BooleanOptionalAction, default=None,
+                    help="a readout run (read pose) whose tracker refines (or, with --no-refine-pixels, does not "
+                         "refine) the read pose on the mask's pixels, whatever its config says")  # fmt: skip
 
 
 def readout_overrides(ap: argparse.ArgumentParser, a) -> dict:
@@ -54,7 +55,7 @@ def readout_overrides(ap: argparse.ArgumentParser, a) -> dict:
     are given for a checkpoint that is not a readout run)."""
     from mjx_gap.algos.readout.train import is_readout_run
 
-    over = dict(refine_pixels=True) if a.refine_pixels else {}
+    over = {} if a.refine_pixels is None else dict(refine_pixels=a.refine_pixels)
     if a.pose_std_deg is not None:
         over["pose_std_deg"] = tuple(a.pose_std_deg)
     if over and not (a.checkpoint and is_readout_run(a.checkpoint)):
