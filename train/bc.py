@@ -20,7 +20,8 @@ tracking of each feasible plan, then LQR hover at the goal): DART flights of the
 ``--track-rounds`` DAgger rounds in which the clone flies and the teachers label (``bc.train.dagger_tracked``);
 ``--track-dagger-from RUN`` adds one such round flown by an existing clone to the first fit.
 ``--track-seed-policy RUN N`` makes plans without a planner: RUN's policy flies N new starts and its successful
-flights become plans (``demos.library_from_policy``), to be grown, mirrored into a library file and cloned like any.
+flights become plans (``demos.library_from_policy``; not mirrored), grown, written to a library file and cloned like
+any (``--batch-size`` sets the fit's steps per update).
 Stored ``--demos`` need ``--demos-seeds`` (the ``--seed`` each was collected with) so that their starts can be drawn
 again; plans from ``--starts`` use ``--seed``.
 
