@@ -6,7 +6,7 @@ source scripts/device_setup.sh > /dev/null || exit 1; unset XLA_PYTHON_CLIENT_ME
 #                                  sweep docs/results/feasibility/mjx_300_defaults.json (chain and hover inits only: no
 #                                  policy in it), grown by G starts, plans at |roll| >= 60 deg twice, LQR teachers, two
 #                                  DART flights each, a fresh 3 x 512 actor (and normaliser) fitted with U updates of
-#                                  8,192 steps at LR -> runs/s40/p0 (pretrained/expert is read for its environment
+#                                  8,192 steps at LR -> runs/s40/p0 (chunks of 2,048: 4,096 plans at once need 70 GB) (pretrained/expert is read for its environment
 #                                  config only: --hidden differs from its layers, so actor and critic start afresh)
 #   "iter NAME FROM N G U LR SEED" the self-refit of the thirty-ninth session: FROM's policy flies N new starts, its
 #                                  successes become plans, grown by G, fitted further (normaliser kept) -> runs/s40/NAME
@@ -28,7 +28,7 @@ for st in "$@"; do
   case $kind in
     p0) timeout $(left) python3 -m train.bc --plans docs/results/feasibility/mjx_300_defaults.json --starts $2 \
           --track --physics jax --hidden 512 512 512 --init-from pretrained/expert --track-grow $3 \
-          --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --chunk 4096 --updates $4 --batch-size 8192 \
+          --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --chunk 2048 --updates $4 --batch-size 8192 \
           --lr $5 --seed $6 --out $R/p0 2>&1 | log | grep -v "  update " > $R/p0.log; name=p0 ;;
     iter) timeout $(left) python3 -m train.bc --init-from $R/$3 --keep-normaliser --track --physics jax \
           --track-seed-policy $R/$3 $4 --track-grow $5 --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 \
