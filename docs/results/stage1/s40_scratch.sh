@@ -6,8 +6,9 @@ source scripts/device_setup.sh > /dev/null || exit 1; unset XLA_PYTHON_CLIENT_ME
 #                                  sweep docs/results/feasibility/mjx_300_defaults.json (chain and hover inits only: no
 #                                  policy in it), grown by G starts, plans at |roll| >= 60 deg twice, LQR teachers, two
 #                                  DART flights each, a fresh 3 x 512 actor (and normaliser) fitted with U updates of
-#                                  8,192 steps at LR -> runs/s40/p0 (chunks of 2,048: 4,096 plans at once need 70 GB) (pretrained/expert is read for its environment
-#                                  config only: --hidden differs from its layers, so actor and critic start afresh)
+#                                  8,192 steps at LR -> runs/s40/p0 (pretrained/expert is read for its environment
+#                                  config only: --hidden differs from its layers, so actor and critic start afresh);
+#                                  planned 2,048 at a time (4,096 at once asked an H100 for 69 GiB)
 #   "iter NAME FROM N G U LR SEED" the self-refit of the thirty-ninth session: FROM's policy flies N new starts, its
 #                                  successes become plans, grown by G, fitted further (normaliser kept) -> runs/s40/NAME
 #   "eval NAME"                    1,000 MJX episodes of the train and the real suite (seed 0), two processes at once
@@ -25,6 +26,8 @@ for st in "$@"; do
     p0) need=240 ;; iter) need=240 ;; eval) need=75 ;; qpg) need=$(( $3 * 60 + 40 )) ;; *) echo "bad stage $st"; exit 1 ;;
   esac
   if [ "$(left)" -lt $need ]; then echo "skip '$st': $(left) s left"; continue; fi
+  case $kind in iter) need_run=$3 ;; eval) need_run=$2 ;; *) need_run= ;; esac
+  if [ -n "$need_run" ] && [ ! -f $R/$need_run/policy.msgpack ]; then echo "skip '$st': no $R/$need_run"; continue; fi
   case $kind in
     p0) timeout $(left) python3 -m train.bc --plans docs/results/feasibility/mjx_300_defaults.json --starts $2 \
           --track --physics jax --hidden 512 512 512 --init-from pretrained/expert --track-grow $3 \
