@@ -8,35 +8,46 @@ source scripts/device_setup.sh > /dev/null || exit 1; unset XLA_PYTHON_CLIENT_ME
 #                                  DART flights each, a fresh 3 x 512 actor (and normaliser) fitted with U updates of
 #                                  8,192 steps at LR -> runs/s40/p0 (pretrained/expert is read for its environment
 #                                  config only: --hidden differs from its layers, so actor and critic start afresh);
-#                                  planned 2,048 at a time (4,096 at once asked an H100 for 69 GiB)
+#                                  planned 2,048 at a time (4,096 at once asked an H100 for 69 GiB); the grown library
+#                                  is also written to runs/s40/p0_lib.npz (before the teachers and the fit)
+#   "fit U LR SEED"                p0's teachers and fit again from runs/s40/p0_lib.npz (a p0 cut off after its library)
 #   "iter NAME FROM N G U LR SEED" the self-refit of the thirty-ninth session: FROM's policy flies N new starts, its
 #                                  successes become plans, grown by G, fitted further (normaliser kept) -> runs/s40/NAME
 #   "eval NAME"                    1,000 MJX episodes of the train and the real suite (seed 0), two processes at once
 #   "qpg NAME MIN SEED"            python -m train.expert --preset gpu (QPG from scratch) for MIN minutes alone
 # A stage starts only if the time left before DEADLINE seconds (from the start) is enough for it (training 240 s,
 # evaluation 75 s, qpg MIN minutes + 40 s) and is limited to what is left. Each stage's wall time goes to
-# runs/s40/times.txt. Everything comes back as one file, $OUT/s40.tgz (the device tool returns 8 files at most).
+# runs/s40/times.txt. Everything but the library comes back as one file, $OUT/s40.tgz (the device tool returns 8 files at most).
 DL=$1; shift; S=$(date +%s); R=runs/s40; mkdir -p $R
-trap 'rm -rf $R/*/round0; tar czf $OUT/s40.tgz $R; ls -la $OUT' EXIT
+# the library (about 11 MB) comes back beside the archive, and only where p0's fit did not end (16 MiB a file at most)
+trap 'rm -rf $R/*/round0; tar czf $OUT/s40.tgz --exclude="*.npz" --exclude=checkpoint.msgpack $R
+      [ -f $R/p0_lib.npz ] && [ ! -f $R/p0/policy.msgpack ] && cp $R/p0_lib.npz $OUT/; ls -la $OUT' EXIT
 left() { echo $(( DL - ($(date +%s) - S) )); }
-log() { grep --line-buffered -v -i -e warp -e cuda_timer; }
+log() {  # drop the GPU libraries' noise and the fit's per-update lines; stamp each line with the seconds since the start
+  grep --line-buffered -v -i -e warp -e cuda_timer -e "  update " | while IFS= read -r l; do
+    printf '%5d %s\n' $(( $(printf '%(%s)T' -1) - S )) "$l"; done
+}
 for st in "$@"; do
   set -- $st; kind=$1; t0=$(date +%s)
   case $kind in
-    p0) need=240 ;; iter) need=240 ;; eval) need=75 ;; qpg) need=$(( $3 * 60 + 40 )) ;; *) echo "bad stage $st"; exit 1 ;;
+    p0) need=240 ;; fit) need=120 ;; iter) need=240 ;; eval) need=75 ;; qpg) need=$(( $3 * 60 + 40 )) ;; *) echo "bad stage $st"; exit 1 ;;
   esac
   if [ "$(left)" -lt $need ]; then echo "skip '$st': $(left) s left"; continue; fi
   case $kind in iter) need_run=$3 ;; eval) need_run=$2 ;; *) need_run= ;; esac
+  if [ $kind = fit ] && [ ! -f $R/p0_lib.npz ]; then echo "skip '$st': no $R/p0_lib.npz"; continue; fi
   if [ -n "$need_run" ] && [ ! -f $R/$need_run/policy.msgpack ]; then echo "skip '$st': no $R/$need_run"; continue; fi
   case $kind in
     p0) timeout $(left) python3 -m train.bc --plans docs/results/feasibility/mjx_300_defaults.json --starts $2 \
           --track --physics jax --hidden 512 512 512 --init-from pretrained/expert --track-grow $3 \
           --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --chunk 2048 --updates $4 --batch-size 8192 \
-          --lr $5 --seed $6 --out $R/p0 2>&1 | log | grep -v "  update " > $R/p0.log; name=p0 ;;
+          --lr $5 --seed $6 --track-library-out $R/p0_lib.npz --out $R/p0 2>&1 | log > $R/p0.log; name=p0 ;;
+    fit) timeout $(left) python3 -m train.bc --track-library $R/p0_lib.npz --track --physics jax --hidden 512 512 512 \
+          --init-from pretrained/expert --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --chunk 2048 \
+          --updates $2 --batch-size 8192 --lr $3 --seed $4 --out $R/p0 2>&1 | log > $R/fit.log; name=fit ;;
     iter) timeout $(left) python3 -m train.bc --init-from $R/$3 --keep-normaliser --track --physics jax \
           --track-seed-policy $R/$3 $4 --track-grow $5 --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 \
           --chunk 4096 --updates $6 --batch-size 8192 --lr $7 --seed $8 --out $R/$2 2>&1 | log \
-          | grep -v "  update " > $R/$2.log; name=$2 ;;
+          > $R/$2.log; name=$2 ;;
     eval) for s in train real; do
             timeout $(left) python3 -m train.evaluate --checkpoint $R/$2 --episodes 1000 --suite $s --seed 0 \
               --json $R/$2/ev_${s}.json 2>&1 | log > $R/$2/ev_${s}.log &
