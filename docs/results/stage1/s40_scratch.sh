@@ -8,7 +8,7 @@ source scripts/device_setup.sh > /dev/null || exit 1; unset XLA_PYTHON_CLIENT_ME
 #                                  DART flights each, a fresh 3 x 512 actor (and normaliser) fitted with U updates of
 #                                  8,192 steps at LR -> runs/s40/p0 (pretrained/expert is read for its environment
 #                                  config only: --hidden differs from its layers, so actor and critic start afresh);
-#                                  planned 2,048 at a time (4,096 at once asked an H100 for 69 GiB); the grown library
+#                                  planned 1,024 at a time (an H100 ran out of memory at 4,096 and 2,048); the library
 #                                  is also written to runs/s40/p0_lib.npz (before the teachers and the fit)
 #   "fit U LR SEED"                p0's teachers and fit again from runs/s40/p0_lib.npz (a p0 cut off after its library)
 #   "iter NAME FROM N G U LR SEED" the self-refit of the thirty-ninth session: FROM's policy flies N new starts, its
@@ -39,7 +39,7 @@ for st in "$@"; do
   case $kind in
     p0) timeout $(left) python3 -m train.bc --plans docs/results/feasibility/mjx_300_defaults.json --starts $2 \
           --track --physics jax --hidden 512 512 512 --init-from pretrained/expert --track-grow $3 \
-          --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --chunk 2048 --updates $4 --batch-size 8192 \
+          --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --chunk 1024 --updates $4 --batch-size 8192 \
           --lr $5 --seed $6 --track-library-out $R/p0_lib.npz --out $R/p0 2>&1 | log > $R/p0.log; name=p0 ;;
     fit) timeout $(left) python3 -m train.bc --track-library $R/p0_lib.npz --track --physics jax --hidden 512 512 512 \
           --init-from pretrained/expert --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --chunk 2048 \
