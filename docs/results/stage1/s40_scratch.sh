@@ -24,6 +24,9 @@ DL=$1; shift; S=$(date +%s); R=runs/s40; mkdir -p $R
 # the library (about 11 MB) comes back beside the archive, and only where p0's fit did not end (16 MiB a file at most)
 trap 'rm -rf $R/*/round0; tar czf $OUT/s40.tgz --exclude="*.npz" --exclude=checkpoint.msgpack $R
       [ -f $R/p0_lib.npz ] && [ ! -f $R/p0/policy.msgpack ] && cp $R/p0_lib.npz $OUT/; ls -la $OUT' EXIT
+# the flags every train.bc stage shares: LQR teachers of the plans (>= 60 deg twice), two DART flights each, no DAgger
+TRACK="--track --physics jax --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --batch-size 8192"
+FRESH="--hidden 512 512 512 --init-from pretrained/expert"  # a fresh 3 x 512 actor; pretrained/expert's env config
 left() { echo $(( DL - ($(date +%s) - S) )); }
 log() {  # drop the GPU libraries' noise and the fit's per-update lines; stamp each line with the seconds since the start
   grep --line-buffered -v -i -e warp -e cuda_timer -e "  update " | while IFS= read -r l; do
@@ -32,24 +35,23 @@ log() {  # drop the GPU libraries' noise and the fit's per-update lines; stamp e
 for st in "$@"; do
   set -- $st; kind=$1; t0=$(date +%s)
   case $kind in
-    p0) need=240 ;; fit) need=120 ;; iter) need=240 ;; eval) need=75 ;; qpg) need=$(( $3 * 60 + 40 )) ;; *) echo "bad stage $st"; exit 1 ;;
+    p0) need=240 ;; fit) need=120 ;; iter) need=240 ;; eval) need=75 ;; qpg) need=$(( $3 * 60 + 40 )) ;;
+    *) echo "bad stage $st"; exit 1 ;;
   esac
   if [ "$(left)" -lt $need ]; then echo "skip '$st': $(left) s left"; continue; fi
-  case $kind in iter) need_run=$3 ;; eval) need_run=$2 ;; *) need_run= ;; esac
-  if [ $kind = fit ] && [ ! -f $R/p0_lib.npz ]; then echo "skip '$st': no $R/p0_lib.npz"; continue; fi
-  if [ -n "$need_run" ] && [ ! -f $R/$need_run/policy.msgpack ]; then echo "skip '$st': no $R/$need_run"; continue; fi
+  case $kind in  # the file a stage starts from
+    iter) need_file=$R/$3/policy.msgpack ;; eval) need_file=$R/$2/policy.msgpack ;; fit) need_file=$R/p0_lib.npz ;;
+    *) need_file= ;;
+  esac
+  if [ -n "$need_file" ] && [ ! -f $need_file ]; then echo "skip '$st': no $need_file"; continue; fi
   case $kind in
     p0) timeout $(left) python3 -m train.bc --plans docs/results/feasibility/mjx_300_defaults.json --starts $2 \
-          --track --physics jax --hidden 512 512 512 --init-from pretrained/expert --track-grow $3 \
-          --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --chunk 1024 --updates $4 --batch-size 8192 \
-          --lr $5 --seed $6 --track-library-out $R/p0_lib.npz --out $R/p0 2>&1 | log > $R/p0.log; name=p0 ;;
-    fit) timeout $(left) python3 -m train.bc --track-library $R/p0_lib.npz --track --physics jax --hidden 512 512 512 \
-          --init-from pretrained/expert --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 --chunk 2048 \
-          --updates $2 --batch-size 8192 --lr $3 --seed $4 --out $R/p0 2>&1 | log > $R/fit.log; name=fit ;;
-    iter) timeout $(left) python3 -m train.bc --init-from $R/$3 --keep-normaliser --track --physics jax \
-          --track-seed-policy $R/$3 $4 --track-grow $5 --track-oversample 60 2 --track-rollouts 2 --track-rounds 0 \
-          --chunk 4096 --updates $6 --batch-size 8192 --lr $7 --seed $8 --out $R/$2 2>&1 | log \
-          > $R/$2.log; name=$2 ;;
+          $TRACK $FRESH --track-grow $3 --chunk 1024 --updates $4 --lr $5 --seed $6 \
+          --track-library-out $R/p0_lib.npz --out $R/p0 2>&1 | log > $R/p0.log; name=p0 ;;
+    fit) timeout $(left) python3 -m train.bc --track-library $R/p0_lib.npz $TRACK $FRESH --chunk 2048 --updates $2 \
+          --lr $3 --seed $4 --out $R/p0 2>&1 | log > $R/fit.log; name=fit ;;
+    iter) timeout $(left) python3 -m train.bc --init-from $R/$3 --keep-normaliser $TRACK --track-seed-policy $R/$3 $4 \
+          --track-grow $5 --chunk 4096 --updates $6 --lr $7 --seed $8 --out $R/$2 2>&1 | log > $R/$2.log; name=$2 ;;
     eval) for s in train real; do
             timeout $(left) python3 -m train.evaluate --checkpoint $R/$2 --episodes 1000 --suite $s --seed 0 \
               --json $R/$2/ev_${s}.json 2>&1 | log > $R/$2/ev_${s}.log &
