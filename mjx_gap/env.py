@@ -32,6 +32,7 @@ from mjx_gap.render import FORWARD_CAMERA, TWO_CAMERAS, render_masks
 PRIVILEGED_DIM = 29
 LOWDIM_DIM = 12
 LOWDIM_GAIN = 10.0
+CLEAR_DEPTH = 0.1  # r_clear's protrusion saturates at the bar width [m]: a corner past it clears the frame (a miss)
 MARGIN_MODES = ("speed", "paper")
 
 
@@ -92,15 +93,29 @@ class EnvConfig:
     w_margin: float = 12.0
     w_hover: float = 10.0
     w_action: float = 0.01
-    w_collision: float = 1000.0
-    """One-time terminal collision penalty (SPEC §6 deviation; value from the reward audit)."""
-    miss_terminates: bool = True
+    collision_terminates: bool = False
+    """A collision ends the episode (SPEC's first version). False (SPEC's revision): ``collided`` latches and the
+    flight goes on through the frame, whose contacts only detect; success is decided as before."""
+    w_collision: float = 0.0
+    """Penalty of a collision (or a terminating miss): once, at the termination, with ``collision_terminates``;
+    otherwise at every control step in contact. 0 by SPEC's revision (no jumps in the reward)."""
+    miss_terminates: bool = False
     """Crossing the gate plane with the centroid outside the opening (flying around the frame) ends the episode
-    with the collision penalty, as a collision would (DEVIATIONS 20). Without it the latched P of SPEC §5 also
-    latches for a drone that flies around the frame, and the hover reward pays for it: a GPU run learnt that."""
-    w_crash: float = 1000.0
-    """One-time penalty for the other terminations (floor, out of bounds, non-finite): without it, fleeing
-    out of bounds (value 0) beats a risky pass once the critic has learnt the collision penalty."""
+    with the collision penalty, as a collision would. Off by SPEC's revision: ``w_clear`` charges a flight around
+    the frame continuously (its corners pass the gate plane far outside the opening)."""
+    w_crash: float = 0.0
+    """One-time penalty for the other terminations (floor, out of bounds, non-finite); 0 by SPEC's revision."""
+    w_clear: float = 0.0
+    """Weight of the continuous clearance cost r_clear = −Σ_j d·tanh(max(−m_j, 0)/d) · exp(−(c^g_{j,x}/σ_clear)²)
+    · max(‖v‖, 1 m/s), m_j the clearance of OBB corner j to the opening's edges (negative: protruding), d the bar
+    width 0.1 m (a corner further out passes beside the frame: a miss, charged as a deep touch). It is the
+    depth by which the box sticks out of the opening, summed over corners, per metre flown near the gate plane, so
+    a touch costs the same at any speed; its gradient is in the gate plane (align and centre, not back off). 0 by
+    default: the audit ranks every clean pass above every touching one at 1-8 m/s without it, and in side-by-side
+    QPG runs 100 and 1,000 stopped the drones from trying while 10 hovered them at the goal through a touch
+    (one seed each)."""
+    sigma_clear: float = 0.1
+    """Width of r_clear's window about the gate plane [m] (the slab is ±0.025 m; the box's half length 0.18 m)."""
     margin: str = "speed"
     """"speed": paper margin × clip(v^g_x / v_ref, 0, 1) × sg(1 - P) (default); "paper": as written."""
     v_ref: float = 5.0
@@ -162,6 +177,10 @@ class EnvConfig:
     def rig(self):
         return TWO_CAMERAS if self.cameras == "two" else FORWARD_CAMERA
 
+
+# SPEC's first version of the task, for the runs made with it and side-by-side comparisons: a collision or a miss
+# ends the episode with a one-time penalty of 1,000, any other crash likewise, and no continuous clearance cost
+FIRST_TASK = dict(collision_terminates=True, w_collision=1000.0, w_crash=1000.0, miss_terminates=True, w_clear=0.0)
 
 RESET_FIELDS = ("gate_z", "gate_roll_max", "gate_roll_values", "gate_yaw_max", "start_distance", "start_lateral",
                 "start_vertical", "start_speed", "start_yaw_dev", "start_tilt", "start_past_gate", "start_near_gate",
@@ -283,7 +302,18 @@ class GapEnv:
         return state.replace(obs=self.observe(state, kn))
 
     def _zero_metrics(self):
-        names = ("r_prog", "r_align", "r_margin", "r_hover", "r_action", "r_center", "r_collision", "r_crash", "speed")
+        names = (
+            "r_prog",
+            "r_align",
+            "r_margin",
+            "r_hover",
+            "r_action",
+            "r_center",
+            "r_clear",
+            "r_collision",
+            "r_crash",
+            "speed",
+        )
         flags = ("traversed", "clean", "collision", "crashed_floor", "out_of_bounds", "nonfinite", "missed", "success")
         m = {k: jnp.zeros(()) for k in names}
         m.update({k: jnp.array(False) for k in flags})
@@ -340,6 +370,9 @@ class GapEnv:
         r_hover = jnp.exp(-((d_goal / c.sigma_p) ** 2) - (qm.safe_norm(quad.vel) / c.sigma_v) ** 2) * p_after
         r_action = -jnp.sum(action**2) - jnp.sum((action - prev_action) ** 2)
         r_center = -jnp.sum(p_g[1:] ** 2) * jnp.exp(-((p_g[0] / c.sigma_center) ** 2)) * p_before
+        window = jnp.exp(-((corners_g[:, 0] / c.sigma_clear) ** 2))
+        protrusion = CLEAR_DEPTH * jnp.tanh(jnp.maximum(-m, 0.0) / CLEAR_DEPTH)  # saturates past the frame's bars
+        r_clear = -jnp.sum(protrusion * window) * jnp.maximum(qm.safe_norm(quad.vel), 1.0)
         return {
             "r_prog": r_prog,
             "r_align": r_align,
@@ -347,13 +380,15 @@ class GapEnv:
             "r_hover": r_hover,
             "r_action": r_action,
             "r_center": r_center,
+            "r_clear": r_clear,
         }
 
     def total_reward(self, terms, collided, crashed=None):
         """Weighted sum of the terms, minus the one-time penalties of a collision or another crash."""
         c = self.config
         r = (c.w_prog * terms["r_prog"] + c.w_align * terms["r_align"] + c.w_margin * terms["r_margin"]
-             + c.w_hover * terms["r_hover"] + c.w_action * terms["r_action"] + c.w_center * terms["r_center"])  # fmt: skip
+             + c.w_hover * terms["r_hover"] + c.w_action * terms["r_action"] + c.w_center * terms["r_center"]
+             + c.w_clear * terms["r_clear"])  # fmt: skip
         r = r - c.w_collision * collided.astype(r.dtype)
         if crashed is not None:
             r = r - c.w_crash * (crashed & ~collided).astype(r.dtype)
@@ -406,10 +441,11 @@ class GapEnv:
         floor = x_new.pos[2] < c.z_min
         oob = dist_gate > c.max_distance
         crashed = floor | oob | ~finite
-        missed = crossing & ~inside & c.miss_terminates
-        terminated = hit | missed | crashed
+        missed = crossing & ~inside  # the centroid crossed the gate plane outside the opening
+        penalised = hit | (missed & c.miss_terminates)
+        terminated = (hit & c.collision_terminates) | (missed & c.miss_terminates) | crashed
         terms = self.reward_terms(x_new, gate, state.goal, passed, action, state.prev_action)
-        reward = self.total_reward(terms, hit | missed, crashed)
+        reward = self.total_reward(terms, penalised, crashed)
         reward = jnp.where(finite, reward, -c.w_crash)
 
         step = state.step + 1
@@ -421,8 +457,8 @@ class GapEnv:
 
         metrics = dict(terms)
         metrics.update(
-            r_collision=-c.w_collision * (hit | missed).astype(jnp.float32),
-            r_crash=-c.w_crash * (crashed & ~(hit | missed)).astype(jnp.float32), speed=qm.safe_norm(sg(x_new.vel)),
+            r_collision=-c.w_collision * penalised.astype(jnp.float32),
+            r_crash=-c.w_crash * (crashed & ~penalised).astype(jnp.float32), speed=qm.safe_norm(sg(x_new.vel)),
             traversed=passed, clean=clean, collision=collided, crashed_floor=floor, out_of_bounds=oob,
             nonfinite=~finite, missed=missed, success=success,
             pass_step=jnp.where(crossing, step, state.metrics["pass_step"]),

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from mjx_gap import math as qm
-from mjx_gap.audit import audit, collision_threshold, verdict
-from mjx_gap.env import EnvConfig, GapEnv, VecEnv, step_batch, step_frozen
+from mjx_gap.audit import audit, clear_threshold, verdict
+from mjx_gap.env import FIRST_TASK, EnvConfig, GapEnv, VecEnv, step_batch, step_frozen
 from mjx_gap.geometry import Gate
 from mjx_gap.physics import QuadState
 
@@ -49,7 +49,9 @@ def test_reward_terms_hand_worked():
     assert float(t["r_hover"]) == pytest.approx(math.exp(-((0.1 / 0.25) ** 2) - (0.1 / 0.5) ** 2), rel=1e-5)
     assert float(t["r_prog"]) == pytest.approx(0.1, rel=1e-5)
     total = env.total_reward(t, jnp.array(True))
-    expect = 1.0 * 0.1 + 10.0 * float(t["r_hover"]) + 0.01 * float(t["r_action"]) - 1000.0
+    expect = 1.0 * 0.1 + 10.0 * float(t["r_hover"]) + 0.01 * float(t["r_action"])  # no penalty (SPEC's revision)
+    first = GapEnv(EnvConfig(physics="jax", **FIRST_TASK)).total_reward(t, jnp.array(True))
+    assert float(first) == pytest.approx(expect - 1000.0, rel=1e-5)
     assert float(total) == pytest.approx(expect, rel=1e-5)
 
 
@@ -148,21 +150,42 @@ def test_ballistic_near_starts_pass_a_steep_gate_with_thrust_cut():
 
 
 def test_reward_audit():
-    """SPEC §6: the default reward passes the audit; the paper's margin fails it (parking wins), and the
-    speed-weighted margin without a collision penalty fails its second part (ramming beats not trying)."""
+    """SPEC §6: the default (revised) reward passes the audit at 1-8 m/s with the hover weights 10 and 40; the
+    paper's margin fails it (parking wins); the first task passes its own, stricter form (every touch below hovering
+    at the start, through its one-time penalty), and fails that form without the penalty (ramming beats not trying)."""
     cfg = EnvConfig(physics="jax")
     assert verdict(audit(cfg)) == (True, True)
-    assert verdict(audit(dataclasses.replace(cfg, margin="paper", w_collision=0.0), speeds=(2.0,)))[0] is False
-    assert verdict(audit(dataclasses.replace(cfg, w_collision=0.0), speeds=(2.0,)))[1] is False
-    w = collision_threshold(cfg)
-    assert w < cfg.w_collision < w + 250  # the threshold (825) rounded up to a round value
-    # the gpu preset's hover weight passes too; without the miss termination, flying around the frame and
-    # hovering at the goal beats not trying (the GPU run that learnt it: DEVIATIONS 20)
-    h40 = dataclasses.replace(cfg, w_hover=40.0)
-    res = audit(h40, speeds=(2.0,))
-    assert verdict(res) == (True, True) and res["around_2"][1]
-    res = audit(dataclasses.replace(h40, miss_terminates=False), speeds=(2.0,))
-    assert verdict(res) == (True, False) and res["around_2"][0] > res["hover_start"][0] and not res["around_2"][1]
+    assert clear_threshold(cfg) <= cfg.w_clear
+    assert verdict(audit(dataclasses.replace(cfg, w_hover=40.0))) == (True, True)
+    assert verdict(audit(dataclasses.replace(cfg, margin="paper"), speeds=(2.0,)))[0] is False
+    first = dataclasses.replace(cfg, **FIRST_TASK)
+    assert verdict(audit(first, speeds=(1.0, 2.0, 4.0)), terminating=True) == (True, True)
+    no_penalty = dataclasses.replace(first, w_collision=0.0)
+    assert verdict(audit(no_penalty, speeds=(2.0,)), terminating=True)[1] is False
+
+
+def test_clearance_cost():
+    """r_clear: 0 for a centred, aligned pass; for a level drone in a gate rolled 45° it is the corners' protrusion
+    past the opening (hand-worked below) times the window and the speed; saturating at the bar width."""
+    env = GapEnv(EnvConfig(physics="jax"))
+    hover = jnp.asarray(env.config.params.hover_action)
+    q = jnp.array([1.0, 0.0, 0.0, 0.0])
+    upright = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.0, 0.0)
+    goal = jnp.array([1.5, 0.0, 1.4])
+    s = QuadState.at_rest(jnp.array([0.0, 0.0, 1.4]), q, env.config.params).replace(vel=jnp.array([2.0, 0.0, 0.0]))
+    terms = env.reward_terms(s, upright, goal, jnp.array(False), hover, hover)
+    assert float(terms["r_clear"]) == 0.0
+    rolled = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), math.radians(45.0), 0.0)
+    terms = env.reward_terms(s, rolled, goal, jnp.array(False), hover, hover)
+    # corners (±0.18, ±0.18, ±0.06) seen in a gate rolled 45°: (y, z) = ((y + z)/√2, (z - y)/√2); the corners with
+    # y·z < 0 reach |z_g| = 0.24/√2 = 0.1697 > 0.125; 4 such corners (front and back) at x = ±0.18
+    r2 = math.sqrt(2.0)
+    depth = 0.24 / r2 - 0.125
+    expect = -4 * 0.1 * math.tanh(depth / 0.1) * math.exp(-((0.18 / 0.1) ** 2)) * 2.0
+    assert float(terms["r_clear"]) == pytest.approx(expect, rel=1e-4)
+    far = s.replace(pos=jnp.array([0.0, 2.0, 1.4]))  # in the gate plane, 2 m beside: saturated, finite
+    terms = env.reward_terms(far, upright, goal, jnp.array(False), hover, hover)
+    assert float(terms["r_clear"]) == pytest.approx(-8 * 0.1 * math.exp(-((0.18 / 0.1) ** 2)) * 2.0, rel=1e-3)
 
 
 def test_reset_bounds():
@@ -198,27 +221,34 @@ def scripted(env, pos, vel, steps):
 
 @pytest.mark.parametrize("physics", ["jax", "mjx"])
 def test_clean_traversal_and_collision(physics):
+    """A clean pass; a pass whose box clips the top bar: by default (SPEC's revision) the collision latches and the
+    flight goes on through the frame, paying r_clear; under the first task it ends the episode with the penalty."""
     env = GapEnv(EnvConfig(physics=physics))
     s = scripted(env, [-0.5, 0.0, 1.4], [3.0, 0.0, 0.0], 30)
     assert bool(s.metrics["traversed"]) and bool(s.metrics["clean"]) and not bool(s.terminated)
-    s = scripted(env, [-0.5, 0.0, 1.47], [3.0, 0.0, 0.0], 30)  # top of the box clips the top bar
+    clip = ([-0.5, 0.0, 1.47], [3.0, 0.0, 0.0])  # top of the box clips the top bar
+    s = scripted(env, *clip, 30)
+    assert not bool(s.terminated) and bool(s.metrics["collision"]) and bool(s.metrics["traversed"])
+    assert not bool(s.metrics["clean"]) and float(s.metrics["r_collision"]) == 0.0
+    first = GapEnv(EnvConfig(physics=physics, **FIRST_TASK))
+    s = scripted(first, *clip, 30)
     assert bool(s.terminated) and bool(s.metrics["collision"]) and not bool(s.metrics["clean"])
-    assert float(s.metrics["r_collision"]) == -env.config.w_collision
+    assert float(s.metrics["r_collision"]) == -first.config.w_collision
 
 
 def test_flying_around_the_frame_is_a_miss():
-    """Crossing the gate plane beside the frame: with miss_terminates (default) the episode ends with the collision
-    penalty and P never pays the hover reward; without it P latches (SPEC §5 as written) and the hover term pays."""
+    """Crossing the gate plane beside the frame: P latches (SPEC §5) but the pass is not clean, and r_clear charges
+    the corners' saturated protrusion; with miss_terminates the episode ends there with the collision penalty."""
     beside = ([-0.3, 0.6, 1.4], [3.0, 0.0, 0.0])  # 0.6 m to the side: clear of the 0.68 m wide frame
     env = GapEnv(EnvConfig(physics="jax"))
     s = scripted(env, *beside, 30)
-    assert bool(s.terminated) and bool(s.metrics["missed"]) and not bool(s.metrics["collision"])
-    assert float(s.metrics["r_collision"]) == -env.config.w_collision and not bool(s.metrics["clean"])
-    old = GapEnv(EnvConfig(physics="jax", miss_terminates=False))
-    s = scripted(old, *beside, 30)
     assert not bool(s.terminated) and bool(s.metrics["traversed"]) and not bool(s.metrics["clean"])
-    assert float(s.metrics["r_hover"]) > 0.0
-    s = scripted(env, [-0.5, 0.0, 1.4], [3.0, 0.0, 0.0], 30)  # through the opening: no miss
+    assert not bool(s.metrics["collision"])
+    first = GapEnv(EnvConfig(physics="jax", **FIRST_TASK))
+    s = scripted(first, *beside, 30)
+    assert bool(s.terminated) and bool(s.metrics["missed"]) and not bool(s.metrics["collision"])
+    assert float(s.metrics["r_collision"]) == -first.config.w_collision and not bool(s.metrics["clean"])
+    s = scripted(first, [-0.5, 0.0, 1.4], [3.0, 0.0, 0.0], 30)  # through the opening: no miss
     assert not bool(s.metrics["missed"]) and bool(s.metrics["clean"]) and not bool(s.terminated)
 
 

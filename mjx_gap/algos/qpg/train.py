@@ -30,6 +30,7 @@ from flax import struct
 from mjx_gap import math as qm
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
 from mjx_gap.env import (
+    FIRST_TASK,
     LOWDIM_DIM,
     PRIVILEGED_DIM,
     EnvConfig,
@@ -247,7 +248,8 @@ class QPGConfig:
 # (docs/RESULTS.md, run r0std: 0.82 success on level gates with MJX physics; every other reset field is SPEC's).
 # It keeps the miss termination off, as it was validated (DEVIATIONS 20: on, the 800-iteration run hovers short)
 _CPU = QPGConfig(
-    env=EnvConfig(
+    env=dataclasses.replace(
+        EnvConfig(**FIRST_TASK),
         physics="jax",
         gate_roll_max=0.0,
         start_near_gate=0.3,
@@ -281,8 +283,22 @@ _GPU = dataclasses.replace(
     roll_curriculum=True,
 )
 
+# The paper's configuration (SPEC §10: 3 × 256 ELU, h = 64, lr 5e-4 / 2e-3 decaying linearly, 1,024 envs, at most
+# 25,000 iterations) on SPEC's revised task, the full reset distribution from the first iteration and no start
+# curriculum. It trains with the pure-JAX full model (the analytic OBB test flags collisions; the gradient is the
+# surrogate's either way) and is evaluated with MJX physics.
+_QPG = QPGConfig(
+    env=EnvConfig(physics="jax"),
+    hidden=(256, 256, 256),
+    layer_norm=False,
+    eval_every=250,
+    eval_envs=512,
+    checkpoint_every=250,
+)
+
 PRESETS = {
     "default": QPGConfig(),
+    "qpg": _QPG,
     "cpu": _CPU,
     "gpu": _GPU,
     # phase 2 of the committed expert (DEVIATIONS 22): fine-tune a `gpu` run (init_from: train.expert's --init-from)
@@ -882,6 +898,8 @@ def env_config_from_dict(d: dict) -> EnvConfig:
     env = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
     env["params"] = PlantParams(**env["params"])
     env.setdefault("miss_terminates", False)  # written before the option existed: those runs trained without it
+    for k in ("collision_terminates", "w_clear"):  # written before SPEC's revision: the first task
+        env.setdefault(k, FIRST_TASK[k])
     return EnvConfig(**env)
 
 
