@@ -5,7 +5,9 @@
 Control steps per second of the MJX full model (N = 10, with and without collision detection), the
 pure-JAX full model and the surrogate; mask rendering (two 84 x 150 views); the actor-gradient cost through
 the surrogate against through the full pure-JAX model with substeps (h = 64); one QPG iteration; compile
-times and peak device memory where the backend reports it. ``--only seeds [--seeds 1 3]``: one QPG iteration of several
+times and peak device memory where the backend reports it. ``--only collisions``: the environment's batched step
+without collision detection, with every world's contacts, and with the broad phase, at 0, 5 and 20% of the worlds
+in the gate plane. ``--only seeds [--seeds 1 3]``: one QPG iteration of several
 seeds in one program (``train_seeds``) against one seed.
 """
 
@@ -113,6 +115,36 @@ def bench_step_gated(n: int, steps: int, near_fraction: float = 0.1, capacity: f
         return jax.lax.scan(body, (sb, 0), None, length=steps)[0]
 
     dt, comp, _ = _time(run, sb, reps=2)
+    return n * steps / dt, comp
+
+
+def bench_env_step(n: int, steps: int, physics: str, near_fraction: float, capacity: float | None):
+    """``env.step_batch`` over a batch whose first ``near_fraction`` of worlds fly through the gate plane (within
+    -0.3..0.1 m of it at 3 m/s, ±0.1 m off its axis, level: most touch the rolled frame) and the rest stand at their
+    starts; ``capacity`` is ``collision_capacity`` (0: every world's contacts, per world), None skips collision
+    detection altogether. Returns (control steps/s, compile s)."""
+    from mjx_gap.env import EnvConfig, GapEnv, VecEnv, step_batch
+
+    cfg = EnvConfig(physics=physics, collision_capacity=capacity or 0.0)
+    env = GapEnv(cfg)
+    s = VecEnv(env, n).reset(jax.random.PRNGKey(0))
+    rot = jax.vmap(lambda g: g.rot())(s.gate)  # (n, 3, 3)
+    local = jax.random.uniform(jax.random.PRNGKey(1), (n, 3), minval=jnp.array([-0.3, -0.1, -0.05]),
+                               maxval=jnp.array([0.1, 0.1, 0.05]))  # fmt: skip
+    sel = (jnp.arange(n) < int(near_fraction * n))[:, None]
+    pos = jnp.where(sel, s.gate.center + jnp.einsum("nij,nj->ni", rot, local), s.quad.pos)
+    vel = jnp.where(sel, 3.0 * rot[:, :, 0], s.quad.vel)
+    s = s.replace(quad=s.quad.replace(pos=pos, vel=vel))
+    a = jnp.broadcast_to(jnp.asarray(cfg.params.hover_action), (n, 4))
+
+    def one(s):
+        if capacity is None:
+            x_sim, x_full, _, _ = jax.vmap(env.advance)(s, a)
+            return jax.vmap(env.finish_step)(s, a, x_sim, x_full, jnp.zeros(n, bool))
+        return step_batch(env, s, a)
+
+    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (one(c), None), s, None, length=steps)[0])
+    dt, comp, _ = _time(run, s, reps=3)
     return n * steps / dt, comp
 
 
@@ -262,7 +294,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="small sizes (CPU)")
     ap.add_argument("--near-fraction", type=float, default=0.1, help="worlds near the gate in the gated row")
     ap.add_argument("--capacity", type=float, default=0.25, help="collision_capacity of the gated rows")
-    ap.add_argument("--only", choices=("all", "steps", "iterations", "visual", "seeds"), default="all")
+    ap.add_argument("--only", choices=("all", "steps", "collisions", "iterations", "visual", "seeds"), default="all")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 3], help="seed counts of the seeds rows")
     ap.add_argument("--visual-horizon", type=int, default=64, help="h of the stage-2 iteration row")
     ap.add_argument("--compile-only", action="store_true", help="stage-2 row: memory analysis without running it")
@@ -298,6 +330,13 @@ def main(argv=None):
         add(f"MJX, gated collisions ({a.near_fraction:.0%} near, cap {a.capacity:.0%})", n, v, "ctrl steps/s", c)
         v, c = bench_masks(n)
         add("mask rendering (2 x 84x150)", n, v, "env-frames/s", c)
+    for physics in ("jax", "mjx") if a.only in ("all", "collisions") else ():
+        for n in sizes:
+            for near in (0.0, 0.05, 0.2):
+                for label, cap in (("no collision", None), ("every world", 0.0), (f"gated, cap {a.capacity:.0%}",
+                                                                               a.capacity)):  # fmt: skip
+                    v, c = bench_env_step(n, a.steps, physics, near, cap)
+                    add(f"env step {physics}, {near:.0%} at the gate, {label}", n, v, "ctrl steps/s", c)
     if a.only in ("all", "iterations", "visual"):
         dt, c = bench_visual_iteration(a.iter_envs, a.visual_horizon, "mjx", time_it=not a.compile_only)
         add(f"stage-2 QPG iteration (h={a.visual_horizon}, mjx, 2 cameras)", a.iter_envs, dt, "s / iteration", c)

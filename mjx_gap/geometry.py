@@ -176,11 +176,34 @@ def _piece_separation(box_c, box_r, half, verts_w, piece_yz, gate_r):
     return jnp.max(jnp.where(valid, sep, -jnp.inf))
 
 
+def _bars_separation(pos, box_r, half, gate: Gate):
+    """Signed SAT separation between the box and the nearest bar of a rectangular frame: every bar is a box aligned
+    with the gate frame, so all four share the 15 box-box axes (3 + 3 face normals, 9 edge crosses), computed once."""
+    gate_r = gate.rot()
+    c = (pos - gate.center) @ gate_r  # box centre in the gate frame
+    a = gate_r.T @ box_r  # (3, 3) columns: the box axes in the gate frame
+    eye = jnp.eye(3, dtype=a.dtype)
+    crosses = jnp.cross(eye[:, None, :], a.T[None, :, :]).reshape(9, 3)
+    axes = jnp.concatenate([eye, a.T, crosses], 0)  # (15, 3)
+    n2 = jnp.sum(axes * axes, -1)
+    valid = n2 > 1e-10
+    axes = axes / jnp.sqrt(jnp.where(valid, n2, 1.0))[:, None]
+    r_box = jnp.abs(axes @ a) @ jnp.asarray(half, a.dtype)  # (15,)
+    yz = gate.pieces_yz  # (4, 4, 2) bar corners
+    lo, hi = yz.min(1), yz.max(1)
+    centres = jnp.concatenate([jnp.zeros((4, 1), a.dtype), 0.5 * (lo + hi)], -1)  # (4, 3)
+    extents = jnp.concatenate([jnp.full((4, 1), gate.half_thickness, a.dtype), 0.5 * (hi - lo)], -1)
+    sep = jnp.abs((c - centres) @ axes.T) - r_box - extents @ jnp.abs(axes).T  # (4 bars, 15 axes)
+    return jnp.min(jnp.max(jnp.where(valid, sep, -jnp.inf), -1))
+
+
 def box_gate_separation(pos, quat, gate: Gate, half=DRONE_HALF):
     """Signed SAT separation between the drone OBB and the nearest frame piece [m] (< 0: overlap)."""
     pos = jnp.asarray(pos, jnp.float32)
     quat = jnp.asarray(quat, jnp.float32)
     box_r = qm.quat_to_rot(quat)
+    if gate.name == "rectangle":
+        return _bars_separation(pos, box_r, half, gate)
     gate_r = gate.rot()
     verts = gate.piece_vertices_world()
     seps = jax.vmap(lambda v, p: _piece_separation(pos, box_r, half, v, p, gate_r))(verts, gate.pieces_yz)

@@ -24,7 +24,14 @@ from flax import struct
 from mujoco import mjx
 
 from mjx_gap import math as qm
-from mjx_gap.geometry import DRONE_HALF, HALF_THICKNESS, Gate, _frame_pieces_yz, _opening_yz, box_gate_collision
+from mjx_gap.geometry import (
+    DRONE_HALF,
+    HALF_THICKNESS,
+    Gate,
+    _frame_pieces_yz,
+    _opening_yz,
+    box_gate_collision,
+)
 from mjx_gap.plant import GRAVITY, PlantParams, action_to_refs, inner_loop
 
 ASSET = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "assets", "quadrotor_gate.xml")
@@ -314,7 +321,8 @@ def batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str = "mjx"
     """Collision flags (E,) of a batch of worlds at their poses pos (E, P, 3), quat (E, P, 4).
 
     Broad phase: a world whose every pose keeps the drone's bounding sphere clear of the frame's bounding
-    sphere cannot collide. Contacts are computed for at most ``capacity`` worlds that fail this test,
+    sphere, or its centroid further from the gate plane than the box's half diagonal plus the slab's half thickness,
+    cannot collide. Contacts are computed for at most ``capacity`` worlds that fail this test,
     gathered into a fixed-size batch; when more worlds than that are near their gates, for all of them
     (the same flags, at the ungated cost). Exact either way: the broad phase only skips worlds that
     cannot touch. ``active`` (E,) bool, optional: worlds whose flag is not needed (finished episodes of an
@@ -342,24 +350,44 @@ def batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str = "mjx"
 
 
 def _batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str, params: PlantParams, dt: float, active):
-    e = pos.shape[0]
     reach = float(np.linalg.norm(DRONE_HALF)) + gate_bound_radius(gates.name) + 0.01
-    near = jnp.any(jnp.linalg.norm(pos - gates.center[:, None], axis=-1) < reach, axis=-1) & active  # (E,)
+    sphere = jnp.linalg.norm(pos - gates.center[:, None], axis=-1) < reach  # (E, P)
+    # the box cannot reach the slab |x_g| <= t while its centroid is further from the gate plane than its half diagonal
+    normal = jax.vmap(lambda g: g.rot()[:, 0])(gates)  # (E, 3)
+    x_g = jnp.sum((pos - gates.center[:, None]) * normal[:, None], -1)  # (E, P)
+    slab = jnp.abs(x_g) < float(np.linalg.norm(DRONE_HALF)) + HALF_THICKNESS + 0.01
+    near = jnp.any(sphere & slab, axis=-1) & active
+    return _narrow_phase(pos, quat, gates, near, capacity, backend, params, dt)
+
+
+def _narrow_phase(pos, quat, gates: Gate, near, capacity: int, backend: str, params: PlantParams, dt: float):
+    """Contact flags (E,) of the worlds flagged ``near`` (E,), computed in the smallest gathered batch that holds
+    them all; the other worlds get False."""
+    e = pos.shape[0]
     collide = jax.vmap(lambda p, q, g: collision_at_poses(p, q, g, backend, params, dt))
     k = int(min(max(capacity, 1), e))
 
-    def gated(_):
-        idx = jnp.argsort(~near, stable=True)[:k]  # the near worlds first
-        sub = jax.tree.map(lambda x: x[idx], gates)
-        hit = collide(pos[idx], quat[idx], sub) & near[idx]
-        return jnp.zeros(e, bool).at[idx].set(hit)
+    def gated(size):
+        def run(_):
+            idx = jnp.argsort(~near, stable=True)[:size]  # the near worlds first
+            sub = jax.tree.map(lambda x: x[idx], gates)
+            hit = collide(pos[idx], quat[idx], sub) & near[idx]
+            return jnp.zeros(e, bool).at[idx].set(hit)
+
+        return run
 
     def every(_):
         return collide(pos, quat, gates) & near
 
     if k >= e:
         return every(None)
-    return jax.lax.cond(jnp.sum(near) <= k, gated, every, None)
+    # the smallest batch that holds every near world: none (the common case away from the gates), a thirty-second
+    # or an eighth of the worlds, the capacity, or all of them
+    sizes = sorted({min(max(e // 32, 1), k), min(max(e // 8, 1), k), k})
+    branches = [lambda _: jnp.zeros(e, bool)] + [gated(n) for n in sizes] + [every]
+    count = jnp.sum(near)
+    index = jnp.searchsorted(jnp.array([0] + sizes), count, side="left")
+    return jax.lax.switch(index, branches, None)
 
 
 def surrogate_step(params: PlantParams, state: QuadState, action, dt: float = DT_CONTROL) -> QuadState:

@@ -101,3 +101,27 @@ def test_frame_lies_outside_the_opening(shape):
         p = mid + 0.5 * BAR_WIDTH * normal
         pos = gate.center + jnp.array([0.0, p[0], p[1]], jnp.float32)
         assert bool(box_gate_collision(pos, level, gate, half=(0.01, 0.01, 0.01))), (shape, i)
+
+
+def test_rectangle_bars_separation_matches_the_general_test():
+    """The rectangle's shared-axes box-box test equals the general prism test on 5,000 random poses about a rolled,
+    yawed gate (any attitude), to float precision."""
+    from mjx_gap import math as qm
+    from mjx_gap.geometry import DRONE_HALF, _piece_separation, box_gate_separation
+
+    gate = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.5, 0.2)
+    kp, kq = jax.random.split(jax.random.PRNGKey(0))
+    pos = gate.center + jax.random.uniform(kp, (5000, 3), minval=-0.5, maxval=0.5) @ gate.rot().T
+    ang = jax.random.uniform(kq, (5000, 3), minval=-3.0, maxval=3.0)
+    quat = jax.vmap(qm.euler_quat)(ang[:, 0], ang[:, 1], ang[:, 2])
+
+    def general(p, q):
+        r = qm.quat_to_rot(q)
+        seps = jax.vmap(lambda v, y: _piece_separation(p, r, DRONE_HALF, v, y, gate.rot()))(
+            gate.piece_vertices_world(), gate.pieces_yz
+        )
+        return jnp.min(seps)
+
+    a = np.asarray(jax.jit(jax.vmap(general))(pos, quat))
+    b = np.asarray(jax.jit(jax.vmap(lambda p, q: box_gate_separation(p, q, gate)))(pos, quat))
+    assert np.abs(a - b).max() < 1e-5 and 0.1 < (a < 0).mean() < 0.9

@@ -1,7 +1,4 @@
-import dataclasses
-
 import jax
-import jax.numpy as jnp
 import pytest
 
 from mjx_gap.algos.qpg.train import QPGConfig, save_policy_run, trainer_parts
