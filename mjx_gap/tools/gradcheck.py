@@ -33,13 +33,13 @@ def _fly(env: GapEnv, policy, state, steps: int):
     """``steps`` deterministic control steps of a batch without resets."""
 
     def body(s, _):
-        a, _ = jax.vmap(policy.step)(s.obs, jnp.zeros((a_dim(s), 0)))
+        a, _ = jax.vmap(policy.step)(s.obs, jnp.zeros((_worlds(s), 0)))
         return step_frozen(env, s, a), None
 
     return jax.lax.scan(body, state, None, length=steps)[0]
 
 
-def a_dim(state) -> int:
+def _worlds(state) -> int:
     return state.step.shape[0]
 
 
@@ -62,7 +62,7 @@ def critic_check(cfg, policy, target_params, stats, state, key, mc_steps: int, e
     """Correlation over the batch ``state`` of ∇_x V · d with the Monte-Carlo directional derivative of the return."""
     env = GapEnv(cfg.env)
     critic = Critic(cfg.hidden, cfg.layer_norm)
-    n = a_dim(state)
+    n = _worlds(state)
     d = jax.random.normal(key, (n, 6))
     d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
 
