@@ -105,15 +105,14 @@ class EnvConfig:
     the frame continuously (its corners pass the gate plane far outside the opening)."""
     w_crash: float = 0.0
     """One-time penalty for the other terminations (floor, out of bounds, non-finite); 0 by SPEC's revision."""
-    w_clear: float = 0.0
+    w_clear: float = 10.0
     """Weight of the continuous clearance cost r_clear = −Σ_j d·tanh(max(−m_j, 0)/d) · exp(−(c^g_{j,x}/σ_clear)²)
     · max(‖v‖, 1 m/s), m_j the clearance of OBB corner j to the opening's edges (negative: protruding), d the bar
     width 0.1 m (a corner further out passes beside the frame: a miss, charged as a deep touch). It is the
     depth by which the box sticks out of the opening, summed over corners, per metre flown near the gate plane, so
-    a touch costs the same at any speed; its gradient is in the gate plane (align and centre, not back off). 0 by
-    default: the audit ranks every clean pass above every touching one at 1-8 m/s without it, and in side-by-side
-    QPG runs 100 and 1,000 stopped the drones from trying while 10 hovered them at the goal through a touch
-    (one seed each)."""
+    a touch costs the same at any speed; its gradient is in the gate plane (align and centre, not back off). The audit
+    ranks every clean pass above every touching one at 1-8 m/s already without it, so side-by-side QPG runs set the
+    weight: 10 beat 0 on level gates in 4 of 5 seeds, while 100 and 1,000 kept the drones from trying."""
     sigma_clear: float = 0.1
     """Width of r_clear's window about the gate plane [m] (the slab is ±0.025 m; the box's half length 0.18 m)."""
     margin: str = "speed"
