@@ -99,11 +99,17 @@ def critic_check(cfg, policy, target_params, stats, state, key, mc_steps: int, e
                 mc_rms=float(np.sqrt(np.mean(m[ok] ** 2))))  # fmt: skip
 
 
-def diagnose(ckpt: str, envs: int = 256, warmup: int = 100, states: int = 64, mc_steps: int = 100, seed: int = 0):
-    """Both checks on a checkpoint; returns a dict (see the module docstring)."""
+def diagnose(ckpt: str, envs: int = 256, warmup: int = 100, states: int = 64, mc_steps: int = 100, seed: int = 0,
+             obs_gradient: bool | None = None, grad_model: str | None = None):  # fmt: skip
+    """Both checks on a checkpoint; returns a dict (see the module docstring). ``obs_gradient`` and ``grad_model``
+    override the checkpoint's (the actor's gradient through the closed loop, through the full model), to tell which
+    of QPG's approximations separates its predicted change from the realised one."""
     cfg, actor_params, stats, critic_params, target_params = load_policy(ckpt)
-    env_cfg = dataclasses.replace(full_distribution(cfg.env), physics="jax")
-    cfg = dataclasses.replace(cfg, env=env_cfg, num_envs=envs, critic_minibatches=1)
+    env_cfg = dataclasses.replace(
+        full_distribution(cfg.env), physics="jax", grad_model=grad_model or cfg.env.grad_model
+    )
+    obs_gradient = cfg.obs_gradient if obs_gradient is None else obs_gradient
+    cfg = dataclasses.replace(cfg, env=env_cfg, num_envs=envs, critic_minibatches=1, obs_gradient=obs_gradient)
     if cfg.actor != "mlp":
         raise ValueError("gradcheck takes a privileged (mlp) expert checkpoint")
     k_reset, k_actor, k_dir = jax.random.split(jax.random.PRNGKey(seed), 3)
@@ -115,7 +121,8 @@ def diagnose(ckpt: str, envs: int = 256, warmup: int = 100, states: int = 64, mc
     ts = init.replace(actor_params=actor_params, critic_params=critic_params, target_params=target_params,
                       obs_stats=stats, env_state=state, iteration=jnp.int32(10**6))  # fmt: skip
     sub = jax.tree.map(lambda x: x[:states], state)
-    return dict(checkpoint=ckpt, envs=envs, warmup_steps=warmup, actor=actor_check(cfg, ts, k_actor),
+    return dict(checkpoint=ckpt, envs=envs, warmup_steps=warmup, obs_gradient=cfg.obs_gradient,
+                grad_model=env_cfg.grad_model, actor=actor_check(cfg, ts, k_actor),
                 critic=critic_check(cfg, policy, target_params, stats, sub, k_dir, mc_steps))  # fmt: skip
 
 
@@ -127,6 +134,18 @@ def main(argv=None):
     ap.add_argument("--states", type=int, default=64, help="states of the critic check (<= envs)")
     ap.add_argument("--mc-steps", type=int, default=100, help="control steps of each Monte-Carlo return")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--obs-gradient",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the actor's gradient through its observations too (default: the checkpoint's, QPG: off)",
+    )
+    ap.add_argument(
+        "--grad-model",
+        choices=("surrogate", "full"),
+        default=None,
+        help="the model the gradient goes through (default: the checkpoint's)",
+    )
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     for name in ("envs", "states", "mc_steps"):
@@ -135,11 +154,12 @@ def main(argv=None):
     if a.states > a.envs:
         ap.error("--states must not exceed --envs")
     try:
-        res = diagnose(a.checkpoint, a.envs, a.warmup, a.states, a.mc_steps, a.seed)
+        res = diagnose(a.checkpoint, a.envs, a.warmup, a.states, a.mc_steps, a.seed, a.obs_gradient, a.grad_model)
     except (FileNotFoundError, ValueError) as e:
         ap.error(str(e))
     act, cr = res["actor"], res["critic"]
-    print(f"actor: objective {act['objective']:.4f}, |g| {act['grad_norm']:.4g}")
+    print(f"actor (obs_gradient={res['obs_gradient']}, grad_model={res['grad_model']}): objective "
+          f"{act['objective']:.4f}, |g| {act['grad_norm']:.4g}")  # fmt: skip
     for r in act["steps"]:
         print(f"  alpha {r['alpha']:.0e}: predicted {r['predicted']:+.4g} realised {r['realised']:+.4g} "
               f"ratio {r['ratio']:+.3f}")  # fmt: skip
