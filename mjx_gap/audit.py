@@ -102,8 +102,7 @@ def sequence_return(config: EnvConfig, x_end: float, v: float, z_offset: float =
         cross = int(np.argmax(passed))
         miss[cross] = not bool(inside[cross])
     ends = (hit & config.collision_terminates) | (miss & config.miss_terminates)
-    penalised = (hit | miss) if not ends.any() else ends
-    r = r - config.w_collision * penalised  # per contact step, or once at the terminating one
+    r = r - config.w_collision * (hit | (miss & config.miss_terminates))  # as the env charges it, step by step
     steps = n if not ends.any() else int(np.argmax(ends)) + 1
     return float(np.sum(gamma ** np.arange(steps) * r[:steps])), bool(hit.any() | miss.any())
 
