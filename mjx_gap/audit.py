@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_gap import math as qm
-from mjx_gap.env import EnvConfig, GapEnv
+from mjx_gap.env import FIRST_TASK, EnvConfig, GapEnv
 from mjx_gap.geometry import Gate, box_gate_collision, point_in_opening
 from mjx_gap.physics import QuadState
 
@@ -177,15 +177,24 @@ def main():
     ap.add_argument("--margin", default="speed", choices=("speed", "paper"))
     ap.add_argument("--w-hover", type=float, default=EnvConfig.w_hover)
     ap.add_argument("--w-clear", type=float, default=EnvConfig.w_clear)
+    ap.add_argument("--first-task", action="store_true", help="SPEC's first task (env.FIRST_TASK; --w-clear ignored)")
+    ap.add_argument("--w-collision", type=float, default=None, help="override the collision penalty")
     a = ap.parse_args()
     cfg = EnvConfig(physics="jax", margin=a.margin, w_hover=a.w_hover, w_clear=a.w_clear)
+    if a.first_task:
+        cfg = dataclasses.replace(cfg, **FIRST_TASK)
+    if a.w_collision is not None:
+        cfg = dataclasses.replace(cfg, w_collision=a.w_collision)
     res = audit(cfg)
-    print(f"reward audit: margin={cfg.margin}, w_hover={cfg.w_hover:g}, w_clear={cfg.w_clear:g}, gamma={GAMMA}")
+    print(
+        f"reward audit: margin={cfg.margin}, w_hover={cfg.w_hover:g}, w_clear={cfg.w_clear:g}, "
+        f"w_collision={cfg.w_collision:g}, collisions end episodes: {cfg.collision_terminates}, gamma={GAMMA}"
+    )
     print(f"{'sequence':<16}{'return':>12}  touched or missed")
     for k, (r, c) in res.items():
         print(f"{k:<16}{r:>12.1f}  {c}")
     print(f"smallest w_clear for the verdict: {clear_threshold(cfg):.1f}")
-    ok1, ok2 = verdict(res)
+    ok1, ok2 = verdict(res, terminating=cfg.collision_terminates)
     print(f"clean beats all others at each speed: {ok1};  the best clean pass beats every touch and miss: {ok2}")
 
 
