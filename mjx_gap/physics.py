@@ -381,9 +381,11 @@ def _narrow_phase(pos, quat, gates: Gate, near, capacity: int, backend: str, par
 
     if k >= e:
         return every(None)
-    # the smallest batch that holds every near world: none (the common case away from the gates), a thirty-second
-    # or an eighth of the worlds, the capacity, or all of them
-    sizes = sorted({min(max(e // 32, 1), k), min(max(e // 8, 1), k), k})
+    # the smallest batch that holds every near world: none (the common case away from the gates), for the pure-JAX
+    # test a thirty-second or an eighth of the worlds, the capacity, or all of them (MJX's contacts take long to
+    # compile, so MJX gets the capacity alone)
+    small = (min(max(e // 32, 1), k), min(max(e // 8, 1), k)) if backend == "jax" else ()
+    sizes = sorted({*small, k})
     branches = [lambda _: jnp.zeros(e, bool)] + [gated(n) for n in sizes] + [every]
     count = jnp.sum(near)
     index = jnp.searchsorted(jnp.array([0] + sizes), count, side="left")
