@@ -14,7 +14,7 @@ from mjx_gap.env import EnvConfig, GapEnv, full_distribution
 from mjx_gap.tools import feasibility as fe
 
 CFG = full_distribution(EnvConfig(physics="jax"))
-EXPERT = "pretrained/expert"
+EXPERT = "pretrained/expert_first"
 
 
 def _stack(problems):

@@ -26,16 +26,16 @@ def test_expert_overrides_build_a_config():
 
 
 def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
-    """`--preset gpu_continue --init-from RUN` resolves to the config stored with pretrained/expert (phase 2 of its
+    """`--preset gpu_continue --init-from RUN` resolves to the config stored with pretrained/expert_first (phase 2 of its
     training, DEVIATIONS 22) apart from the per-call time limit; it refuses to run without a run to start from."""
     import dataclasses
 
     from mjx_gap.algos.qpg.train import load_config
     from train.expert import build_config, make_parser
 
-    cfg = build_config(make_parser().parse_args(["--preset", "gpu_continue", "--init-from", "pretrained/expert",
+    cfg = build_config(make_parser().parse_args(["--preset", "gpu_continue", "--init-from", "pretrained/expert_first",
                                                  "--seed", "10"]))  # fmt: skip
-    assert cfg == dataclasses.replace(load_config("pretrained/expert"), max_minutes=0.0)
+    assert cfg == dataclasses.replace(load_config("pretrained/expert_first"), max_minutes=0.0)
     with pytest.raises(SystemExit, match="--init-from"):
         build_config(make_parser().parse_args(["--preset", "gpu_continue"]))
     with pytest.raises(SystemExit, match="no policy.msgpack"):
@@ -115,6 +115,26 @@ def test_evaluate_at_fixed_gate_rolls(tmp_path, capsys):
     assert res["episodes_by_gate_roll_deg"] == {"50": 4}
     assert res["success_by_gate_roll_deg"]["50"] == res["success"]
     assert "gate roll exactly ±50°" in capsys.readouterr().err
+
+
+def test_evaluate_on_the_revised_plant(tmp_path):
+    """--plant revised flies the checkpoint with SPEC §4.1's revised parameters (recorded in the JSON); the same
+    episodes then end otherwise than on the nominal plant."""
+    import dataclasses
+    import json
+
+    from mjx_gap.plant import PlantParams
+    from train.evaluate import main
+
+    runs = {}
+    for plant in ("nominal", "revised"):
+        out = tmp_path / f"{plant}.json"
+        assert main(["--checkpoint", "pretrained/expert", "--episodes", "3", "--physics", "jax", "--plant", plant,
+                     "--json", str(out)]) == 0  # fmt: skip
+        runs[plant] = json.loads(out.read_text())
+    assert runs["revised"]["params"] == dataclasses.asdict(PlantParams.revised())
+    assert runs["nominal"]["params"] == dataclasses.asdict(PlantParams.nominal())
+    assert runs["revised"]["results"]["train"]["mean_return"] != runs["nominal"]["results"]["train"]["mean_return"]
 
 
 def test_evaluate_flies_the_expert_on_the_tracker(tmp_path):

@@ -101,7 +101,7 @@ def test_trace_agrees_with_replay_and_the_expert_flies_a_level_gate():
     with pytest.raises(ValueError, match="exactly one"):
         fe.trace(0.0, CFG)
     # the committed expert crosses a level gate cleanly from the nominal start (measured with MJX in the docs)
-    flown = fe.fly("pretrained/expert", 0.0, CFG, steps=150)
+    flown = fe.fly("pretrained/expert_first", 0.0, CFG, steps=150)
     assert flown["clean"] and not flown["collision"] and flown["d_goal_end"] < 0.3
 
 

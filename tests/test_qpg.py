@@ -134,6 +134,18 @@ def test_trainer_runs_resumes_exactly_and_evaluates(curriculum_run):
     assert cfg2 == cfg
     ev = evaluate(cfg.env, make_policy(cfg, ap, stats), jax.random.PRNGKey(0), 4, batch=4)
     assert 0.0 <= ev["success"] <= 1.0 and ev["episodes"] == 4
+    # <out>/best: the policy of the first periodic evaluation with the highest success, which it reproduces
+    import json
+
+    from mjx_gap.env import full_distribution
+
+    rows = np.loadtxt(root / "a" / "eval.csv", delimiter=",", skiprows=1, usecols=(0, 3), ndmin=2)
+    best = json.loads((root / "a" / "best" / "config.json").read_text())
+    assert best["iteration"] == int(rows[np.argmax(rows[:, 1]), 0]) and best["eval_success"] == rows[:, 1].max()
+    _, bap, bstats, _, _ = load_policy(str(root / "a" / "best"))
+    key = jax.random.PRNGKey(10_000 + best["iteration"] - 1)
+    again = evaluate(full_distribution(cfg.env), make_policy(cfg, bap, bstats), key, cfg.eval_envs, batch=cfg.eval_envs)
+    assert again["success"] == best["eval_success"]
 
 
 def test_value_grad_weight_warmup_and_ramp():
@@ -587,3 +599,44 @@ def test_imitation_epochs_replay_the_rollouts_imitation_loss_and_lower_it():
             dataclasses.replace(cfg, **bad)
     with pytest.raises(ValueError, match="imitation_epochs"):
         QPGConfig(imitation_epochs=1)
+
+
+def test_clearance_schedule_switches_the_weight_at_its_iterations(tmp_path):
+    """``phase_config`` picks the weight in force, and a scheduled run equals its iterations stepped by hand with
+    the trainers of each weight and the optimisers restarted at the switch (resumed across the switch too)."""
+    from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, make_trainer, phase_config, restart_optimizers, train
+
+    cfg = QPGConfig(clear_at=(3, 5), clear_weights=(100, 300))
+    assert cfg.clear_at == (3, 5) and cfg.clear_weights == (100.0, 300.0)
+    assert [phase_config(cfg, it).env.w_clear for it in (0, 2, 3, 4, 5, 99)] == [10.0, 10.0, 100.0, 100.0, 300.0, 300.0]
+    assert phase_config(cfg, 4).clear_at == () and phase_config(cfg, 4).clear_weights == ()
+    for bad in (dict(clear_at=(3,), clear_weights=()), dict(clear_at=(3, 3), clear_weights=(1, 2)),
+                dict(clear_at=(0,), clear_weights=(1,)), dict(clear_at=(2,), clear_weights=(-1,))):  # fmt: skip
+        with pytest.raises(ValueError, match="clear_"):
+            QPGConfig(**bad)
+
+    env = dataclasses.replace(
+        PRESETS["qpg"].env,
+        episode_steps=40,
+        goal_hold_steps=10,
+        w_clear=0.0,
+        start_near_gate=1.0,
+        near_gate_distance=(0.02, 0.1),
+        near_gate_lateral=0.3,
+    )  # at the frame
+    small = dict(env=env, num_envs=8, horizon=8, iterations=3, eval_every=0, checkpoint_every=1, hidden=(16, 16),
+                 critic_epochs=1, tensorboard=False)  # fmt: skip
+    run = QPGConfig(**small, clear_at=(2,), clear_weights=(1000.0,))
+    quiet = lambda *_: None  # noqa: E731
+    got = train(run, str(tmp_path / "a"), log=quiet)
+    train(run, str(tmp_path / "b"), log=quiet, stop_at=1)
+    resumed = train(run, str(tmp_path / "b"), log=quiet)
+    init, step0 = make_trainer(QPGConfig(**small))
+    _, step1 = make_trainer(QPGConfig(**dict(small, env=dataclasses.replace(env, w_clear=1000.0))))
+    ts = restart_optimizers(run, step0(step0(init(jax.random.PRNGKey(0)), None)[0], None)[0])
+    ts = step1(ts, None)[0]
+    flat = lambda t: jax.flatten_util.ravel_pytree(t.actor_params)[0]  # noqa: E731
+    np.testing.assert_allclose(flat(got), flat(ts), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(flat(resumed), flat(ts), rtol=1e-5, atol=1e-6)
+    wrong = step0(step0(step0(init(jax.random.PRNGKey(0)), None)[0], None)[0], None)[0]
+    assert not np.allclose(flat(wrong), flat(ts), rtol=1e-5, atol=1e-6)  # the switch changed the update

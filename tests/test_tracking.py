@@ -149,7 +149,7 @@ def test_train_bc_track_refuses_demos_without_their_seeds(tmp_path, capsys):
         bc.main(["--track", "--demos", str(tmp_path / "d.npz"), "--out", str(tmp_path / "o")])
     assert "--demos-seeds" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        bc.main(["--track", "--dagger", "pretrained/expert", "--starts", "2", "--out", str(tmp_path / "o")])
+        bc.main(["--track", "--dagger", "pretrained/expert_first", "--starts", "2", "--out", str(tmp_path / "o")])
     assert "does not combine" in capsys.readouterr().err
 
 
@@ -272,7 +272,7 @@ def test_library_from_policy_keeps_the_policys_successful_flights_as_plans():
     """The committed QPG expert flies from eight starts: the plans kept are exactly the flights that succeed, with the
     policy's own first actions. Replayed open loop and continued by the same policy, each kept plan succeeds again and
     each dropped start fails again (an independent path: ``record`` with a policy tail)."""
-    run, steps = "pretrained/expert", 60  # the QPG expert: about half its flights succeed
+    run, steps = "pretrained/expert_first", 60  # the QPG expert: about half its flights succeed
     key = jax.random.PRNGKey(11)
     (g, s, go, u), rate = dm.library_from_policy(CFG, run, key, 8, steps, chunk=4)
     gates, starts, goals = fe.sample_problem_batch(CFG, key, 8)

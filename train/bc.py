@@ -1,7 +1,7 @@
 """Behaviour-clone the privileged expert from trajectory-optimised demonstrations (a warm start for QPG).
 
     python -m train.bc --plans docs/results/feasibility/mjx_400.json --starts 1024 [--seed 0] [--iters 300]
-        [--init-from pretrained/expert] [--updates 3000] [--demos-out DEMOS.npz] --out runs/bc
+        [--init-from pretrained/expert_first] [--updates 3000] [--demos-out DEMOS.npz] --out runs/bc
     python -m train.bc --demos DEMOS.npz [DEMOS2.npz ...] --out runs/bc        # fit recorded demonstrations
     python -m train.bc --dagger runs/bc --starts 1024 --demos DEMOS.npz --demos-out DAGGER.npz --out runs/bc2
 
@@ -42,7 +42,7 @@ import time
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="run directory to write (config.json, policy.msgpack, bc.json)")
-    ap.add_argument("--init-from", default="pretrained/expert", help="QPG run the clone starts from")
+    ap.add_argument("--init-from", default="pretrained/expert_first", help="QPG run the clone starts from")
     ap.add_argument("--plans", default=None, help="JSON of a nominal feasibility sweep (feasibility --out)")
     ap.add_argument("--starts", type=int, default=0, help="plan from this many starts (needs --plans)")
     ap.add_argument("--demos", nargs="+", default=None, help="fit these recorded demonstrations (.npz), too")

@@ -1,6 +1,7 @@
 """Evaluate a checkpoint per SPEC §11 (MJX physics by default, deterministic actions).
 
 python -m train.evaluate --checkpoint DIR --suite {train,real,shapes} --episodes N --seed S [--json PATH] [--tracker]
+                         [--plant {nominal,revised}]
 
 ``--tracker`` flies a privileged expert on ``mjx_gap.estimate``'s reading of the masks and the low-dimensional values
 (the student's inputs alone): a visual policy made of a fixed estimator and the frozen expert (docs/DEVIATIONS.md 25).
@@ -77,6 +78,8 @@ def main(argv=None):
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--physics", default="mjx", choices=("mjx", "jax"), help="reported numbers use mjx")
+    ap.add_argument("--plant", default=None, choices=("nominal", "revised"),
+                    help="SPEC §4.1 parameter set to fly (default: the one the checkpoint trained on)")  # fmt: skip
     ap.add_argument("--batch", type=int, default=1000, help="episodes per jitted batch")
     ap.add_argument("--json", default=None)
     ap.add_argument("--gate-roll-max-deg", type=float, default=None,
@@ -112,6 +115,10 @@ def main(argv=None):
         policy = make_policy(cfg, actor_params, stats)
     results = {}
     env_base = dataclasses.replace(cfg.env, physics=a.physics)
+    if a.plant is not None:
+        from mjx_gap.plant import PlantParams
+
+        env_base = dataclasses.replace(env_base, params=getattr(PlantParams, a.plant)())
     if a.tracker:
         if policy.carry_dim != 0:
             ap.error("--tracker needs a privileged expert checkpoint (this policy is recurrent: a visual one?)")
@@ -159,9 +166,8 @@ def main(argv=None):
             "           under-roll at the gate [deg] (gate roll − drone roll at the crossing or the end, median): "
             + "  ".join(f"{k}: {v:+.0f}" for k, v in res["under_roll_by_roll_deg"].items())
         )
-    out = dict(
-        checkpoint=a.checkpoint, suite=a.suite, seed=a.seed, physics=a.physics, tracker=a.tracker, results=results
-    )
+    out = dict(checkpoint=a.checkpoint, suite=a.suite, seed=a.seed, physics=a.physics, tracker=a.tracker,
+               plant=a.plant or "checkpoint's", params=dataclasses.asdict(env_base.params), results=results)  # fmt: skip
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=2)

@@ -1,6 +1,6 @@
 """The feasible plans of `mjx_gap.tools.feasibility` beside a checkpoint's own flight from the same start.
 
-    python -m viz.feasibility RESULTS.json --roll-deg 45 80 [--expert pretrained/expert] [--label expert] [--physics jax] --out FIG.png
+    python -m viz.feasibility RESULTS.json --roll-deg 45 80 [--expert pretrained/expert_first] [--label expert] [--physics jax] --out FIG.png
 
 Four panels against the distance along the gate normal: roll error about the gate normal (gate minus drone, so
 > 0 is under-rolled), height relative to the gate centre, speed, and the thrust command (tanh output). Solid: the
@@ -22,7 +22,7 @@ def plot(
     results_path: str,
     rolls_deg,
     out: str,
-    expert: str | None = "pretrained/expert",
+    expert: str | None = "pretrained/expert_first",
     physics: str = "jax",
     label: str = "expert",
 ):
@@ -81,7 +81,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("results", help="JSON written by python -m mjx_gap.tools.feasibility --out")
     ap.add_argument("--roll-deg", type=float, nargs="+", default=[45, 80])
-    ap.add_argument("--expert", default="pretrained/expert", help="checkpoint to fly beside the plans ('' for none)")
+    ap.add_argument(
+        "--expert", default="pretrained/expert_first", help="checkpoint to fly beside the plans ('' for none)"
+    )
     ap.add_argument("--label", default="expert", help="legend name of the --expert checkpoint's flights")
     ap.add_argument("--physics", choices=("mjx", "jax"), default="jax")
     ap.add_argument("--out", required=True)

@@ -3,7 +3,7 @@
     python -m mjx_gap.tools.feasibility [--roll-deg 0 10 ... 90] [--iters 300] [--init chain hover [expert]]
         [--physics mjx|jax] [--plant nominal|revised] [--out FILE.json]
     python -m mjx_gap.tools.feasibility --starts 24 --plans SWEEP.json [--seed 0] [--out FILE.json]
-    python -m mjx_gap.tools.feasibility --fly-expert [--expert pretrained/expert] [--out FILE.json]
+    python -m mjx_gap.tools.feasibility --fly-expert [--expert pretrained/expert_first] [--out FILE.json]
 
 For each gate roll: a fixed start (2 m in front of the gate centre on its axis, level, at rest, hover thrust; gate
 centre at 1.4 m, no yaw: the middle of SPEC §5's reset distribution) and an open-loop plan of ``--steps`` control
@@ -381,7 +381,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=None, help="plan length in control steps, 100 per second (150)")
     ap.add_argument("--knot", type=int, default=5, help="control steps between knots")
     ap.add_argument("--init", nargs="+", choices=("chain", "hover", "expert"), default=["chain", "hover"])
-    ap.add_argument("--expert", default="pretrained/expert", help="run directory for --init expert")
+    ap.add_argument("--expert", default="pretrained/expert_first", help="run directory for --init expert")
     ap.add_argument("--physics", choices=("mjx", "jax"), default="mjx", help="physics of the replay check")
     ap.add_argument("--max-speed", type=float, default=0.0, help="speed limit of the plans [m/s] (0: none)")
     ap.add_argument("--plant", choices=("nominal", "revised"), default="nominal", help="SPEC §4.1 parameter set")

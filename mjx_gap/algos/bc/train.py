@@ -38,7 +38,7 @@ from mjx_gap.networks import RunningStats, widen_mlp
 
 @dataclasses.dataclass(frozen=True)
 class BCConfig:
-    init_from: str = "pretrained/expert"
+    init_from: str = "pretrained/expert_first"
     """QPG run directory whose networks (sizes and weights), critic and config the clone starts from."""
     updates: int = 3000
     """Adam updates (cosine decay of the learning rate to 5 % over them)."""

@@ -195,6 +195,14 @@ class QPGConfig:
     with a note where it is not installed). The CSVs are always written."""
     max_minutes: float = 0.0
     """Stop (and checkpoint) after this many minutes of this run (0: no limit)."""
+    clear_at: tuple[int, ...] = ()
+    """Iterations (increasing) at which the clearance cost's weight changes to the matching ``clear_weights`` entry;
+    before the first, ``env.w_clear`` holds. A weight large enough for clean passes keeps a fresh policy from
+    approaching the frame at all; raised once the policy flies through and hovers, it makes the passes clean. At
+    each change both optimisers start afresh (moments and learning-rate schedules), as a fine-tune of the previous
+    phase's networks would."""
+    clear_weights: tuple[float, ...] = ()
+    """The clearance weights of ``clear_at``, one per entry."""
 
     def __post_init__(self):
         if self.horizon < 1 or self.num_envs < 1 or self.iterations < 1:
@@ -241,6 +249,14 @@ class QPGConfig:
                              "qpg_weight = 0 and obs_gradient off")  # fmt: skip
         if self.num_envs % self.imitation_minibatches:
             raise ValueError("num_envs must divide into imitation_minibatches")
+        at = tuple(int(i) for i in self.clear_at)
+        object.__setattr__(self, "clear_at", at)  # --set parses numbers as floats
+        object.__setattr__(self, "clear_weights", tuple(float(w) for w in self.clear_weights))
+        if len(at) != len(self.clear_weights) or any(b <= a for a, b in zip(at, at[1:])) or any(i < 1 for i in at):
+            raise ValueError(f"clear_at must be increasing positive iterations, one per clear_weights entry, got "
+                             f"{self.clear_at} and {self.clear_weights}")  # fmt: skip
+        if any(w < 0 for w in self.clear_weights):
+            raise ValueError(f"clear_weights must be >= 0, got {self.clear_weights}")
 
 
 # CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
@@ -1002,6 +1018,14 @@ def _tensorboard(out_dir: str, log):
     return SummaryWriter(os.path.join(out_dir, "tb"))
 
 
+def best_success(eval_csv: str) -> float:
+    """The highest success among the periodic evaluations in ``eval_csv`` (-1 without any)."""
+    if not os.path.exists(eval_csv):
+        return -1.0
+    with open(eval_csv, newline="") as f:
+        return max((float(r["success"]) for r in csv.DictReader(f) if r.get("success")), default=-1.0)
+
+
 def append_csv_row(path: str, row: dict):
     """Append ``row`` to a CSV file, writing the header for a new file; an existing file keeps its columns (a run
     resumed by a newer version of the code does not shift them: new keys are dropped, missing ones left empty)."""
@@ -1112,11 +1136,36 @@ def _start_run(cfg: QPGConfig, out_dir: str, init, resume: bool, log) -> tuple[T
     return ts, 0.0
 
 
+def restart_optimizers(cfg: QPGConfig, ts: TrainState, stacked: bool = False) -> TrainState:
+    """``ts`` with fresh optimiser states (Adam's moments, the learning-rate schedules' step counts); ``stacked``:
+    the state of several seeds along a leading axis."""
+    actor_opt, critic_opt = _optimizers(cfg)
+    init_a, init_c = (jax.vmap(actor_opt.init), jax.vmap(critic_opt.init)) if stacked else (actor_opt.init,
+                                                                                              critic_opt.init)  # fmt: skip
+    return ts.replace(actor_opt=init_a(ts.actor_params), critic_opt=init_c(ts.critic_params))
+
+
+def phase_config(cfg: QPGConfig, it: int) -> QPGConfig:
+    """The config that iteration ``it`` (0-based) trains with: ``env.w_clear`` replaced by the ``clear_weights`` entry
+    of the last ``clear_at`` at or before ``it``, and the schedule itself dropped."""
+    w = cfg.env.w_clear
+    for at, weight in zip(cfg.clear_at, cfg.clear_weights):
+        if it >= at:
+            w = weight
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, w_clear=w), clear_at=(), clear_weights=())
+
+
 def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: bool, log, stop_at) -> list:
     """The training loop of ``train`` (one run) and ``train_seeds`` (several, vmapped)."""
     n = len(out_dirs)
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
-    init, iteration = make_trainer(cfgs[0]) if n == 1 else make_seeds_trainer(dataclasses.replace(cfg, seed=0))
+
+    def trainer(it):
+        c = phase_config(cfg, it)
+        return make_trainer(dataclasses.replace(c, seed=seeds[0])) if n == 1 else make_seeds_trainer(
+            dataclasses.replace(c, seed=0))  # fmt: skip
+
+    init, _ = trainer(0)
     demos = None
     if cfg.bc_weight > 0:
         demos = load_bc_demos(cfg.bc_demos)
@@ -1148,8 +1197,17 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
     files = [open(os.path.join(d, "metrics.csv"), "a", newline="") for d in out_dirs]
     writers = [None] * n
     t_last = time.time()
+    phase = None
     try:
         for it in range(start_it, cfg.iterations):
+            if phase_config(cfg, it) != phase:  # the clearance schedule's next weight: the step is compiled anew
+                phase = phase_config(cfg, it)
+                _, iteration = trainer(it)
+                if it in cfg.clear_at:
+                    ts = restart_optimizers(cfg, ts, stacked=n > 1)
+                if cfg.clear_at:
+                    log(f"iteration {it + 1}: clearance weight env.w_clear = {phase.env.w_clear:g}"
+                        + (", optimisers restarted" if it in cfg.clear_at else ""))  # fmt: skip
             ts, m = iteration(ts, demos)
             m = jax.device_get(m)
             now = time.time()
@@ -1235,7 +1293,11 @@ def _evaluate_run(cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: f
     erow = dict(
         iteration=it + 1, minutes=train_seconds / 60, **{k: v for k, v in ev.items() if not isinstance(v, dict)}
     )
-    append_csv_row(os.path.join(out_dir, "eval.csv"), erow)
+    path = os.path.join(out_dir, "eval.csv")
+    if ev["success"] > best_success(path):  # the policy of the best periodic evaluation so far, in <out>/best
+        save_policy_run(os.path.join(out_dir, "best"), cfg, ts.actor_params, ts.obs_stats, ts.critic_params,
+                        ts.target_params, dict(iteration=it + 1, eval_success=ev["success"]))  # fmt: skip
+    append_csv_row(path, erow)
     _tb_scalars(tb, "eval", erow, it + 1, flush=True)
     log(f"  {prefix}eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
         f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
