@@ -8,7 +8,8 @@ the surrogate against through the full pure-JAX model with substeps (h = 64); on
 times and peak device memory where the backend reports it. ``--only collisions``: the environment's batched step
 without collision detection, with every world's contacts, and with the broad phase, at 0, 5 and 20% of the worlds
 in the gate plane. ``--only seeds [--seeds 1 3]``: one QPG iteration of several
-seeds in one program (``train_seeds``) against one seed.
+seeds in one program (``train_seeds``) against one seed. ``--only export``: one policy step's latency, exported
+to ONNX and run by onnxruntime on the CPU (1 thread, all threads), beside the jitted JAX step.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def _peak_mb():
@@ -285,6 +287,52 @@ def bench_iteration_split(n: int, physics: str):
     return times, comps
 
 
+def bench_export_latency(reps: int = 200):
+    """Per-step latency [ms] of one world's policy step: the visual actor (random weights, SPEC §10's sizes) and the
+    committed expert, exported to ONNX and run by onnxruntime on the CPU with 1 thread and with all threads, beside
+    the same step jitted in JAX. Returns [(name, ms)]."""
+    import onnxruntime as ort
+
+    from mjx_gap.algos.qpg.train import ActorSpec, QPGConfig, load_policy, make_policy
+    from mjx_gap.env import PRIVILEGED_DIM, EnvConfig
+    from mjx_gap.export import expert_model, visual_model
+    from mjx_gap.networks import RunningStats
+
+    cfg = QPGConfig(actor="visual", env=EnvConfig(visual=True))
+    spec = ActorSpec(cfg)
+    vp = spec.init(jax.random.PRNGKey(0))
+    vis = make_policy(cfg, vp, RunningStats.create(PRIVILEGED_DIM))
+    rng = np.random.default_rng(0)
+    feeds = dict(mask=(rng.random((1, *spec.mask_shape)) < 0.01).astype(np.float32),
+                 lowdim=rng.normal(size=(1, 12)).astype(np.float32), carry=np.zeros((1, spec.carry_dim), np.float32))  # fmt: skip
+    ecfg, eap, est, _, _ = load_policy("pretrained/expert")
+    exp = make_policy(ecfg, eap, est)
+    obs = rng.normal(size=(1, PRIVILEGED_DIM)).astype(np.float32)
+    cases = (("visual actor", visual_model(spec.net, vp, tuple(spec.mask_shape)), feeds, vis,
+              ({"mask": feeds["mask"][0], "lowdim": feeds["lowdim"][0]}, feeds["carry"][0])),
+             ("expert", expert_model(eap, est), dict(obs=obs), exp, ({"privileged": obs[0]}, np.zeros(0, np.float32))))  # fmt: skip
+
+    def ms(fn):
+        fn()
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        return 1e3 * (time.perf_counter() - t0) / reps
+
+    out = []
+    for name, model, feed, policy, (o, c) in cases:
+        for threads in (1, 0):
+            so = ort.SessionOptions()
+            so.intra_op_num_threads = threads
+            sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+            label = "1 thread" if threads == 1 else "all threads"
+            out.append((f"{name} step, onnxruntime CPU, {label}", ms(lambda s=sess, f=feed: s.run(None, f))))
+        step = jax.jit(lambda ob, ca, p=policy: p.apply(p.params, ob, ca))
+        out.append((f"{name} step, JAX jit ({jax.default_backend()})",
+                    ms(lambda st=step, ob=o, ca=c: jax.block_until_ready(st(ob, ca)))))  # fmt: skip
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=None)
@@ -294,7 +342,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="small sizes (CPU)")
     ap.add_argument("--near-fraction", type=float, default=0.1, help="worlds near the gate in the gated row")
     ap.add_argument("--capacity", type=float, default=0.25, help="collision_capacity of the gated rows")
-    ap.add_argument("--only", choices=("all", "steps", "collisions", "iterations", "visual", "seeds"), default="all")
+    ap.add_argument(
+        "--only", choices=("all", "steps", "collisions", "iterations", "visual", "seeds", "export"), default="all"
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 3], help="seed counts of the seeds rows")
     ap.add_argument("--visual-horizon", type=int, default=64, help="h of the stage-2 iteration row")
     ap.add_argument("--compile-only", action="store_true", help="stage-2 row: memory analysis without running it")
@@ -357,6 +407,8 @@ def main(argv=None):
             dt, c = bench_iteration(a.iter_envs, physics, a.capacity, seeds=k)
             add(f"QPG iteration, {k} seed(s) in one program ({physics}, cap {a.capacity:.0%})", a.iter_envs, dt,
                 "s / iteration", c)  # fmt: skip
+    for name, t in bench_export_latency() if a.only == "export" else ():
+        add(name, 1, t, "ms / step", 0.0)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(dict(info=info, rows=rows), f, indent=2)

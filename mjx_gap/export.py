@@ -140,11 +140,44 @@ def checkpoint_model(ckpt_dir: str):
     return expert_model(actor_params, stats)
 
 
+def fly_onnx(model, env_cfg, key, episodes: int):
+    """Fly ``episodes`` full episodes with ``model`` run step by step in onnxruntime (CPU), the environment stepped
+    in JAX (``env_cfg.physics``: MJX by default) exactly as ``qpg.train.evaluate`` steps it, from the resets that
+    ``evaluate(env_cfg, ..., key, episodes, batch=episodes)`` draws. Returns the per-episode success flags (bool)."""
+    import jax
+    import onnxruntime as ort
+
+    from mjx_gap.env import GapEnv, step_frozen
+
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    names = [i.name for i in sess.get_inputs()]
+    env = GapEnv(env_cfg)
+    s = jax.vmap(env.reset)(jax.random.split(jax.random.split(key)[1], episodes))
+    step = jax.jit(lambda st, a: step_frozen(env, st, a))
+    carry = None
+    if "carry" in names:
+        carry = np.zeros((episodes, next(i for i in sess.get_inputs() if i.name == "carry").shape[1]), np.float32)
+    for _ in range(env_cfg.episode_steps):
+        obs = jax.device_get(s.obs)
+        if carry is None:
+            (action,) = sess.run(["action"], {"obs": np.asarray(obs["privileged"], np.float32)})
+        else:
+            action, carry = sess.run(["action", "carry_out"], {"mask": np.asarray(obs["mask"], np.float32),
+                                                               "lowdim": obs["lowdim"], "carry": carry})  # fmt: skip
+        s = step(s, action)
+    return np.asarray(s.metrics["success"])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", required=True, help="run directory with config.json and policy.msgpack")
     ap.add_argument("--out", required=True, help="the .onnx file to write")
+    ap.add_argument("--verify", type=int, default=0, metavar="EPISODES",
+                    help="then fly this many episodes of the train suite with the written model in onnxruntime and "
+                         "with the JAX policy (MJX physics, seed 0) and compare their success")  # fmt: skip
     a = ap.parse_args(argv)
+    if a.verify < 0:
+        ap.error(f"--verify {a.verify}: a number of episodes must be >= 0")
     for name in ("config.json", "policy.msgpack"):
         if not os.path.isfile(os.path.join(a.checkpoint, name)):
             ap.error(f"--checkpoint {a.checkpoint}: no {name} there (not a run directory)")
@@ -161,6 +194,19 @@ def main(argv=None) -> int:
     ins = ", ".join(i.name for i in model.graph.input)
     outs = ", ".join(o.name for o in model.graph.output)
     print(f"wrote {a.out}: inputs {ins} -> outputs {outs} (opset {OPSET})")
+    if a.verify:
+        import jax
+
+        from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
+        from mjx_gap.env import full_distribution
+
+        cfg, ap_, stats, _, _ = load_policy(a.checkpoint)
+        env_cfg = full_distribution(cfg.env)
+        key = jax.random.PRNGKey(0)
+        got = fly_onnx(model, env_cfg, key, a.verify)
+        ref = evaluate(env_cfg, make_policy(cfg, ap_, stats), key, a.verify, batch=a.verify)["success"]
+        print(f"closed loop, {a.verify} episodes ({env_cfg.physics}): success onnxruntime {got.mean():.3f}, "
+              f"JAX {ref:.3f}")  # fmt: skip
     return 0
 
 

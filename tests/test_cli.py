@@ -25,6 +25,24 @@ def test_expert_overrides_build_a_config():
             build_config(make_parser().parse_args(["--preset", "cpu", "--set", *bad]))
 
 
+def test_expert_stop_at_ends_the_call_with_a_checkpoint_and_resumes(tmp_path, capsys):
+    import json
+
+    from train.expert import main
+
+    argv = ["--preset", "qpg", "--num-envs", "8", "--horizon", "4", "--iterations", "5", "--eval-every", "0",
+            "--set", "hidden=16,16", "--set", "critic_epochs=1", "--set", "tensorboard=false",
+            "--set", "env.episode_steps=20", "--set", "env.goal_hold_steps=5", "--out", str(tmp_path / "r")]  # fmt: skip
+    main([*argv, "--stop-at", "2"])
+    rows = (tmp_path / "r" / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 3 and json.loads((tmp_path / "r" / "config.json").read_text())["config"]["iterations"] == 5
+    main([*argv, "--stop-at", "4"])  # resumes at 2, stops after 4
+    assert len((tmp_path / "r" / "metrics.csv").read_text().splitlines()) == 5
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--stop-at", "0"])
+    assert e.value.code == 2 and "--stop-at 0" in capsys.readouterr().err
+
+
 def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
     """`--preset gpu_continue --init-from RUN` resolves to the config stored with pretrained/expert_first (phase 2 of its
     training, DEVIATIONS 22) apart from the per-call time limit; it refuses to run without a run to start from."""

@@ -86,3 +86,21 @@ def test_cli_writes_the_model_and_refuses_bad_paths(tmp_path, capsys):
             main(argv)
         assert e.value.code == 2 and why in capsys.readouterr().err
     assert not (tmp_path / "x.onnx").exists()
+
+
+def test_exported_expert_flies_the_episodes_the_jax_policy_flies():
+    """Closed loop: the exported expert, stepped in onnxruntime inside the environment's loop, succeeds in the same
+    episodes as the JAX policy under ``evaluate`` (pure-JAX physics here; the CLI's --verify uses MJX)."""
+    from mjx_gap.algos.qpg.train import _eval_runner, load_policy, make_policy
+    from mjx_gap.env import full_distribution
+    from mjx_gap.export import checkpoint_model, fly_onnx
+
+    cfg, ap, stats, _, _ = load_policy("pretrained/expert")
+    env_cfg = dataclasses.replace(full_distribution(cfg.env), physics="jax", gate_roll_max=0.5)
+    key = jax.random.PRNGKey(0)
+    got = fly_onnx(checkpoint_model("pretrained/expert"), env_cfg, key, 12)
+    pol = make_policy(cfg, ap, stats)
+    final = _eval_runner(env_cfg, pol.apply, pol.carry_dim, 12)(pol.params, jax.random.split(key)[1])[0]
+    ref = np.asarray(final["success"])
+    assert got.shape == (12,) and ref.any()  # some episodes succeed, so agreement is not all-zero
+    assert (got != ref).sum() <= 1, (got, ref)

@@ -100,6 +100,9 @@ def make_parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-every", type=int)
     ap.add_argument("--eval-envs", type=int)
     ap.add_argument("--max-minutes", type=float)
+    ap.add_argument("--stop-at", type=int, metavar="N",
+                    help="end this call after iteration N with a checkpoint (the learning rates still decay over "
+                         "--iterations); the same command resumes")  # fmt: skip
     ap.add_argument("--log-std-init", type=float)
     ap.add_argument("--reward-scale", type=float)
     ap.add_argument("--physics", choices=("mjx", "jax"))
@@ -137,6 +140,8 @@ def main(argv=None):
     except ValueError as e:  # the config's own checks (a wrong size, a rate out of range): a usage error
         ap.error(str(e))
     out = a.out or f"runs/expert_{a.preset}"
+    if a.stop_at is not None and a.stop_at < 1:
+        ap.error(f"--stop-at {a.stop_at}: an iteration must be >= 1")
     if a.seeds and a.algo == "ppo":
         raise SystemExit("--seeds is for QPG and its baselines; run PPO once per --seed")
     if a.algo == "ppo":
@@ -156,10 +161,10 @@ def main(argv=None):
 
         if a.final_eval:
             raise SystemExit("--final-eval takes one run: evaluate each OUT/seed_<SEED> with train.evaluate")
-        train_seeds(cfg, out, a.seeds, resume=not a.no_resume)
+        train_seeds(cfg, out, a.seeds, resume=not a.no_resume, stop_at=a.stop_at)
         print(f"runs: {', '.join(f'{out}/seed_{s}' for s in a.seeds)}")
         return 0
-    ts = train(cfg, out, resume=not a.no_resume)
+    ts = train(cfg, out, resume=not a.no_resume, stop_at=a.stop_at)
     if a.final_eval:
         import jax
 

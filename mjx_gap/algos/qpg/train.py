@@ -195,14 +195,6 @@ class QPGConfig:
     with a note where it is not installed). The CSVs are always written."""
     max_minutes: float = 0.0
     """Stop (and checkpoint) after this many minutes of this run (0: no limit)."""
-    clear_at: tuple[int, ...] = ()
-    """Iterations (increasing) at which the clearance cost's weight changes to the matching ``clear_weights`` entry;
-    before the first, ``env.w_clear`` holds. A weight large enough for clean passes keeps a fresh policy from
-    approaching the frame at all; raised once the policy flies through and hovers, it makes the passes clean. At
-    each change both optimisers start afresh (moments and learning-rate schedules), as a fine-tune of the previous
-    phase's networks would."""
-    clear_weights: tuple[float, ...] = ()
-    """The clearance weights of ``clear_at``, one per entry."""
 
     def __post_init__(self):
         if self.horizon < 1 or self.num_envs < 1 or self.iterations < 1:
@@ -249,14 +241,6 @@ class QPGConfig:
                              "qpg_weight = 0 and obs_gradient off")  # fmt: skip
         if self.num_envs % self.imitation_minibatches:
             raise ValueError("num_envs must divide into imitation_minibatches")
-        at = tuple(int(i) for i in self.clear_at)
-        object.__setattr__(self, "clear_at", at)  # --set parses numbers as floats
-        object.__setattr__(self, "clear_weights", tuple(float(w) for w in self.clear_weights))
-        if len(at) != len(self.clear_weights) or any(b <= a for a, b in zip(at, at[1:])) or any(i < 1 for i in at):
-            raise ValueError(f"clear_at must be increasing positive iterations, one per clear_weights entry, got "
-                             f"{self.clear_at} and {self.clear_weights}")  # fmt: skip
-        if any(w < 0 for w in self.clear_weights):
-            raise ValueError(f"clear_weights must be >= 0, got {self.clear_weights}")
 
 
 # CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
@@ -1136,36 +1120,11 @@ def _start_run(cfg: QPGConfig, out_dir: str, init, resume: bool, log) -> tuple[T
     return ts, 0.0
 
 
-def restart_optimizers(cfg: QPGConfig, ts: TrainState, stacked: bool = False) -> TrainState:
-    """``ts`` with fresh optimiser states (Adam's moments, the learning-rate schedules' step counts); ``stacked``:
-    the state of several seeds along a leading axis."""
-    actor_opt, critic_opt = _optimizers(cfg)
-    init_a, init_c = (jax.vmap(actor_opt.init), jax.vmap(critic_opt.init)) if stacked else (actor_opt.init,
-                                                                                              critic_opt.init)  # fmt: skip
-    return ts.replace(actor_opt=init_a(ts.actor_params), critic_opt=init_c(ts.critic_params))
-
-
-def phase_config(cfg: QPGConfig, it: int) -> QPGConfig:
-    """The config that iteration ``it`` (0-based) trains with: ``env.w_clear`` replaced by the ``clear_weights`` entry
-    of the last ``clear_at`` at or before ``it``, and the schedule itself dropped."""
-    w = cfg.env.w_clear
-    for at, weight in zip(cfg.clear_at, cfg.clear_weights):
-        if it >= at:
-            w = weight
-    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, w_clear=w), clear_at=(), clear_weights=())
-
-
 def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: bool, log, stop_at) -> list:
     """The training loop of ``train`` (one run) and ``train_seeds`` (several, vmapped)."""
     n = len(out_dirs)
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
-
-    def trainer(it):
-        c = phase_config(cfg, it)
-        return make_trainer(dataclasses.replace(c, seed=seeds[0])) if n == 1 else make_seeds_trainer(
-            dataclasses.replace(c, seed=0))  # fmt: skip
-
-    init, _ = trainer(0)
+    init, iteration = make_trainer(cfgs[0]) if n == 1 else make_seeds_trainer(dataclasses.replace(cfg, seed=0))
     demos = None
     if cfg.bc_weight > 0:
         demos = load_bc_demos(cfg.bc_demos)
@@ -1197,17 +1156,8 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
     files = [open(os.path.join(d, "metrics.csv"), "a", newline="") for d in out_dirs]
     writers = [None] * n
     t_last = time.time()
-    phase = None
     try:
         for it in range(start_it, cfg.iterations):
-            if phase_config(cfg, it) != phase:  # the clearance schedule's next weight: the step is compiled anew
-                phase = phase_config(cfg, it)
-                _, iteration = trainer(it)
-                if it in cfg.clear_at:
-                    ts = restart_optimizers(cfg, ts, stacked=n > 1)
-                if cfg.clear_at:
-                    log(f"iteration {it + 1}: clearance weight env.w_clear = {phase.env.w_clear:g}"
-                        + (", optimisers restarted" if it in cfg.clear_at else ""))  # fmt: skip
             ts, m = iteration(ts, demos)
             m = jax.device_get(m)
             now = time.time()
