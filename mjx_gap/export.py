@@ -16,6 +16,7 @@ jax2tf) would bring orbax, equinox, TensorFlow or a model hub into the dependenc
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 
@@ -201,7 +202,7 @@ def main(argv=None) -> int:
         from mjx_gap.env import full_distribution
 
         cfg, ap_, stats, _, _ = load_policy(a.checkpoint)
-        env_cfg = full_distribution(cfg.env)
+        env_cfg = dataclasses.replace(full_distribution(cfg.env), physics="mjx")  # SPEC §11's evaluation physics
         key = jax.random.PRNGKey(0)
         got = fly_onnx(model, env_cfg, key, a.verify)
         ref = evaluate(env_cfg, make_policy(cfg, ap_, stats), key, a.verify, batch=a.verify)["success"]

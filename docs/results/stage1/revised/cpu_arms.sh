@@ -10,9 +10,9 @@ mkdir -p runs/cpu
 run() {
   local n=${1%%=*} flags=${1#*=}
   flags=${flags//rev/$REV}
-  .venv/bin/python -m train.expert --preset cpu --seed $SEED --out runs/cpu/${n}_s$SEED $flags 2>&1 | grep -v -i warp \
+  python -m train.expert --preset cpu --seed $SEED --out runs/cpu/${n}_s$SEED $flags 2>&1 | grep -v -i warp \
     > runs/cpu/${n}_s$SEED.log
-  .venv/bin/python -m train.evaluate --checkpoint runs/cpu/${n}_s$SEED --suite train --gate-roll-max-deg 0 --episodes 256 \
+  python -m train.evaluate --checkpoint runs/cpu/${n}_s$SEED --suite train --gate-roll-max-deg 0 --episodes 256 \
     --seed 0 --json runs/cpu/${n}_s$SEED/eval_mjx_roll0.json 2>&1 | grep -v -i warp | grep success \
     | sed "s/^/${n}_s$SEED /"
 }
