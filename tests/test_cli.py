@@ -182,3 +182,33 @@ def test_roll_tables_keep_an_exact_roll_in_one_bin_and_count_each_roll():
     assert t["success_by_gate_roll_deg"] == {"45": 0.5, "60": 1.0, "70": 0.0, "80": 1.0, "90": 1.0}
     spread = roll_tables(np.linspace(0, 90, 50), np.ones(50, bool), np.zeros(50))
     assert "success_by_gate_roll_deg" not in spread  # a distribution of rolls: bins only
+
+
+def test_evaluate_names_a_bad_checkpoint_and_exits_2(tmp_path, capsys):
+    """A config.json from another version, one that is not JSON, and a truncated policy.msgpack each get a one-line
+    error naming the file and the problem (exit status 2), and no result file."""
+    import json
+    import shutil
+
+    from train.evaluate import main
+
+    cases = {}
+    for name in ("foreign", "garbled", "truncated"):
+        d = tmp_path / name
+        shutil.copytree("pretrained/expert", d)
+        cases[name] = d
+    cfg = json.loads((cases["foreign"] / "config.json").read_text())
+    cfg["config"]["env"]["gate_colour"] = "red"
+    (cases["foreign"] / "config.json").write_text(json.dumps(cfg))
+    (cases["garbled"] / "config.json").write_text("{not json")
+    data = (cases["truncated"] / "policy.msgpack").read_bytes()
+    (cases["truncated"] / "policy.msgpack").write_bytes(data[: len(data) // 3])
+    why = {"foreign": "does not know (env.gate_colour)", "garbled": "is not a training config",
+           "truncated": "is corrupt"}  # fmt: skip
+    for name, d in cases.items():
+        out = tmp_path / f"{name}.json"
+        with pytest.raises(SystemExit) as e:
+            main(["--checkpoint", str(d), "--episodes", "2", "--physics", "jax", "--json", str(out)])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and why[name] in err and str(d) in err, err
+        assert not out.exists()

@@ -111,7 +111,10 @@ def main(argv=None):
         if over:
             print(f"note: the readout flown with {over} in place of its run's settings", file=sys.stderr)
     else:
-        cfg, actor_params, stats, _, _ = load_policy(a.checkpoint)
+        try:
+            cfg, actor_params, stats, _, _ = load_policy(a.checkpoint)
+        except (FileNotFoundError, ValueError) as e:
+            ap.error(f"--checkpoint {a.checkpoint}: {e}")
         policy = make_policy(cfg, actor_params, stats)
     results = {}
     env_base = dataclasses.replace(cfg.env, physics=a.physics)

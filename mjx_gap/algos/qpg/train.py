@@ -948,16 +948,28 @@ def run_algo(run_dir: str) -> str | None:
     path = os.path.join(run_dir, "config.json")
     if not os.path.exists(path):
         return None
-    with open(path) as f:
-        return json.load(f).get("algo")
+    try:
+        with open(path) as f:
+            return json.load(f).get("algo")
+    except (json.JSONDecodeError, AttributeError):  # not a config: load_config names the problem
+        return None
 
 
 def load_config(ckpt_dir: str) -> QPGConfig:
     path = os.path.join(ckpt_dir, "config.json")
     if not os.path.exists(path):
         raise FileNotFoundError(f"no config.json in {ckpt_dir!r}: not a checkpoint directory")
-    with open(path) as f:
-        return config_from_dict(json.load(f)["config"])
+    try:
+        with open(path) as f:
+            d = json.load(f)["config"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise ValueError(f"{path} is not a training config ({type(e).__name__}: {e})") from None
+    unknown = sorted(set(d) - {f.name for f in dataclasses.fields(QPGConfig)})
+    unknown += sorted(f"env.{k}" for k in set(d.get("env", {})) - {f.name for f in dataclasses.fields(EnvConfig)})
+    if unknown:
+        raise ValueError(f"{path} has fields this version does not know ({', '.join(unknown)}): written by another "
+                         "version or algorithm")  # fmt: skip
+    return config_from_dict(d)
 
 
 def mastered_roll(ckpt_dir: str, cfg: QPGConfig | None = None) -> float:
@@ -985,7 +997,11 @@ def load_policy(ckpt_dir: str):
     template = dict(actor_params=actor.init(jax.random.PRNGKey(0)), critic_params=cp, target_params=cp,
                     obs_stats=RunningStats.create(PRIVILEGED_DIM), iteration=jnp.zeros((), jnp.int32))  # fmt: skip
     with open(path, "rb") as f:
-        p = flax.serialization.from_bytes(template, f.read())
+        data = f.read()
+    try:
+        p = flax.serialization.from_bytes(template, data)
+    except Exception as e:  # msgpack's and flax's errors for truncated or foreign bytes have no common base
+        raise ValueError(f"{path} is corrupt or holds other networks than its config.json ({type(e).__name__})") from e
     return cfg, p["actor_params"], p["obs_stats"], p["critic_params"], p["target_params"]
 
 
