@@ -32,12 +32,14 @@ import pytest  # noqa: E402
 
 # Test-only: a persistent compilation cache in .jax_cache (MJX_GAP_TEST_CACHE=0 turns it off). Even in a clean
 # checkout the suite reuses it, since several tests compile the same programs: a clean-clone run without it took
-# 23 min 6 s against 15 min 12 s with it (2026-12-22, docs/RESULTS.md "CPU test suite"). Writing an entry once crashed
-# a worker (a segmentation fault in executable.serialize); so did a compilation without the cache: the rerun below
-# covers both.
+# 23 min 6 s against 15 min 12 s with it (docs/RESULTS.md "CPU test suite"). The pytest-xdist workers share it. Without
+# a size limit JAX's file cache takes no lock and writes an entry in place, so one worker could read an entry that
+# another was still writing and crash deserialising it (a segmentation fault in get_executable_and_time); with a
+# limit, reads and writes hold a file lock (the filelock package).
 if os.environ.get("MJX_GAP_TEST_CACHE", "1") != "0":
     jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_compilation_cache_max_size", 4 << 30)  # bytes; any limit turns the lock on
 
 
 # A worker that dies (a segmentation fault inside XLA's compiler or its serialiser, seen in three clean-clone runs of

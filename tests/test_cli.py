@@ -41,11 +41,15 @@ def test_expert_stop_at_ends_the_call_with_a_checkpoint_and_resumes(tmp_path, ca
     with pytest.raises(SystemExit) as e:
         main([*argv, "--stop-at", "0"])
     assert e.value.code == 2 and "--stop-at 0" in capsys.readouterr().err
+    (tmp_path / "f").write_text("keep")
+    with pytest.raises(SystemExit) as e:
+        main([*argv[:-1], str(tmp_path / "f")])
+    assert e.value.code == 2 and "is a file" in capsys.readouterr().err and (tmp_path / "f").read_text() == "keep"
 
 
 def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
-    """`--preset gpu_continue --init-from RUN` resolves to the config stored with pretrained/expert_first (phase 2 of its
-    training, DEVIATIONS 22) apart from the per-call time limit; it refuses to run without a run to start from."""
+    """`--preset gpu_continue --init-from RUN` resolves to the config stored with pretrained/expert_first (phase 2 of
+    its training, DEVIATIONS 22) apart from the per-call time limit; it refuses to run without a run to start from."""
     import dataclasses
 
     from mjx_gap.algos.qpg.train import load_config
@@ -53,7 +57,8 @@ def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
 
     cfg = build_config(make_parser().parse_args(["--preset", "gpu_continue", "--init-from", "pretrained/expert_first",
                                                  "--seed", "10"]))  # fmt: skip
-    assert cfg == dataclasses.replace(load_config("pretrained/expert_first"), max_minutes=0.0)
+    stored = load_config("pretrained/expert_first")  # its init_from names the folder's path when it was trained
+    assert cfg == dataclasses.replace(stored, max_minutes=0.0, init_from="pretrained/expert_first")
     with pytest.raises(SystemExit, match="--init-from"):
         build_config(make_parser().parse_args(["--preset", "gpu_continue"]))
     with pytest.raises(SystemExit, match="no policy.msgpack"):
