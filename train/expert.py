@@ -140,6 +140,8 @@ def main(argv=None):
     except ValueError as e:  # the config's own checks (a wrong size, a rate out of range): a usage error
         ap.error(str(e))
     out = a.out or f"runs/expert_{a.preset}"
+    if os.path.exists(out) and not os.path.isdir(out):
+        ap.error(f"--out {out} is a file; a run directory is needed")
     if a.stop_at is not None and a.stop_at < 1:
         ap.error(f"--stop-at {a.stop_at}: an iteration must be >= 1")
     if a.seeds and a.algo == "ppo":
