@@ -467,8 +467,8 @@ class GapEnv:
                                          roll_error(gate, sg(x_new.quat)), state.metrics["roll_error_at_gate"]),
         )  # fmt: skip
         new = state.replace(
-            quad=x_new, prev_action=action, step=step, passed=passed, clean_cross=clean_cross, collided=collided,
-            goal_streak=streak, reward=reward, done=terminated | truncated, terminated=terminated,
+            quad=x_new, prev_action=jnp.where(jnp.isfinite(action), action, 0.0), step=step, passed=passed,
+            clean_cross=clean_cross, collided=collided, goal_streak=streak, reward=reward, done=terminated | truncated, terminated=terminated,
             truncated=truncated, metrics=metrics,
         )  # fmt: skip
         key, kn = jax.random.split(state.key)

@@ -277,6 +277,24 @@ def test_nonfinite_state_terminates_and_is_counted():
     assert np.isfinite(float(n.reward)) and np.all(np.isfinite(np.asarray(n.obs["privileged"])))
 
 
+@pytest.mark.parametrize("bad", [jnp.nan, jnp.inf])
+def test_nonfinite_action_ends_the_episode_as_nonfinite(bad):
+    """A non-finite action (a diverged policy) ends that world's episode, counted as non-finite, with a finite state,
+    reward and observation; an auto-resetting batch goes on from a fresh episode."""
+    env = GapEnv(EnvConfig(physics="jax"))
+    s = env.reset(jax.random.PRNGKey(2))
+    n = jax.jit(env.step)(s, jnp.array([bad, 0.0, 0.0, 0.0]))
+    assert bool(n.terminated) and bool(n.metrics["nonfinite"]) and not bool(n.metrics["success"])
+    assert np.isfinite(float(n.reward)) and np.all(np.isfinite(np.asarray(n.obs["privileged"])))
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(n.quad))
+    venv = VecEnv(env, 2)
+    b = venv.reset(jax.random.PRNGKey(3))
+    nxt, stepped = jax.jit(venv.step)(b, jnp.array([[bad, 0, 0, 0], [0.0, 0, 0, 0]]))
+    assert np.asarray(stepped.metrics["nonfinite"]).tolist() == [True, False]
+    assert int(nxt.step[0]) == 0 and int(nxt.step[1]) == 1  # world 0 reset, world 1 flies on
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(nxt.quad))
+
+
 def test_step_frozen_holds_finished_worlds():
     """Worlds that end stay bit-identical from their last step on; the others step as step_batch steps them."""
     env = GapEnv(EnvConfig(physics="jax", episode_steps=40, goal_hold_steps=20))
