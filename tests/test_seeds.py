@@ -15,6 +15,21 @@ from mjx_gap.algos.bc.train import bc_loss
 from mjx_gap.algos.qpg.train import PRESETS, ActorSpec, load_bc_demos, load_config, make_trainer, train, train_seeds
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _no_persistent_cache():
+    """This module's programs stay out of the persistent compilation cache: serialising and deserialising the
+    vmapped-seeds iteration's executable crashed its worker (segmentation faults in put_executable_and_time and
+    get_executable_and_time, each time in this module)."""
+    from jax.experimental.compilation_cache import compilation_cache
+
+    before = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()  # JAX decides once per process whether the cache is used
+    yield
+    jax.config.update("jax_enable_compilation_cache", before)
+    compilation_cache.reset_cache()
+
+
 def demo_file(path, obs_value, act_value):
     """Two feasible plans whose steps all share one observation and action, and an infeasible one that differs."""
     obs = np.full((3, 6, 29), obs_value, np.float32)

@@ -159,7 +159,7 @@ def test_visual_actor_feature_projection_sizes():
 
 def test_masks_encoded_in_one_batch_give_the_per_step_outputs():
     """networks.encode_masks over a (B, T) stack of masks, fed step by step as features, gives the actor's outputs
-    and recurrent states of calling it on each mask (the distillation fit's path), with and without remat, and with
+    and recurrent states of calling it on each mask, with and without remat, and with
     the mask moments appended."""
     from mjx_gap.networks import VisualActor, encode_masks
 
@@ -233,7 +233,7 @@ def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
     cold = cfg("--cold-start")
     assert cold.critic_from == "" and cold.value_grad_warmup == 7 and cold.env == warm.env
     assert cold.init_critic and cfg("--set", "init_from=runs/d").init_critic  # (only with init_from, below)
-    assert not cfg("--cold-start", "--set", "init_from=runs/d").init_critic  # the distilled actor alone
+    assert not cfg("--cold-start", "--set", "init_from=runs/d").init_critic  # the fine-tuned actor alone
     assert cfg("--frozen-critic", "--set", "init_from=runs/d").init_critic
     assert cfg("--set", "env.w_hover=40", "--gate-roll-max-deg", "0").env.w_hover == 40.0
     assert cfg("--single-camera").env.cameras == "forward"

@@ -72,7 +72,7 @@ def main(argv=None):
     ap.add_argument(
         "--checkpoint",
         required=True,
-        help="run directory: config.json and policy.msgpack (QPG, BPTT, PPO, distillation) or readout.msgpack (readout)",
+        help="run directory: config.json and policy.msgpack (QPG, BPTT, PPO, behaviour cloning) or readout.msgpack (readout)",
     )
     ap.add_argument("--suite", default="train", choices=SUITES)
     ap.add_argument("--episodes", type=int, default=1000)

@@ -2,8 +2,8 @@
 
     python -m train.visual --critic-from runs/expert --out runs/visual             # warm-started (the method)
     python -m train.visual --critic-from runs/expert --cold-start ...               # ablation: critic from scratch
-    python -m train.visual --critic-from runs/expert --set init_from=runs/distill [--cold-start | --frozen-critic]
-                               # fine-tune a distilled actor (cold start: its actor alone, the critic from scratch)
+    python -m train.visual --critic-from runs/expert --set init_from=RUN [--cold-start | --frozen-critic]
+                               # fine-tune a visual actor (cold start: its actor alone, the critic from scratch)
     python -m train.visual --critic-from CKPT --frozen-critic ...                  # ablation: frozen critic
     python -m train.visual --critic-from CKPT --single-camera ...                  # ablation: one forward view
     python -m train.visual --bptt ...              # ablation: full-episode BPTT, no critic

@@ -153,7 +153,7 @@ class QPGConfig:
     optimisers and learning-rate schedules start afresh."""
     init_critic: bool = True
     """With ``init_from``: False copies the actor alone; the critic, target critic and normaliser are then fresh,
-    or warm-started from ``critic_from`` (a distilled visual actor fine-tuned with a cold-start critic)."""
+    or warm-started from ``critic_from`` (a fitted visual actor fine-tuned with a cold-start critic)."""
     roll_curriculum: bool = False
     """Automatic gate-roll curriculum: train on ±roll_start_deg, widen by roll_step_deg (up to env.gate_roll_max)
     whenever a periodic evaluation on SPEC's start distribution restricted to the current roll range reaches
@@ -931,7 +931,7 @@ def save_checkpoint(out_dir: str, cfg: QPGConfig, ts: TrainState, extra: dict | 
 def save_policy_run(
     out_dir: str, cfg: QPGConfig, actor_params, obs_stats, critic_params, target_params, meta: dict | None = None
 ):
-    """Write a run directory without a training state (a fitted actor: behaviour cloning, distillation):
+    """Write a run directory without a training state (a fitted actor: behaviour cloning):
     policy.msgpack (actor, critic, target critic, normaliser; iteration 0) and config.json (``cfg`` and ``meta``),
     each atomically; ``load_policy``, ``train.evaluate`` and ``init_from`` accept it."""
     os.makedirs(out_dir, exist_ok=True)
@@ -943,8 +943,8 @@ def save_policy_run(
 
 
 def run_algo(run_dir: str) -> str | None:
-    """The ``algo`` a run directory's config.json names ("ppo", "readout"; None for QPG, BPTT, cloning and
-    distillation runs, or where there is no config.json)."""
+    """The ``algo`` a run directory's config.json names ("ppo", "readout"; None for QPG, BPTT and cloning runs, or
+    where there is no config.json)."""
     path = os.path.join(run_dir, "config.json")
     if not os.path.exists(path):
         return None
