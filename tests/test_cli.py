@@ -38,6 +38,8 @@ def test_expert_stop_at_ends_the_call_with_a_checkpoint_and_resumes(tmp_path, ca
     assert len(rows) == 3 and json.loads((tmp_path / "r" / "config.json").read_text())["config"]["iterations"] == 5
     main([*argv, "--stop-at", "4"])  # resumes at 2, stops after 4
     assert len((tmp_path / "r" / "metrics.csv").read_text().splitlines()) == 5
+    main([*argv, "--stop-at", "4"])  # already there: nothing more
+    assert len((tmp_path / "r" / "metrics.csv").read_text().splitlines()) == 5
     with pytest.raises(SystemExit) as e:
         main([*argv, "--stop-at", "0"])
     assert e.value.code == 2 and "--stop-at 0" in capsys.readouterr().err

@@ -599,3 +599,16 @@ def test_imitation_epochs_replay_the_rollouts_imitation_loss_and_lower_it():
             dataclasses.replace(cfg, **bad)
     with pytest.raises(ValueError, match="imitation_epochs"):
         QPGConfig(imitation_epochs=1)
+
+
+def test_drop_rows_after_keeps_the_header_and_the_rows_up_to_the_iteration(tmp_path):
+    from mjx_gap.algos.qpg.train import drop_rows_after
+
+    path = tmp_path / "m.csv"
+    path.write_text("iteration,x\n" + "".join(f"{i},{i * 0.5}\n" for i in range(1, 6)))
+    drop_rows_after(str(path), 3)
+    assert path.read_text().splitlines() == ["iteration,x", "1,0.5", "2,1.0", "3,1.5"]
+    drop_rows_after(str(path), 0)
+    assert path.read_text().splitlines() == ["iteration,x"]
+    drop_rows_after(str(tmp_path / "missing.csv"), 3)  # nothing to do
+    assert not (tmp_path / "missing.csv").exists()

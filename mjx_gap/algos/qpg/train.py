@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
+import io
 import json
 import math
 import os
@@ -1026,6 +1027,23 @@ def best_success(eval_csv: str) -> float:
         return max((float(r["success"]) for r in csv.DictReader(f) if r.get("success")), default=-1.0)
 
 
+def drop_rows_after(path: str, iteration: int):
+    """Rewrite the CSV file ``path`` (atomically) without its rows of iterations after ``iteration``."""
+    if not os.path.exists(path):
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or "iteration" not in rows[0]:
+        return
+    col = rows[0].index("iteration")
+    kept = [rows[0]] + [r for r in rows[1:] if r and r[col] and int(float(r[col])) <= iteration]
+    if len(kept) == len(rows):
+        return
+    buf = io.StringIO()
+    csv.writer(buf).writerows(kept)
+    _atomic_write(path, buf.getvalue().encode())
+
+
 def append_csv_row(path: str, row: dict):
     """Append ``row`` to a CSV file, writing the header for a new file; an existing file keeps its columns (a run
     resumed by a newer version of the code does not shift them: new keys are dropped, missing ones left empty)."""
@@ -1164,11 +1182,14 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
         ts = stack_runs([t for t, _ in started])
         log(f"{n} seeds ({', '.join(map(str, seeds))}) in one program -> {os.path.dirname(out_dirs[0])}/seed_*")
     run_ts = (lambda k: ts) if n == 1 else (lambda k: _take(ts, k))  # noqa: E731  (late-bound: the current ts)
-    if start_it >= cfg.iterations:
-        log(f"already at iteration {start_it} >= {cfg.iterations}")
+    if start_it >= min(cfg.iterations, stop_at or cfg.iterations):
+        log(f"already at iteration {start_it} (iterations {cfg.iterations}, stop at {stop_at})")
         return [run_ts(k) for k in range(n)]
     rolls = [float(run_ts(k).gate_roll_max) for k in range(n)]
     tbs = [_tensorboard(d, log) if cfg.tensorboard else None for d in out_dirs]
+    for d in out_dirs:  # rows written after the checkpoint a killed process last wrote are done again now
+        for name in ("metrics.csv", "eval.csv"):
+            drop_rows_after(os.path.join(d, name), start_it)
     files = [open(os.path.join(d, "metrics.csv"), "a", newline="") for d in out_dirs]
     writers = [None] * n
     t_last = time.time()
