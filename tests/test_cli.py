@@ -219,3 +219,21 @@ def test_evaluate_names_a_bad_checkpoint_and_exits_2(tmp_path, capsys):
         err = capsys.readouterr().err
         assert e.value.code == 2 and why[name] in err and str(d) in err, err
         assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "argv, why",
+    [
+        (["--episodes", "0"], "--episodes must be positive"),
+        (["--episodes", "-5"], "--episodes must be positive"),
+        (["--suite", "moon"], "invalid choice: 'moon'"),
+        (["--plant", "heavy"], "invalid choice: 'heavy'"),
+    ],
+)
+def test_evaluate_refuses_bad_counts_and_names(tmp_path, capsys, argv, why):
+    from train.evaluate import main
+
+    out = tmp_path / "e.json"
+    with pytest.raises(SystemExit) as e:
+        main(["--checkpoint", "pretrained/expert", "--json", str(out), *argv])
+    assert e.value.code == 2 and why in capsys.readouterr().err and not out.exists()
