@@ -19,7 +19,7 @@ from mjx_gap.algos.qpg.train import PRESETS, ActorSpec, load_bc_demos, load_conf
 def _no_persistent_cache():
     """This module's programs stay out of the persistent compilation cache: serialising and deserialising the
     vmapped-seeds iteration's executable crashed its worker (segmentation faults in put_executable_and_time and
-    get_executable_and_time, each time in this module)."""
+    get_executable_and_time). Its compilation alone has also aborted once, so the cache is not the whole cause."""
     from jax.experimental.compilation_cache import compilation_cache
 
     before = jax.config.jax_enable_compilation_cache
