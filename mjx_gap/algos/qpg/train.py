@@ -1188,7 +1188,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
     rolls = [float(run_ts(k).gate_roll_max) for k in range(n)]
     tbs = [_tensorboard(d, log) if cfg.tensorboard else None for d in out_dirs]
     for d in out_dirs:  # rows written after the checkpoint a killed process last wrote are done again now
-        for name in ("metrics.csv", "eval.csv"):
+        for name in ("metrics.csv", "eval.csv", "curriculum.csv"):
             drop_rows_after(os.path.join(d, name), start_it)
     files = [open(os.path.join(d, "metrics.csv"), "a", newline="") for d in out_dirs]
     writers = [None] * n
