@@ -192,26 +192,31 @@ def test_roll_tables_keep_an_exact_roll_in_one_bin_and_count_each_roll():
 
 
 def test_evaluate_names_a_bad_checkpoint_and_exits_2(tmp_path, capsys):
-    """A config.json from another version, one that is not JSON, and a truncated policy.msgpack each get a one-line
-    error naming the file and the problem (exit status 2), and no result file."""
+    """A config.json from another version, one trained with a removed option, one that is not JSON, and a truncated
+    policy.msgpack each get a one-line error naming the file and the problem (exit status 2), and no result file; a
+    removed option at the value that left it off loads (pretrained/expert's config names several)."""
     import json
     import shutil
 
     from train.evaluate import main
 
     cases = {}
-    for name in ("foreign", "garbled", "truncated"):
+    assert json.loads(open("pretrained/expert/config.json").read())["config"]["teacher_weight"] == 0.0
+    for name in ("foreign", "retired", "garbled", "truncated"):
         d = tmp_path / name
         shutil.copytree("pretrained/expert", d)
         cases[name] = d
     cfg = json.loads((cases["foreign"] / "config.json").read_text())
     cfg["config"]["env"]["gate_colour"] = "red"
     (cases["foreign"] / "config.json").write_text(json.dumps(cfg))
+    cfg = json.loads((cases["retired"] / "config.json").read_text())
+    cfg["config"]["teacher_weight"] = 0.5
+    (cases["retired"] / "config.json").write_text(json.dumps(cfg))
     (cases["garbled"] / "config.json").write_text("{not json")
     data = (cases["truncated"] / "policy.msgpack").read_bytes()
     (cases["truncated"] / "policy.msgpack").write_bytes(data[: len(data) // 3])
     why = {"foreign": "does not know (env.gate_colour)", "garbled": "is not a training config",
-           "truncated": "is corrupt"}  # fmt: skip
+           "retired": "teacher_weight=0.5, an option this version no longer has", "truncated": "is corrupt"}  # fmt: skip
     for name, d in cases.items():
         out = tmp_path / f"{name}.json"
         with pytest.raises(SystemExit) as e:

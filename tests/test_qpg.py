@@ -89,10 +89,6 @@ def test_learning_rates_decay_over_the_whole_run():
     assert float(actor(500)) == pytest.approx(cfg.actor_lr / 2)
     assert float(critic(500 * 32)) == pytest.approx(cfg.critic_lr / 2)
     assert float(critic(999 * 32)) > 0.0
-    # with imitation passes the actor takes 1 + epochs x minibatches updates an iteration
-    dagger = QPGConfig(iterations=1000, teacher_from="pretrained/expert_track", teacher_weight=1.0, qpg_weight=0.0,
-                       imitation_epochs=3, imitation_minibatches=4)  # fmt: skip
-    assert float(lr_schedules(dagger)[0](500 * 13)) == pytest.approx(dagger.actor_lr / 2)
 
 
 @pytest.fixture(scope="module")
@@ -229,100 +225,6 @@ def test_evaluate_mean_return_equals_a_plain_loop_over_single_world_steps():
         assert ev["mean_return"] == pytest.approx(np.mean(returns), rel=1e-4, abs=1e-3)
 
 
-def test_reset_each_iteration_starts_every_rollout_from_fresh_episodes():
-    """With ``reset_each_iteration`` each rollout flies the first h steps of fresh episodes: no world is past step h
-    after an iteration, and an iteration's outcome (weights, worlds) does not depend on where the last rollout left
-    the worlds; without it the desynchronised worlds continue from there."""
-    from mjx_gap.algos.qpg.train import PRESETS, trainer_parts
-
-    env = dataclasses.replace(PRESETS["cpu"].env, physics="jax")
-    # no critic: the option touches the rollout's start alone, and a critic-free iteration compiles faster
-    base = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=6, hidden=(16, 16), critic=False)
-    for on in (True, False):
-        cfg = dataclasses.replace(base, reset_each_iteration=on)
-        parts = trainer_parts(cfg)
-        step = jax.jit(parts["iteration"])
-        ts, _ = step(parts["init"](jax.random.PRNGKey(0)))
-        # the same training state with its worlds moved elsewhere
-        moved = ts.replace(
-            env_state=ts.env_state.replace(quad=ts.env_state.quad.replace(pos=ts.env_state.quad.pos + 0.2))
-        )
-        a, _ = step(ts)
-        b, _ = step(moved)
-        same_worlds = np.allclose(np.asarray(a.env_state.quad.pos), np.asarray(b.env_state.quad.pos))
-        same_actor = all(
-            np.allclose(x, y) for x, y in zip(jax.tree.leaves(a.actor_params), jax.tree.leaves(b.actor_params))
-        )
-        steps = np.asarray(a.env_state.step)
-        if on:
-            assert same_worlds and same_actor
-            assert steps.max() <= cfg.horizon and (steps == cfg.horizon).any()
-        else:
-            assert not same_worlds and not same_actor
-            assert steps.max() > cfg.horizon  # desynchronised step counters, continued
-
-
-def test_eval_same_episodes_evaluates_every_iteration_on_one_set_of_episodes(tmp_path):
-    """With ``eval_same_episodes`` the periodic evaluations of one policy after different iterations are the same
-    episodes (identical rows but the iteration); without it each iteration draws its own."""
-    import csv
-
-    from mjx_gap.algos.qpg.train import PRESETS, _evaluate_run, make_trainer
-
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4)
-    base = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1,
-                               eval_envs=8, roll_curriculum=False)  # fmt: skip
-    ts = make_trainer(base)[0](jax.random.PRNGKey(0))
-    quiet = lambda *_: None  # noqa: E731
-    rows = {}
-    for same in (False, True):
-        out = tmp_path / str(same)
-        out.mkdir()
-        cfg = dataclasses.replace(base, eval_same_episodes=same)
-        for it in (9, 19):
-            _evaluate_run(cfg, str(out), ts, it, env.gate_roll_max, 0.0, None, quiet)
-        with open(out / "eval.csv") as f:
-            rows[same] = [{k: v for k, v in r.items() if k not in ("iteration",)} for r in csv.DictReader(f)]
-    assert rows[True][0] == rows[True][1]
-    assert rows[False][0]["mean_speed"] != rows[False][1]["mean_speed"]
-    # the shared episodes are those an evaluation after iteration 1 draws (key 10,000), not iteration 10's
-    assert rows[True][0]["mean_speed"] != rows[False][0]["mean_speed"]
-
-
-def test_sgd_actor_optimizer_steps_actor_lr_along_the_clipped_gradient():
-    """actor_optimizer="sgd": an update is -actor_lr x the gradient clipped to grad_clip (a step of length
-    actor_lr x grad_clip along it when larger); Adam's first step moves every weight by about actor_lr instead;
-    the critic keeps Adam; unknown names are refused."""
-    import optax
-
-    from mjx_gap.algos.qpg.train import QPGConfig, _optimizers
-
-    g = {"a": jnp.array([3.0, -4.0]), "b": jnp.array([[0.0, 12.0]])}  # |g| = 13
-    params = jax.tree.map(jnp.zeros_like, g)
-    cfg = QPGConfig(actor_optimizer="sgd", actor_lr=0.01, grad_clip=1.0)
-    actor_opt, critic_opt = _optimizers(cfg)
-    upd, _ = actor_opt.update(g, actor_opt.init(params), params)
-    new = optax.apply_updates(params, upd)
-    np.testing.assert_allclose(new["a"], [-0.01 * 3 / 13, 0.01 * 4 / 13], rtol=1e-5)
-    np.testing.assert_allclose(new["b"], [[0.0, -0.01 * 12 / 13]], rtol=1e-5)
-    small = jax.tree.map(lambda x: x / 130, g)  # |g| = 0.1 < grad_clip: not rescaled
-    upd, _ = actor_opt.update(small, actor_opt.init(params), params)
-    np.testing.assert_allclose(upd["a"], -0.01 * small["a"], rtol=1e-5)
-    # Adam (the default, and the critic's in both): its first step is about lr x sign(g) for every weight
-    for opt, lr in ((_optimizers(QPGConfig(actor_lr=0.01))[0], 0.01), (critic_opt, cfg.critic_lr)):
-        upd, _ = opt.update(g, opt.init(params), params)
-        np.testing.assert_allclose(np.abs(upd["a"]), lr, rtol=1e-3)
-    with pytest.raises(ValueError, match="actor_optimizer"):
-        QPGConfig(actor_optimizer="rmsprop")
-    # rates and factors out of their ranges are refused where the config is made, not found mid-run
-    for bad, match in ((dict(gamma=0.0), "gamma"), (dict(lam=1.5), "lam"), (dict(actor_lr=-1e-3), "actor_lr"),
-                       (dict(critic_lr=0.0), "critic_lr"), (dict(grad_clip=0.0), "grad_clip"),
-                       (dict(target_alpha=1.5), "target_alpha"), (dict(reward_scale=0.0), "reward_scale")):  # fmt: skip
-        with pytest.raises(ValueError, match=match):
-            QPGConfig(**bad)
-    QPGConfig(gamma=1.0, lam=0.0, target_alpha=0.0)  # the ranges' ends are allowed
-
-
 def test_roll_curriculum_widens_on_success_and_caps():
     import math
 
@@ -444,39 +346,6 @@ def test_tensorboard_scalars_skip_undefined_values():
     _tb_scalars(None, "eval", row, 5)  # no writer: nothing to do
 
 
-def test_actor_warmup_trains_only_the_critic_first(tmp_path):
-    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
-
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, iterations=4, hidden=(32, 32),
-                              critic_epochs=1, actor_warmup=2)  # fmt: skip
-    init, step = make_trainer(cfg)
-    ts0 = init(jax.random.PRNGKey(0))
-    ts1, _ = step(ts0)
-    ts2, _ = step(ts1)
-    ts3, _ = step(ts2)
-    diff = lambda a, b: max(float(jnp.abs(x - y).max()) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
-    assert diff(ts2.actor_params, ts0.actor_params) == 0.0 and diff(ts2.actor_opt, ts0.actor_opt) == 0.0
-    assert diff(ts2.obs_stats, ts0.obs_stats) == 0.0  # the normaliser is part of the held actor
-    assert diff(ts1.critic_params, ts0.critic_params) > 0.0  # the critic learns meanwhile
-    assert diff(ts3.actor_params, ts2.actor_params) > 0.0  # then the actor
-    assert diff(ts3.obs_stats, ts2.obs_stats) > 0.0  # and the normaliser
-
-
-def test_update_normaliser_false_keeps_the_normaliser_while_the_actor_learns():
-    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
-
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1,
-                              value_grad_warmup=0, update_normaliser=False)  # fmt: skip
-    init, step = make_trainer(cfg)
-    ts0 = init(jax.random.PRNGKey(0))
-    ts1, _ = step(ts0)
-    leaves = lambda t: jax.tree.leaves(t)  # noqa: E731
-    assert all(bool((x == y).all()) for x, y in zip(leaves(ts1.obs_stats), leaves(ts0.obs_stats)))
-    assert any(bool((x != y).any()) for x, y in zip(leaves(ts1.actor_params), leaves(ts0.actor_params)))
-
-
 def test_obs_gradient_changes_the_actor_gradient_and_not_the_loss():
     """QPG stops the gradient at every observation; obs_gradient=True lets it flow through the closed loop: the
     same rollout and loss, another (finite) gradient."""
@@ -517,88 +386,6 @@ def test_train_state_types_are_a_fixed_point_of_the_iteration(actor):
     changed = [jax.tree_util.keystr(p) for (p, x), y in zip(leaves, jax.tree.leaves(out))
                if (x.shape, x.dtype, x.weak_type) != (y.shape, y.dtype, y.weak_type)]  # fmt: skip
     assert changed == []
-
-
-def test_teacher_term_is_the_mean_imitation_error_of_the_rollout(tmp_path):
-    """teacher_weight w adds w × mean over the horizon and the worlds of ‖tanh μ − teacher's action‖² at the states
-    flown (the teacher's own normaliser); qpg_weight = 0 leaves that term alone, loss and gradient, against the
-    error recomputed from the trajectory's observations with the evaluation's policy of the teacher."""
-    from mjx_gap.algos.qpg.train import PRESETS, ActorSpec, QPGConfig, load_policy, make_policy, trainer_parts
-
-    teacher = "pretrained/expert_track"
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, physics="jax")
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=3, horizon=4, hidden=(8, 8), critic_epochs=1)
-    eps = jax.random.normal(jax.random.PRNGKey(1), (cfg.horizon, cfg.num_envs, 4))
-    out = {}
-    runs = dict(qpg={}, both=dict(teacher_weight=2.0), imitation=dict(teacher_weight=2.0, qpg_weight=0.0))
-    for name, over in runs.items():
-        parts = trainer_parts(dataclasses.replace(cfg, teacher_from=teacher, **over))
-        ts = parts["init"](jax.random.PRNGKey(0))
-        out[name] = jax.value_and_grad(parts["rollout_loss"], has_aux=True)(ts.actor_params, ts, eps)
-    (l_qpg, (_, traj)), _ = out["qpg"]
-    assert "imitation" not in traj  # no teacher term, no labels
-    tcfg, t_actor, t_stats, _, _ = load_policy(teacher)
-    t_step = jax.vmap(make_policy(tcfg, t_actor, t_stats).step, in_axes=(0, None))
-    obs = traj["obs"].reshape(-1, 29)  # the privileged observation of every state flown, (h·E, 29)
-    labels = t_step(dict(privileged=obs), jnp.zeros(0))[0]
-
-    student = ActorSpec(cfg)
-
-    def imitation(ap):
-        mu = student.apply(ap, dict(privileged=obs), ts.obs_stats, None)[0]
-        return jnp.mean(jnp.sum((jnp.tanh(mu) - labels) ** 2, -1))
-
-    want, want_grad = jax.value_and_grad(imitation)(ts.actor_params)
-    assert float(want) > 1e-3  # an untrained student is far from the teacher
-    (l_both, (_, traj_both)), _ = out["both"]
-    np.testing.assert_allclose(float(l_both), float(l_qpg) + 2 * float(want), rtol=1e-5)
-    np.testing.assert_allclose(float(traj_both["imitation"].mean()), float(want), rtol=1e-5)
-    (l_im, _), g_im = out["imitation"]
-    np.testing.assert_allclose(float(l_im), 2 * float(want), rtol=1e-5)
-    for a, b in zip(jax.tree.leaves(g_im), jax.tree.leaves(want_grad), strict=True):
-        np.testing.assert_allclose(np.asarray(a), 2 * np.asarray(b), rtol=1e-4, atol=1e-7)
-    with pytest.raises(ValueError, match="teacher_from"):
-        QPGConfig(teacher_weight=1.0)
-    with pytest.raises(ValueError, match="nothing to learn"):
-        QPGConfig(qpg_weight=0.0)
-    with pytest.raises(FileNotFoundError):
-        trainer_parts(dataclasses.replace(cfg, teacher_from=str(tmp_path / "none"), teacher_weight=1.0))
-
-
-def test_imitation_epochs_replay_the_rollouts_imitation_loss_and_lower_it():
-    """imitation_epochs: the actor replayed over a rollout's stored observations and labels gives the rollout's own
-    imitation loss and gradient (qpg_weight = 0); an iteration's further passes lower that loss below the one step of
-    the same iteration without them (same key: same rollout)."""
-    from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, trainer_parts
-
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, physics="jax")
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(8, 8), critic_epochs=1,
-                              teacher_from="pretrained/expert_track", teacher_weight=2.0, qpg_weight=0.0,
-                              imitation_epochs=3, imitation_minibatches=2)  # fmt: skip
-    parts = trainer_parts(cfg)
-    ts = parts["init"](jax.random.PRNGKey(0))
-    # the exploration noise the iteration draws from ts.key, so that the rollout below is the iteration's own
-    eps = jax.random.normal(jax.random.split(ts.key, 3)[1], (cfg.horizon, cfg.num_envs, 4))
-    (loss, (_, traj)), grad = jax.value_and_grad(parts["rollout_loss"], has_aux=True)(ts.actor_params, ts, eps)
-    replay = parts["replay_data"](dict(traj))
-    assert replay["label"].shape == (4, 4, 4) and set(replay["obs"]) == {"privileged"}
-    replayed = lambda ap: parts["imitation_replay"](ap, ts, replay, ts.actor_carry)  # noqa: E731
-    r_loss, r_grad = jax.value_and_grad(replayed)(ts.actor_params)
-    np.testing.assert_allclose(float(r_loss), float(loss), rtol=1e-6)
-    for a, b in zip(jax.tree.leaves(r_grad), jax.tree.leaves(grad), strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-8)
-    ts1, m1 = jax.jit(parts["iteration"])(ts)
-    ts0, m0 = jax.jit(trainer_parts(dataclasses.replace(cfg, imitation_epochs=0))["iteration"])(ts)
-    assert "imitation_replay" in m1 and "imitation_replay" not in m0
-    for m in (m0, m1):  # both iterations flew the rollout above
-        np.testing.assert_allclose(float(m["imitation"]), float(loss) / cfg.teacher_weight, rtol=1e-5)
-    assert float(replayed(ts1.actor_params)) < float(replayed(ts0.actor_params)) < float(r_loss)
-    assert 0 < float(m1["imitation_replay"]) < float(m1["imitation"])
-    for bad, match in ((dict(qpg_weight=1.0), "imitation_epochs"), (dict(imitation_minibatches=3), "divide")):
-        with pytest.raises(ValueError, match=match):
-            dataclasses.replace(cfg, **bad)
-    with pytest.raises(ValueError, match="imitation_epochs"):
-        QPGConfig(imitation_epochs=1)
 
 
 def test_drop_rows_after_keeps_the_header_and_the_rows_up_to_the_iteration(tmp_path):

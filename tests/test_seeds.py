@@ -1,18 +1,15 @@
 """Several seeds in one program (``train_seeds``): each run is the run ``train`` makes with its seed, with its own
-curriculum; and the behaviour-cloning term inside the iteration. One config for both, so that the single-run
-iteration compiles once."""
+curriculum. One config for both, so that the single-run iteration compiles once."""
 
 import csv
 import dataclasses
 import math
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_gap.algos.bc.train import bc_loss
-from mjx_gap.algos.qpg.train import PRESETS, ActorSpec, load_bc_demos, load_config, make_trainer, train, train_seeds
+from mjx_gap.algos.qpg.train import PRESETS, load_config, train, train_seeds
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -30,52 +27,20 @@ def _no_persistent_cache():
     compilation_cache.reset_cache()
 
 
-def demo_file(path, obs_value, act_value):
-    """Two feasible plans whose steps all share one observation and action, and an infeasible one that differs."""
-    obs = np.full((3, 6, 29), obs_value, np.float32)
-    act = np.full((3, 6, 4), act_value, np.float32)
-    obs[2], act[2] = -3.0, -0.9  # infeasible: must not enter the term
-    valid = np.ones((3, 6), bool)
-    valid[1, 4:] = False
-    np.savez(path, obs=obs, action=act, valid=valid, feasible=np.array([True, True, False]))
-    return str(path)
-
-
 def _rows(path):
     with open(path) as f:
         return list(csv.DictReader(f))
 
 
 @pytest.fixture(scope="module")
-def cfg(tmp_path_factory):
-    path = demo_file(tmp_path_factory.mktemp("demos") / "d.npz", 0.3, 0.5)
+def cfg():
     env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
     # no periodic evaluation (it would add a compilation); the evaluations and curriculum are train's, per run. The
     # roll curriculum is on (at 0°, the preset's level gates, until an evaluation widens it) so that the curriculum
     # test compiles no other trainer.
     return dataclasses.replace(PRESETS["cpu"], env=env, num_envs=2, horizon=2, iterations=3, eval_every=0,
                                checkpoint_every=1, hidden=(8, 8), critic_epochs=1, critic_minibatches=1,
-                               tensorboard=False, seed=5, bc_demos=(path,), bc_weight=3.0, bc_batch=16,
-                               bc_decay=4, roll_curriculum=True, roll_start_deg=0, roll_step_deg=30)  # fmt: skip
-
-
-def test_bc_term_in_the_iteration_takes_the_feasible_demos_decays_and_pulls_towards_them(cfg):
-    demos = load_bc_demos(cfg.bc_demos)
-    assert demos["obs"].shape == (10, 29) and demos["action"].shape == (10, 4)  # 6 + 4 valid steps of the feasible
-    init, step = make_trainer(cfg)
-    ts = init(jax.random.PRNGKey(0))
-    # every demonstration step is the same, so the sampled loss is the hand-computable loss on one step
-    one = bc_loss(ActorSpec(cfg), ts.actor_params, ts.obs_stats, jnp.full((1, 29), 0.3), jnp.full((1, 4), 0.5))
-    weights, losses = [], []
-    for _ in range(5):
-        ts, m = step(ts, demos)
-        weights.append(float(m["bc_weight"]))
-        losses.append(float(m["bc_loss"]))
-    assert losses[0] == pytest.approx(float(one), rel=1e-5)
-    assert weights == pytest.approx([3.0, 2.25, 1.5, 0.75, 0.0])  # linear decay over bc_decay iterations
-    assert losses[3] < losses[0]  # the term pulls the actor to the demonstrations
-    with pytest.raises(ValueError, match="pass the demonstrations"):
-        step(ts)
+                               tensorboard=False, seed=5, roll_curriculum=True, roll_start_deg=0, roll_step_deg=30)  # fmt: skip
 
 
 def test_seeds_in_one_program_match_single_runs_and_resume(tmp_path, cfg):

@@ -90,15 +90,12 @@ def test_warm_start_copies_critic_and_visual_policy_evaluates(warm_visual):
 
 def test_batched_encoder_gradient_is_the_scan_gradient():
     """visual_encoder_grad="batched" (features with the encoder stopped, ∂L/∂f_t through zero offsets, one batched
-    VJP of the encoder over the horizon's masks) gives the loss, trajectory and gradient of the scan's own, with the
-    teacher term too."""
+    VJP of the encoder over the horizon's masks) gives the loss, trajectory and gradient of the scan's own."""
     with pytest.raises(ValueError, match="visual_encoder_grad"):
         dataclasses.replace(tiny_stage1(), visual_encoder_grad="loop")
     s1 = tiny_stage1()
     env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
-    # with the on-policy imitation term as well (teacher_weight), whose gradient takes the same two routes
-    cfg = dataclasses.replace(s1, actor="visual", env=env, visual_moments=True, teacher_from="pretrained/expert_track",
-                              teacher_weight=0.5)  # fmt: skip
+    cfg = dataclasses.replace(s1, actor="visual", env=env, visual_moments=True)
     eps = jax.random.normal(jax.random.PRNGKey(3), (cfg.horizon, cfg.num_envs, 4))
     out = {}
     for mode in ("scan", "batched"):
@@ -108,34 +105,12 @@ def test_batched_encoder_gradient_is_the_scan_gradient():
     (loss_a, (_, traj_a)), grad_a = out["scan"]
     (loss_b, (_, traj_b)), grad_b = out["batched"]
     np.testing.assert_allclose(float(loss_b), float(loss_a), rtol=1e-6)
-    assert set(traj_b) == set(traj_a) and float(traj_a["imitation"].mean()) > 0
+    assert set(traj_b) == set(traj_a)
     np.testing.assert_allclose(np.asarray(traj_b["r"]), np.asarray(traj_a["r"]), rtol=1e-6, atol=1e-6)
     enc = grad_a["params"]["encoder"]
     assert float(optax.tree_utils.tree_norm(enc)) > 0  # the encoder does get a gradient
     for a, b in zip(jax.tree.leaves(grad_a), jax.tree.leaves(grad_b), strict=True):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-6 * float(np.abs(a).max() + 1e-12))
-
-
-def test_imitation_replay_resets_the_recurrent_state_where_the_rollout_did():
-    """imitation_epochs with the visual actor: replayed over the stored masks and low-dim values from the horizon's
-    initial state, the GRU reset where an episode ended inside the horizon, the actor gives the rollout's own
-    imitation loss (episodes of 3 steps in a horizon of 4: the last step starts from a reset state)."""
-    s1 = tiny_stage1()
-    env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=3, goal_hold_steps=1)
-    cfg = dataclasses.replace(s1, actor="visual", env=env, desync=False, teacher_from="pretrained/expert_track",
-                              teacher_weight=1.0, qpg_weight=0.0, imitation_epochs=1)  # fmt: skip
-    parts = trainer_parts(cfg)
-    ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
-    eps = jax.random.normal(jax.random.PRNGKey(3), (cfg.horizon, cfg.num_envs, 4))
-    loss, (_, traj) = jax.jit(parts["rollout_loss"])(ts.actor_params, ts, eps)
-    replay = parts["replay_data"](dict(traj))
-    assert bool(replay["done"][2].all()) and not bool(replay["done"][:2].any())
-    assert set(replay["obs"]) == {"mask", "lowdim"} and replay["obs"]["mask"].dtype == jnp.bool_
-    replayed = jax.jit(parts["imitation_replay"])
-    np.testing.assert_allclose(float(replayed(ts.actor_params, ts, replay, ts.actor_carry)), float(loss), rtol=1e-5)
-    # without the reset the last step's state would be the third's, not zero: a different loss
-    kept = dict(replay, done=jnp.zeros_like(replay["done"]))
-    assert abs(float(replayed(ts.actor_params, ts, kept, ts.actor_carry)) - float(loss)) > 1e-6
 
 
 def test_visual_actor_feature_projection_sizes():

@@ -13,8 +13,7 @@ Plans from ``--starts`` starts of SPEC's reset distribution (``mjx_gap.algos.bc.
 plan for the nearest |roll|, optimised at once through the pure-JAX full model, then replayed with ``--physics``,
 MJX by default), keeps those that pass cleanly, and fits the actor of ``--init-from`` to them
 (``mjx_gap.algos.bc.train``). The output is a QPG run directory: evaluate it with ``python -m train.evaluate
---checkpoint runs/bc``; ``python -m train.expert --init-from runs/bc`` fine-tunes it (with ``--set actor_warmup=N``
-the critic learns first; the fine-tunes measured so far undid the clone: docs/results/stage1/README.md).
+--checkpoint runs/bc``.
 ``--track`` clones closed-loop teachers instead of the open-loop plans (``mjx_gap.algos.bc.tracking``: LQR
 tracking of each feasible plan, then LQR hover at the goal): DART flights of the teachers with action noise, then
 ``--track-rounds`` DAgger rounds in which the clone flies and the teachers label (``bc.train.dagger_tracked``);

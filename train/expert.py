@@ -5,7 +5,6 @@
     python -m train.expert --preset bptt | no_value_grad ...                        # baselines
     python -m train.expert --preset gpu --seeds 0 1 2 --out runs/gpu3               # 3 seeds in one program
     python -m train.expert --preset gpu_continue --init-from RUN_DIR ...            # fine-tune (phase 2)
-    python -m train.expert --preset gpu_continue --init-from BC_RUN --bc-demos D.npz  # fine-tune, held near demos
 
 Common fields have flags (``--num-envs 256 --horizon 32 --physics jax``); any QPGConfig or EnvConfig field
 can be set with ``--set``, e.g. ``--set critic_epochs=4 --set env.w_center=4 --set env.gate_z=1.3,1.5``.
@@ -33,12 +32,6 @@ def build_config(a) -> QPGConfig:
         raise SystemExit("--preset gpu_continue fine-tunes a trained run: pass --init-from RUN_DIR")
     if a.init_from and not os.path.exists(os.path.join(a.init_from, "policy.msgpack")):
         raise SystemExit(f"--init-from {a.init_from}: no policy.msgpack there (not a run directory)")
-    if a.bc_demos:
-        missing = [p for p in a.bc_demos if not os.path.exists(p)]
-        if missing:
-            raise SystemExit(f"--bc-demos: no file {missing[0]!r}")
-        over["bc_demos"] = tuple(a.bc_demos)
-        over.setdefault("bc_weight", 30.0)  # held a clone in the one measured fine-tune (docs/results/stage1)
     if a.no_critic:
         over["critic"] = False
     if a.no_value_grad:
@@ -110,9 +103,6 @@ def make_parser() -> argparse.ArgumentParser:
     ap.add_argument("--roll-start-deg", type=float, help="roll curriculum: the first range ±deg")
     ap.add_argument("--init-from", metavar="RUN_DIR",
                     help="fine-tune: start actor, critic, target critic and normaliser from this run (fresh optimisers)")  # fmt: skip
-    ap.add_argument("--bc-demos", nargs="+", metavar="NPZ",
-                    help="demonstrations (train.bc --demos-out) for a behaviour-cloning term in the actor loss "
-                    "(weight --set bc_weight=W, default 30; --set bc_decay=N iterations to fade it)")  # fmt: skip
     ap.add_argument("--w-crash", type=float, help="penalty of floor / out-of-bounds / non-finite terminations")
     ap.add_argument("--w-collision", type=float, help="one-time collision penalty")
     ap.add_argument("--margin", choices=("speed", "paper"), help="clearance-margin form (SPEC §6)")

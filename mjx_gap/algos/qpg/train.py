@@ -68,12 +68,6 @@ class QPGConfig:
     betas: tuple[float, float] = (0.7, 0.95)
     """Adam betas (SHAC's reference)."""
     grad_clip: float = 1.0
-    actor_optimizer: str = "adam"
-    """The actor's optimiser after the global-norm clip: "adam" (SPEC §10), or "sgd", plain descent on the clipped
-    gradient: with gradients above ``grad_clip`` every step then has length actor_lr × grad_clip in weight space
-    along the gradient (normalised gradient descent), where Adam's first steps move every weight by about actor_lr
-    along its gradient's sign; for fine-tuning a clone whose success lasts only a short way along QPG's
-    gradient (DEVIATIONS 28). The critic's optimiser is Adam either way."""
     critic: bool = True
     """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
     value_grad: bool = True
@@ -88,35 +82,6 @@ class QPGConfig:
     exploits: the drone flies off along them and the critic follows (docs/DEVIATIONS.md)."""
     value_grad_ramp: int = 100
     """Iterations over which the value gradient's weight then rises linearly from 0 to 1."""
-    actor_warmup: int = 0
-    """Iterations at the start in which only the critic learns: the actor, its optimiser state and the observation
-    normaliser stay as they were (for an actor warm-started by behaviour cloning, whose critic does not yet know the
-    cloned policy; with actor_warmup >= iterations, a critic for a fixed policy). Set value_grad_warmup past it."""
-    bc_demos: tuple[str, ...] = ()
-    """Demonstration files (``train.bc --demos-out``) for a behaviour-cloning term in the actor's loss: the actor
-    descends clip(∇ QPG loss, grad_clip) + w ∇(mean ‖tanh μ(normalise(o)) − a‖² over ``bc_batch`` valid steps of the
-    feasible demonstrations), clipped again by the optimiser; w = ``bc_weight``, decaying linearly to 0 over
-    ``bc_decay`` iterations (0: constant). The demo-augmented policy gradient of DAPG (Rajeswaran et al., 2018),
-    here to keep a fine-tuned clone near its demonstrations."""
-    bc_weight: float = 0.0
-    bc_batch: int = 4096
-    bc_decay: int = 0
-    teacher_from: str = ""
-    """A privileged (mlp) run directory whose actor labels every step of the rollout, for ``teacher_weight``."""
-    teacher_weight: float = 0.0
-    """Weight w of an on-policy imitation term in the actor's loss: qpg_weight × (QPG loss) + w × (mean over the
-    horizon and the worlds of ‖tanh μ − tanh μ_teacher(o)‖²), the teacher (``teacher_from``, its own normaliser) read
-    at the privileged observation of every state the actor flies to: DAgger (Ross et al., 2011) on the rollouts QPG
-    already makes, with their numbers of steps (DEVIATIONS 26)."""
-    qpg_weight: float = 1.0
-    """Weight of the QPG loss in the actor's loss (0 with teacher_weight > 0: on-policy imitation alone; the critic is
-    still trained on the flights unless frozen)."""
-    imitation_epochs: int = 0
-    """With qpg_weight = 0: after the rollout's own step, this many further passes of Adam steps on the same
-    rollout's imitation loss, the actor replayed over the stored observations and labels (its recurrent state from
-    the horizon's start, reset where episodes ended): several updates per batch of on-policy labels (DEVIATIONS 27)."""
-    imitation_minibatches: int = 1
-    """Steps per imitation pass: the worlds split into this many minibatches (num_envs must divide into it)."""
     critic_epochs: int = 8
     critic_minibatches: int = 4
     target_alpha: float = 0.2
@@ -167,27 +132,14 @@ class QPGConfig:
     obs_gradient: bool = False
     """True lets the actor's observations carry gradient (back-propagation through the closed loop, as in SHAC);
     False is QPG's stop-gradient on every observation (the paper). An ablation."""
-    update_normaliser: bool = True
-    """False keeps the observation normaliser as it was initialised (``init_from``): for fine-tuning a
-    behaviour-cloned actor, whose normaliser was fitted to its demonstrations and is part of the function it
-    computes (shifts of a few hundredths of a standard deviation halved a clone's success: docs/results/stage1)."""
     seed: int = 0
     eval_every: int = 50
     """Evaluate every K iterations (0: never during training)."""
     eval_envs: int = 256
     """Episodes per evaluation during training."""
-    eval_same_episodes: bool = False
-    """Every periodic evaluation on the same episodes (those of an evaluation after iteration 1), so that
-    consecutive evaluations compare the policies alone, not the policies and the episode draws (diagnosis; False:
-    each evaluation draws its own episodes, key 10,000 + iteration - 1)."""
     desync: bool = True
     """Start the worlds at random points of their first episode (step counter uniform in [0, 500)), so that
     every batch mixes all phases of an episode (docs/DEVIATIONS.md)."""
-    reset_each_iteration: bool = False
-    """Every iteration's rollout starts all worlds from fresh resets at their episode's first step (``desync`` then
-    only shapes the first one), so that the h-step window always holds the first h steps of episodes: their
-    approach and, for h past the crossing (about 80 steps), the crossing itself, with the terminal value after it
-    (DEVIATIONS 29; False: each rollout continues the worlds where the last one left them, SPEC §10)."""
     eval_full: bool = True
     """Evaluate on SPEC §5's full reset distribution (False: on the training distribution, for diagnosis)."""
     checkpoint_every: int = 50
@@ -214,34 +166,11 @@ class QPGConfig:
             raise ValueError("actor='visual' needs EnvConfig(visual=True)")
         if (self.horizon * self.num_envs) % self.critic_minibatches:
             raise ValueError("horizon * num_envs must divide into critic_minibatches")
-        if self.bc_weight < 0 or self.bc_batch < 1 or self.bc_decay < 0:
-            raise ValueError("bc_weight and bc_decay must be >= 0 and bc_batch positive")
-        if self.bc_weight > 0 and not self.bc_demos:
-            raise ValueError("bc_weight > 0 needs bc_demos (demonstration .npz files)")
         if not self.init_critic and self.actor == "mlp":
             raise ValueError("init_critic=False is for the visual actor: the privileged actor reads the normaliser, "
                              "which belongs to it")  # fmt: skip
         if self.visual_encoder_grad not in ("scan", "batched"):
             raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.visual_encoder_grad!r}")
-        if self.bc_weight > 0 and self.actor != "mlp":
-            raise ValueError("the behaviour-cloning term is for the privileged (mlp) actor")
-        if self.teacher_weight < 0 or self.qpg_weight < 0:
-            raise ValueError("teacher_weight and qpg_weight must be >= 0")
-        if self.teacher_weight > 0 and not self.teacher_from:
-            raise ValueError("teacher_weight > 0 needs teacher_from (a privileged run directory)")
-        if self.qpg_weight == 0 and self.teacher_weight == 0:
-            raise ValueError("qpg_weight = 0 leaves the actor nothing to learn: set teacher_weight > 0")
-        if self.actor_optimizer not in ("adam", "sgd"):
-            raise ValueError(f"actor_optimizer must be 'adam' or 'sgd', not {self.actor_optimizer!r}")
-        if self.imitation_epochs < 0 or self.imitation_minibatches < 1:
-            raise ValueError("imitation_epochs must be >= 0 and imitation_minibatches positive")
-        if self.imitation_epochs > 0 and not (
-            self.teacher_weight > 0 and self.qpg_weight == 0 and not self.obs_gradient
-        ):
-            raise ValueError("imitation_epochs replays the imitation loss alone: it needs teacher_weight > 0, "
-                             "qpg_weight = 0 and obs_gradient off")  # fmt: skip
-        if self.num_envs % self.imitation_minibatches:
-            raise ValueError("num_envs must divide into imitation_minibatches")
 
 
 # CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
@@ -395,22 +324,20 @@ def value_grad_weight(cfg: QPGConfig, iteration):
 
 
 def lr_schedules(cfg: QPGConfig):
-    """Linear decay to 0 over the run. Schedules count optimiser updates: one per iteration for the actor (plus
-    imitation_epochs x imitation_minibatches with those), critic_epochs x critic_minibatches per iteration for the
-    critic."""
-    actor_updates = cfg.iterations * (1 + cfg.imitation_epochs * cfg.imitation_minibatches)
+    """Linear decay to 0 over the run. Schedules count optimiser updates: one per iteration for the actor,
+    critic_epochs x critic_minibatches per iteration for the critic."""
+    actor_updates = cfg.iterations
     critic_updates = cfg.iterations * cfg.critic_epochs * cfg.critic_minibatches
     return (optax.linear_schedule(cfg.actor_lr, 0.0, actor_updates),
             optax.linear_schedule(cfg.critic_lr, 0.0, critic_updates))  # fmt: skip
 
 
 def _optimizers(cfg: QPGConfig):
-    def opt(sched, kind="adam"):
-        step = optax.adam(sched, *cfg.betas) if kind == "adam" else optax.sgd(sched)
-        return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), step)
+    def opt(sched):
+        return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(sched, *cfg.betas))
 
     actor_sched, critic_sched = lr_schedules(cfg)
-    return opt(actor_sched, cfg.actor_optimizer), opt(critic_sched)
+    return opt(actor_sched), opt(critic_sched)
 
 
 @functools.lru_cache(maxsize=8)
@@ -434,7 +361,6 @@ def trainer_parts(cfg: QPGConfig) -> dict:
     actor, critic = _networks(cfg)
     actor_opt, critic_opt = _optimizers(cfg)
     h, e = cfg.horizon, cfg.num_envs
-    teacher = load_teacher(cfg.teacher_from) if cfg.teacher_weight > 0 else None
 
     def init(key):
         ka, kc, ke, key = jax.random.split(key, 4)
@@ -483,15 +409,8 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                        terminated=stepped.terminated, success=m["success"] & stepped.done,
                        collision=m["collision"] & stepped.done, traversed=m["traversed"] & stepped.done,
                        raw_reward=stepped.reward)  # fmt: skip
-            if off_k is not None or (actor.visual and cfg.imitation_epochs > 0):
+            if off_k is not None:
                 out["mask"] = obs_all["mask"]
-            if teacher is not None:  # against the teacher's deterministic action at this state, a constant label
-                label = jax.lax.stop_gradient(jnp.tanh(teacher(obs_all)))
-                out["imitation"] = jnp.sum((jnp.tanh(mu) - label) ** 2, -1)  # (E,)
-                if cfg.imitation_epochs > 0:  # what imitation_replay reads beyond obs, mask and done (replay_data)
-                    out["label"] = label
-                    if actor.visual:
-                        out["lowdim"] = obs_all["lowdim"]
             return (nxt, hc), out
 
         # detached at the horizon boundary
@@ -499,58 +418,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         (env_final, carry_final), traj = jax.lax.scan(body, init, (eps, offsets))
         total = actor_objective(traj["r"], traj["done"], traj["v"], cfg.gamma)
         loss = -jnp.mean(total) / h
-        if teacher is not None:
-            loss = cfg.qpg_weight * loss + cfg.teacher_weight * jnp.mean(traj["imitation"])
         return loss, ((env_final, carry_final), traj)
-
-    def replay_data(traj):
-        """What imitation_replay reads, taken out of a rollout's trajectory (imitation_epochs > 0): the actor's
-        observations (the masks as bool and the low-dim values, or the privileged observation), the teacher's labels
-        and the episode ends."""
-        obs = dict(mask=traj.pop("mask"), lowdim=traj.pop("lowdim")) if actor.visual else dict(privileged=traj["obs"])
-        return dict(obs=obs, label=traj.pop("label"), done=traj["done"])
-
-    def imitation_replay(actor_params, ts: TrainState, replay, carry0):
-        """teacher_weight × the mean imitation error of the actor replayed over a rollout's stored observations
-        (``replay_data``: obs, label (h, E', 4), done (h, E')) from the recurrent state ``carry0`` (E', carry);
-        at the rollout's own parameters the rollout's imitation term, value and gradient (qpg_weight = 0). The visual
-        actor's encoder runs once over all the stored masks (they are constants), its GRU step by step."""
-
-        obs = replay["obs"]
-        if actor.visual:  # the masks are constants here: the encoder runs once over the horizon, outside the scan
-            obs = dict(lowdim=obs["lowdim"], features=encode_masks(actor.net, actor_params, obs["mask"]))
-
-        def body(hc, xs):
-            o, label, done = xs
-            if actor.visual:
-                mu, _, hc = actor.apply_features(actor_params, o["lowdim"], hc, o["features"])
-            else:
-                mu, _, hc = actor.apply(actor_params, o, ts.obs_stats, hc)
-            return jnp.where(done[:, None], 0.0, hc), jnp.sum((jnp.tanh(mu) - label) ** 2, -1)
-
-        _, err = jax.lax.scan(body, carry0, (obs, replay["label"], replay["done"]))
-        return cfg.teacher_weight * jnp.mean(err)
-
-    def imitation_passes(ap, aopt, ts: TrainState, replay, key):
-        """``imitation_epochs`` passes of ``imitation_minibatches`` Adam steps each on imitation_replay, the worlds
-        shuffled every pass; returns the parameters, optimiser state and the last pass's mean loss."""
-        mb = e // cfg.imitation_minibatches
-        carry0 = jax.lax.stop_gradient(ts.actor_carry)
-
-        def step(carry, idx):
-            ap, aopt = carry
-            sub = jax.tree.map(lambda x: x[:, idx], replay)
-            loss, g = jax.value_and_grad(imitation_replay)(ap, ts, sub, carry0[idx])
-            upd, aopt = actor_opt.update(g, aopt, ap)
-            return (optax.apply_updates(ap, upd), aopt), loss
-
-        def epoch(carry, k):
-            perm = jax.random.permutation(k, e).reshape(cfg.imitation_minibatches, mb)
-            carry, losses = jax.lax.scan(step, carry, perm)
-            return carry, losses.mean()
-
-        (ap, aopt), losses = jax.lax.scan(epoch, (ap, aopt), jax.random.split(key, cfg.imitation_epochs))
-        return ap, aopt, losses[-1]
 
     def critic_update(ts: TrainState, traj, key):
         targets = td_lambda(
@@ -582,21 +450,6 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         tp = jax.tree.map(lambda t, c: cfg.target_alpha * t + (1 - cfg.target_alpha) * c, ts.target_params, cp)
         return cp, opt, tp, losses[-1], targets.mean()
 
-    def bc_term(ts: TrainState, demos, key):
-        """(loss, gradient) of the behaviour-cloning term on ``bc_batch`` steps drawn from demos (obs (N, 29),
-        action (N, 4))."""
-        from mjx_gap.algos.bc.train import bc_loss  # the bc package builds on this module
-
-        i = jax.random.randint(key, (cfg.bc_batch,), 0, demos["obs"].shape[0])
-        return jax.value_and_grad(lambda p: bc_loss(actor, p, ts.obs_stats, demos["obs"][i], demos["action"][i]))(
-            ts.actor_params
-        )
-
-    def bc_weight(iteration):
-        if cfg.bc_decay <= 0:
-            return jnp.float32(cfg.bc_weight)
-        return cfg.bc_weight * jnp.clip(1.0 - iteration / cfg.bc_decay, 0.0, 1.0)
-
     def actor_gradient(actor_params, ts: TrainState, eps):
         """((loss, aux), gradient) of rollout_loss with respect to the actor's parameters."""
         if not (actor.visual and cfg.visual_encoder_grad == "batched"):
@@ -607,38 +460,17 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             actor_params, ts, eps, offsets
         )
         traj = dict(aux[1])
-        masks = traj["mask"] if cfg.imitation_epochs > 0 else traj.pop("mask")  # (h, E, 84, W); passes reread them
+        masks = traj.pop("mask")  # (h, E, 84, W)
         _, vjp = jax.vjp(lambda p: encode_masks(actor.net, p, masks), actor_params)
         grads = jax.tree.map(jnp.add, grads, vjp(g_feat)[0])  # the encoder's leaves: zero in grads
         return (loss, (aux[0], traj)), grads
 
-    def iteration(ts: TrainState, demos=None):
-        """One iteration; ``demos`` (dict of obs (N, 29), action (N, 4): ``load_bc_demos``) when bc_weight > 0."""
+    def iteration(ts: TrainState):
         key, k_eps, k_c = jax.random.split(ts.key, 3)
         eps = jax.random.normal(k_eps, (h, e, 4))
-        if cfg.reset_each_iteration:
-            fresh = venv.reset(
-                jax.random.fold_in(k_c, 3), gate_roll_max=ts.gate_roll_max if cfg.roll_curriculum else None
-            )
-            ts = ts.replace(env_state=fresh, actor_carry=jnp.zeros_like(ts.actor_carry))
         (loss, ((env_final, carry_final), traj)), grads = actor_gradient(ts.actor_params, ts, eps)
-        extra = {}
-        if cfg.bc_weight > 0:
-            if demos is None:
-                raise ValueError("bc_weight > 0: pass the demonstrations (load_bc_demos(cfg.bc_demos))")
-            bc_val, bc_grads = bc_term(ts, demos, jax.random.fold_in(k_c, 1))
-            w_bc = bc_weight(ts.iteration)
-            grads = add_bc_gradient(grads, bc_grads, w_bc, cfg.grad_clip)
-            extra = dict(bc_loss=bc_val, bc_weight=w_bc)
         upd, aopt = actor_opt.update(grads, ts.actor_opt, ts.actor_params)
         ap = optax.apply_updates(ts.actor_params, upd)
-        if cfg.imitation_epochs > 0:
-            replay = replay_data(traj)
-            ap, aopt, replay_loss = imitation_passes(ap, aopt, ts, replay, jax.random.fold_in(k_c, 2))
-            extra = dict(extra, imitation_replay=replay_loss / cfg.teacher_weight)
-        if cfg.actor_warmup > 0:  # the critic learns the current policy first
-            hold = lambda new, old: jnp.where(ts.iteration < cfg.actor_warmup, old, new)  # noqa: E731
-            ap, aopt = jax.tree.map(hold, ap, ts.actor_params), jax.tree.map(hold, aopt, ts.actor_opt)
         if cfg.critic and cfg.train_critic:
             cp, copt, tp, closs, vmean = critic_update(ts, traj, k_c)
         else:
@@ -649,51 +481,21 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             actor_loss=loss, critic_loss=closs, value_mean=vmean, grad_norm=optax.tree_utils.tree_norm(grads),
             reward=traj["raw_reward"].mean(), episodes=traj["done"].sum(),
             train_success=traj["success"].sum() / n_done, train_collision=traj["collision"].sum() / n_done,
-            train_traversed=traj["traversed"].sum() / n_done, log_std=ap["params"]["log_std"].mean(), **extra,
+            train_traversed=traj["traversed"].sum() / n_done, log_std=ap["params"]["log_std"].mean(),
         )  # fmt: skip
-        if teacher is not None:
-            metrics["imitation"] = traj["imitation"].mean()
-        if not cfg.train_critic or not cfg.update_normaliser:
-            stats = ts.obs_stats  # a frozen critic keeps its normaliser too, and so does a clone being fine-tuned
-        if cfg.actor_warmup > 0:  # so does a held actor: the normaliser is part of the function it computes
-            stats = jax.tree.map(lambda new, old: jnp.where(ts.iteration < cfg.actor_warmup, old, new), stats,
-                                 ts.obs_stats)  # fmt: skip
+        if not cfg.train_critic:
+            stats = ts.obs_stats  # a frozen critic keeps its normaliser too
         new = TrainState(ap, cp, tp, aopt, copt, stats, jax.lax.stop_gradient(env_final), carry_final, key,
                          ts.iteration + 1, ts.gate_roll_max)  # fmt: skip
         return new, metrics
 
-    return dict(init=init, rollout_loss=rollout_loss, actor_gradient=actor_gradient, critic_update=critic_update,
-                iteration=iteration, bc_term=bc_term, replay_data=replay_data, imitation_replay=imitation_replay)  # fmt: skip
-
-
-def add_bc_gradient(grads, bc_grads, weight, clip: float):
-    """clip(grads, clip) + weight * bc_grads: the cloning term is weighed against the QPG gradient clipped to
-    ``clip`` (whose norm reaches tens once the value gradient is on); the optimiser clips the sum again."""
-    scale = jnp.minimum(1.0, clip / jnp.maximum(optax.tree_utils.tree_norm(grads), 1e-12))
-    return jax.tree.map(lambda g, b: scale * g + weight * b, grads, bc_grads)
-
-
-def load_bc_demos(paths) -> dict:
-    """The valid steps of the feasible demonstrations in ``paths`` (.npz of ``train.bc --demos-out``) as device arrays
-    obs (N, 29) and action (N, 4), for ``bc_weight``."""
-    from mjx_gap.algos.bc.demos import merge
-    from mjx_gap.algos.bc.train import demo_arrays
-
-    missing = [p for p in paths if not os.path.exists(p)]
-    if missing:
-        raise FileNotFoundError(f"bc_demos: no file {missing[0]!r}")
-    obs, act, _ = demo_arrays(merge([dict(np.load(p)) for p in paths]))
-    return dict(obs=jnp.asarray(obs), action=jnp.asarray(act))
-
-
-def load_teacher(run_dir: str):
-    """The privileged actor of the run in ``run_dir`` as a function of an observation dict (one world or a batch)
-    to its mean action before tanh, μ (..., 4), with its own normaliser (``teacher_weight``)."""
-    tcfg, params, stats, _, _ = load_policy(run_dir)
-    if tcfg.actor != "mlp":
-        raise ValueError(f"teacher_from={run_dir!r} holds a {tcfg.actor!r} actor; the teacher must be privileged (mlp)")
-    spec = ActorSpec(tcfg)
-    return lambda obs: spec.apply(params, obs, stats, None)[0]
+    return dict(
+        init=init,
+        rollout_loss=rollout_loss,
+        actor_gradient=actor_gradient,
+        critic_update=critic_update,
+        iteration=iteration,
+    )
 
 
 def init_from_run(ts: TrainState, run_dir: str, actor_only: bool = False) -> TrainState:
@@ -956,6 +758,13 @@ def run_algo(run_dir: str) -> str | None:
         return None
 
 
+# Options of routes that no committed result uses, removed: a config.json that names one at the value that left it off
+# loads as before; any other value is refused (the run cannot be repeated by this version).
+RETIRED = dict(actor_optimizer="adam", actor_warmup=0, bc_demos=[], bc_weight=0.0, bc_batch=4096, bc_decay=0,
+               teacher_from="", teacher_weight=0.0, qpg_weight=1.0, imitation_epochs=0, imitation_minibatches=1,
+               update_normaliser=True, eval_same_episodes=False, reset_each_iteration=False)  # fmt: skip
+
+
 def load_config(ckpt_dir: str) -> QPGConfig:
     path = os.path.join(ckpt_dir, "config.json")
     if not os.path.exists(path):
@@ -965,6 +774,11 @@ def load_config(ckpt_dir: str) -> QPGConfig:
             d = json.load(f)["config"]
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise ValueError(f"{path} is not a training config ({type(e).__name__}: {e})") from None
+    for k, inert in RETIRED.items():  # options this version no longer has: harmless where they were off
+        if k in d:
+            if d[k] != inert:
+                raise ValueError(f"{path} was trained with {k}={d[k]!r}, an option this version no longer has")
+            del d[k]
     unknown = sorted(set(d) - {f.name for f in dataclasses.fields(QPGConfig)})
     unknown += sorted(f"env.{k}" for k in set(d.get("env", {})) - {f.name for f in dataclasses.fields(EnvConfig)})
     if unknown:
@@ -1108,10 +922,10 @@ def train_seeds(cfg: QPGConfig, out_dir: str, seeds, resume: bool = True, log=pr
 
 @functools.lru_cache(maxsize=4)
 def make_seeds_trainer(cfg: QPGConfig):
-    """(init(key) -> TrainState, iteration(stacked TrainState, demos) -> (stacked TrainState, stacked metrics)), the
+    """(init(key) -> TrainState, iteration(stacked TrainState) -> (stacked TrainState, stacked metrics)), the
     iteration vmapped over the leading seed axis; both jitted."""
     parts = trainer_parts(cfg)
-    return jax.jit(parts["init"]), jax.jit(jax.vmap(parts["iteration"], in_axes=(0, None)))
+    return jax.jit(parts["init"]), jax.jit(jax.vmap(parts["iteration"]))
 
 
 def _per_seed(metrics: dict, key: str) -> str:
@@ -1159,13 +973,6 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
     n = len(out_dirs)
     cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
     init, iteration = make_trainer(cfgs[0]) if n == 1 else make_seeds_trainer(dataclasses.replace(cfg, seed=0))
-    demos = None
-    if cfg.bc_weight > 0:
-        demos = load_bc_demos(cfg.bc_demos)
-        log(
-            f"behaviour-cloning term: {demos['obs'].shape[0]} demonstration steps from {len(cfg.bc_demos)} file(s), "
-            f"weight {cfg.bc_weight}" + (f" decaying to 0 over {cfg.bc_decay} iterations" if cfg.bc_decay else "")
-        )
     t_start = time.time()
     started = [_start_run(c, d, init, resume, log) for c, d in zip(cfgs, out_dirs)]
     train_seconds = [e for _, e in started]
@@ -1195,7 +1002,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
     t_last = time.time()
     try:
         for it in range(start_it, cfg.iterations):
-            ts, m = iteration(ts, demos)
+            ts, m = iteration(ts)
             m = jax.device_get(m)
             now = time.time()
             for k in range(n):
@@ -1215,9 +1022,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                 if n == 1:
                     log(f"[{it + 1}/{cfg.iterations}] reward {mk['reward']:+.2f} actor {mk['actor_loss']:+.3f} "
                         f"critic {mk['critic_loss']:.3f} |g| {mk['grad_norm']:.2f} succ(train) {mk['train_success']:.2f} "
-                        f"coll {mk['train_collision']:.2f} logσ {mk['log_std']:.2f}"
-                        + (f" imit {mk['imitation']:.4f}" if "imitation" in mk else "")
-                        + f"  {rate:.2f}s/it ETA {eta}")  # fmt: skip
+                        f"coll {mk['train_collision']:.2f} logσ {mk['log_std']:.2f}  {rate:.2f}s/it ETA {eta}")  # fmt: skip
                 else:
                     per = functools.partial(_per_seed, m)
                     log(f"[{it + 1}/{cfg.iterations}] seeds {'/'.join(map(str, seeds))}: reward {per('reward')} "
@@ -1274,7 +1079,7 @@ def _evaluate_run(cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: f
             cw.writerow([it + 1, train_seconds / 60, math.degrees(roll), sev["success"], sev["clean"],
                          sev["collision"], sev["stalled"], math.degrees(new_roll)])  # fmt: skip
     # always on the full reset distribution, whatever curriculum trains
-    key = jax.random.PRNGKey(10_000 + (0 if cfg.eval_same_episodes else it))
+    key = jax.random.PRNGKey(10_000 + it)
     ev = evaluate(full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, key, cfg.eval_envs,
                   batch=cfg.eval_envs)  # fmt: skip
     erow = dict(
