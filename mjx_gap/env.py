@@ -148,7 +148,8 @@ class EnvConfig:
     """Fraction of a batch (VecEnv, evaluation) whose contacts are computed per step: worlds whose drone cannot reach
     the frame (bounding spheres apart at every substep pose) are skipped, up to this many near ones are gathered and
     tested; if more are near, all are tested. The flags equal those of 0 (test every world, per-world ``step``);
-    only the work differs (docs/results/bench.md)."""
+    only the work differs: most worlds are far from their gates at any step, and the contact test dominates a
+    step's cost."""
 
     grad_model: str = "surrogate"
     """What the gradient of a step goes through: "surrogate" (the paper's simplified model, joined to the full model's

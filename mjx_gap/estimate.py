@@ -77,16 +77,15 @@ class TrackerConfig:
     """Standard deviation of a lit pixel's distance to the outline [px] (uniform within half the 1.5-px line)."""
     yaw_rate_std: float = 0.002
     """Random walk of ψ's prediction [rad/s] (plant mismatch: the inner loop's rates are predicted, not measured).
-    0.02 until the twenty-eighth session; the dead reckoning is exact to well below it with MJX as with pure-JAX
-    physics, and the smaller walk holds ψ where the gate shows a few pixels of one edge."""
+    The dead reckoning is exact to well below it with MJX as with pure-JAX physics, and a small walk holds ψ where
+    the gate shows a few pixels of one edge."""
     roll_rate_std: float = 0.001
     """Random walk of the gate roll [rad/s] (the gate is fixed; numerical slack)."""
     yaw_std0: float = 0.5
     """Standard deviation of ψ before the gate is first seen [rad] (ψ = 0 assumed: the start faces the gate)."""
     pos_std: float = 2e-4
     """Kalman filter: floor of the position measurement's standard deviation [m] (to which, unless
-    ``relative_yaw``, ψ's standard deviation times the horizontal range to the goal is added); 0.002 until the
-    twenty-eighth session."""
+    ``relative_yaw``, ψ's standard deviation times the horizontal range to the goal is added)."""
     accel_std: float = 0.5
     """Kalman filter: standard deviation of the unmodelled acceleration [m/s²] (drag, contacts, thrust lag)."""
     vel_std0: float = 1.0
@@ -99,7 +98,7 @@ class TrackerConfig:
     """Kalman filter: measure the position with the dead-reckoned ψ, then turn the estimate by the fit's correction
     of ψ. The error of ψ then moves the whole track as one rotation instead of entering every step's measurement as
     noise (range × its standard deviation), so the velocity, from the differences, is read within a few steps.
-    False: the filter of the twenty-fourth to twenty-seventh sessions."""
+    False: ψ's error enters each position measurement."""
 
     @classmethod
     def from_env(cls, env_config, **kw) -> TrackerConfig:

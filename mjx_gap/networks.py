@@ -161,9 +161,10 @@ class VisualActor(nn.Module):
 
     ``features > 0`` projects the flattened CNN output (7 × 34 × 64 = 15,232 values for the two-camera mask) to
     that many values (dense + ELU) before the concatenation; ``features = 0`` feeds it to the GRU directly as
-    SPEC §10 states (12 M parameters, most of them in the GRU's input weights; DEVIATIONS 19).
+    SPEC §10 states (12 M parameters, most of them in the GRU's input weights, which a projection avoids).
 
-    ``moments`` also feeds the GRU the mask's image moments (``MaskEncoder``; DEVIATIONS 24).
+    ``moments`` also feeds the GRU the mask's fixed image moments (``MaskEncoder``), values a learned encoder
+    would otherwise have to find.
 
     ``remat`` recomputes the CNN in the backward pass instead of storing its activations (same values and
     gradients; the activations of 1,024 environments × h steps dominate the iteration's memory).

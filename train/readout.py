@@ -9,7 +9,7 @@ student's (masks and low-dim values); the frozen expert flies on the reading.
 The targets are the simulator's true values (no labels from the expert), so rounds after the first are flown by the
 readout policy itself in a growing fraction of the episodes (``mjx_gap.algos.readout.train``). Re-running the same
 command with the same --out resumes after the last round written; a larger --rounds extends a finished run. The
-defaults are a CPU-sized run (minutes on 2 cores); at GPU scale thousands of episodes are needed (docs/results/stage2).
+defaults are a CPU-sized run (minutes on 2 cores); at GPU scale thousands of episodes are needed.
 """
 
 from __future__ import annotations

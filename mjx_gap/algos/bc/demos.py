@@ -34,8 +34,8 @@ from mjx_gap.tools.feasibility import (
 
 W_YAW_RATE = 1.0
 """Weight of the plans' yaw-rate penalty (``feasibility.cost``'s ``w_yaw_rate``) for demonstrations: without it the
-plans spin the drone about z at will (in the seventh session's 1,024 plans the yaw-rate command averaged 0.57 of
-its range, 79 % of them ended beyond half a turn), headings the clone cannot predict from the state."""
+plans spin the drone about z at will (most of them end beyond half a turn), headings the clone cannot predict from
+the state."""
 
 
 def nominal_plans(results) -> tuple[np.ndarray, np.ndarray]:

@@ -1,8 +1,7 @@
 """A closed-loop teacher from an open-loop plan: time-varying LQR tracking of the plan, then LQR hover at the goal.
 
 An open-loop plan (``demos.collect``) passes the gate with millimetres to spare and is fragile: replayed with action
-noise of σ = 0.05 only a few percent of the yaw-penalised plans still cross cleanly (tenth session,
-docs/results/stage1/README.md). A clone of such plans sees no correction from where it drifts to. Linearising the
+noise of σ = 0.05 only a few percent of the yaw-penalised plans still cross cleanly. A clone of such plans sees no correction from where it drifts to. Linearising the
 pure-JAX full model (SPEC §4.2, every physics substep) along the plan gives A_k = ∂f/∂x, B_k = ∂f/∂u at each control
 step; the discrete Riccati recursion backwards from the plan's end gives gains K_k, and
 

@@ -98,19 +98,19 @@ class QPGConfig:
     env.visual=True). The critic always sees the privileged observation (asymmetric in stage 2)."""
     visual_features: int = 32
     """Visual actor: the flattened CNN output is projected to this many features before the GRU (0: fed directly,
-    as SPEC §10 states; 12 M parameters). DEVIATIONS 19."""
+    as SPEC §10 states: 12 M parameters, most of them the GRU's input weights)."""
     visual_moments: bool = False
     """Visual actor: also feed the GRU the mask's fixed image moments (``render.mask_moments``: per camera view
-    the outline's pixel fraction, centroid, second moments, bounding box and border contacts; DEVIATIONS 24)."""
+    the outline's pixel fraction, centroid, second moments, bounding box and border contacts)."""
     visual_remat: bool = True
     """Recompute the visual actor's CNN in the backward pass rather than store its activations: same gradients,
-    about a tenth of the memory at 1,024 envs × h = 64 (docs/results/bench.md)."""
+    about a tenth of the memory at 1,024 envs × h = 64."""
     visual_encoder_grad: str = "scan"
     """Visual actor: how the CNN encoder's gradient is taken. "scan": through the rollout's scan, one convolution's
     backward pass a step; "batched": the rollout computes the features with the encoder's parameters stopped, takes
     the gradient with respect to them (∂L/∂f_t, through zero offsets), and one batched vector-Jacobian product of the
     encoder over the horizon's masks gives the encoder's gradient. The same gradient (the masks are constants);
-    on the CPU "batched" is about four times faster (docs/results/visual_grad_cpu.py), and it holds the first-layer
+    on the CPU "batched" is about four times faster, and it holds the first-layer
     activations of all h × E masks at once (about 12 GB at 1,024 × 64)."""
     critic_from: str = ""
     """Warm start: copy critic, target critic and normaliser from this stage-1 run directory."""
@@ -173,10 +173,9 @@ class QPGConfig:
             raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.visual_encoder_grad!r}")
 
 
-# CPU preset: trains end to end in about 6 minutes on 2 cores (pure-JAX physics, small batch) and learns the
-# level gate: a roll-0 curriculum with near-gate / past-gate starts, a centring term and log σ = -2
-# (docs/RESULTS.md, run r0std: 0.82 success on level gates with MJX physics; every other reset field is SPEC's).
-# It keeps the miss termination off, as it was validated (DEVIATIONS 20: on, the 800-iteration run hovers short)
+# CPU preset: trains end to end in minutes on 2 cores (pure-JAX physics, small batch) and learns the level gate: level
+# gates with near-gate / past-gate starts, a centring term and log σ = -2 (every other reset field is SPEC's). The miss
+# termination stays off: with it the short run learns to hover short of the gate.
 _CPU = QPGConfig(
     env=dataclasses.replace(
         EnvConfig(**FIRST_TASK),
@@ -199,9 +198,9 @@ _CPU = QPGConfig(
     log_std_init=-2.0,
 )  # fmt: skip
 
-# GPU preset: the cpu recipe at 1,024 envs with MJX physics, the automatic roll curriculum from 0° and the hover weight
-# 40 (docs/results/stage1/README.md, run h40: ±50° mastered in 6,000 iterations on one H100, 0.375 on the train suite;
-# DEVIATIONS 21). Resumable: repeat the command with the same --out and --max-minutes per call.
+# GPU preset of the first task: the cpu recipe at 1,024 envs with MJX physics, the automatic roll curriculum from 0°
+# and the hover weight 40 (a drone that must hold the goal against the approach's momentum needs the larger weight).
+# Resumable: repeat the command with the same --out and --max-minutes per call.
 _GPU = dataclasses.replace(
     _CPU,
     env=dataclasses.replace(
@@ -231,7 +230,7 @@ PRESETS = {
     "qpg": _QPG,
     "cpu": _CPU,
     "gpu": _GPU,
-    # phase 2 of the committed expert (DEVIATIONS 22): fine-tune a `gpu` run (init_from: train.expert's --init-from)
+    # the second phase of pretrained/expert_first: fine-tune a `gpu` run (init_from: train.expert's --init-from)
     # with fresh optimisers, lower learning rates, no value-gradient warm-up and the roll curriculum from ±60°
     "gpu_continue": dataclasses.replace(
         _GPU,
