@@ -15,12 +15,8 @@ demo: $(BIN)/python
 	$(BIN)/python -m train.demo
 
 # the suite is dominated by XLA compilation, one test file per worker (pytest-xdist; -n auto = one per CPU core)
-# A test whose worker crashed (and no other failure) is run once more, alone (tests/conftest.py, CRASHED_FILE).
 test: $(BIN)/python
-	@rm -f .pytest_crashed
-	$(BIN)/python -m pytest -n auto --dist loadfile --durations=20 tests || { test -s .pytest_crashed && \
-	  echo "rerunning once, in one process, the tests whose worker crashed: $$(tr '\n' ' ' < .pytest_crashed)" && \
-	  xargs -d '\n' -a .pytest_crashed $(BIN)/python -m pytest -p no:cacheprovider; }
+	$(BIN)/python -m pytest -n auto --dist loadfile --durations=20 tests
 
 lint: $(BIN)/python
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

@@ -1,11 +1,11 @@
 """Soak test (not in CI): training resumed several times and evaluations back to back in one process, reporting
 non-finite values, recompilations after the first round, and memory growth.
 
-    python scripts/soak.py --out runs/soak [--resumes 3] [--evals 10] [--quick]
+    python scripts/soak.py --out runs/soak [--resumes 3] [--evals 10] [--episodes 512] [--quick]
 
 Without --quick it trains the `qpg` preset (1,024 environments: a GPU); --quick shrinks it for a CPU. Each resume
 trains ``--chunk`` more iterations from the last checkpoint, as a resumed command would; then ``--evals``
-evaluations of the result (MJX physics, 512 episodes each, the same program every time). Reported: backend
+evaluations of the result (MJX physics, ``--episodes`` each, the same program every time). Reported: backend
 compilations per round (after the first round of each kind there should be none), device memory in use (GPU) or the
 process's resident memory (CPU), in GiB, before and after, and any non-finite metric or parameter. Exits 1 if it
 finds a non-finite value or a recompilation.
@@ -44,15 +44,16 @@ def main(argv=None) -> int:
     ap.add_argument("--resumes", type=int, default=3)
     ap.add_argument("--chunk", type=int, default=50, help="iterations per resume")
     ap.add_argument("--evals", type=int, default=10)
-    ap.add_argument("--quick", action="store_true", help="small sizes for a CPU")
+    ap.add_argument("--episodes", type=int, default=512, help="episodes per evaluation")
+    ap.add_argument("--quick", action="store_true", help="small sizes for a CPU (16 episodes per evaluation)")
     a = ap.parse_args(argv)
-    if a.resumes < 1 or a.chunk < 1 or a.evals < 1:
-        ap.error("--resumes, --chunk and --evals must be positive")
+    if min(a.resumes, a.chunk, a.evals, a.episodes) < 1:
+        ap.error("--resumes, --chunk, --evals and --episodes must be positive")
     from mjx_gap.algos.qpg.train import PRESETS, evaluate, load_policy, make_policy, train
     from mjx_gap.env import full_distribution
 
     cfg = dataclasses.replace(PRESETS["qpg"], iterations=a.resumes * a.chunk, eval_every=0, tensorboard=False)
-    episodes = 512
+    episodes = a.episodes
     if a.quick:
         env = dataclasses.replace(cfg.env, episode_steps=60, goal_hold_steps=10)
         cfg = dataclasses.replace(cfg, env=env, num_envs=16, horizon=8, hidden=(32, 32), critic_epochs=1)

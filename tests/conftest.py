@@ -42,35 +42,6 @@ if os.environ.get("MJX_GAP_TEST_CACHE", "1") != "0":
     jax.config.update("jax_compilation_cache_max_size", 4 << 30)  # bytes; any limit turns the lock on
 
 
-# A worker that dies (a segmentation fault inside XLA's compiler or its serialiser, seen in three clean-clone runs of
-# the suite on 2026-12-22, each time in a test that then passed alone) fails its test with xdist's "crashed while
-# running" report. When such reports are the run's only failures, the controller writes their test ids to
-# CRASHED_FILE, and `make test` runs those tests once more, alone, in one process (Makefile); any other failure
-# writes nothing, so the run fails as before.
-CRASHED_FILE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_crashed")
-
-
-def _is_controller(config) -> bool:
-    return not hasattr(config, "workerinput")
-
-
-def pytest_sessionstart(session):
-    if _is_controller(session.config) and os.path.exists(CRASHED_FILE):
-        os.remove(CRASHED_FILE)
-
-
-def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    if not _is_controller(config):
-        return
-    failed, errors = terminalreporter.stats.get("failed", []), terminalreporter.stats.get("error", [])
-    crashed = sorted({r.nodeid for r in failed if "crashed while running" in str(r.longrepr)})
-    if crashed and not errors and all("crashed while running" in str(r.longrepr) for r in failed):
-        with open(CRASHED_FILE, "w") as f:
-            f.write("\n".join(crashed) + "\n")
-        terminalreporter.write_line(f"{len(crashed)} test(s) failed only because their worker crashed: {crashed}; "
-                                    f"their ids are in {CRASHED_FILE} (make test reruns them once)")  # fmt: skip
-
-
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: longer tests (still run in CI)")
     config.addinivalue_line("markers", "render: needs an offscreen OpenGL context")
