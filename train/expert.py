@@ -5,6 +5,7 @@
     python -m train.expert --preset bptt | no_value_grad ...                        # baselines
     python -m train.expert --preset gpu --seeds 0 1 2 --out runs/gpu3               # 3 seeds in one program
     python -m train.expert --preset gpu_continue --init-from RUN_DIR ...            # fine-tune (phase 2)
+    python -m train.expert --preset qpg --phases 0:4890 100:1323 300:3532 300:1200  # pretrained/expert's recipe
 
 Common fields have flags (``--num-envs 256 --horizon 32 --physics jax``); any QPGConfig or EnvConfig field
 can be set with ``--set``, e.g. ``--set critic_epochs=4 --set env.w_center=4 --set env.gate_z=1.3,1.5``.
@@ -81,6 +82,27 @@ def parse_field(cls, name: str, value: str):
         raise SystemExit(f"--set {name}={value}: expected a {type(default).__name__}") from None
 
 
+def parse_phases(ap, a) -> list[tuple[float, int]]:
+    """``--phases W:N ...`` as (w_clear, iterations) pairs; a usage error (exit 2) for a malformed item or a flag that
+    the phases decide themselves."""
+    if not a.phases:
+        return []
+    out = []
+    for item in a.phases:
+        w, _, n = item.partition(":")
+        try:
+            out.append((float(w), int(n)))
+        except ValueError:
+            ap.error(f"--phases {item}: expected W:N (a clearance weight and a number of iterations)")
+        if out[-1][0] < 0 or out[-1][1] < 1:
+            ap.error(f"--phases {item}: the weight must be >= 0 and the iterations >= 1")
+    for flag, given in (("--seeds", a.seeds), ("--stop-at", a.stop_at), ("--algo ppo", a.algo == "ppo"),
+                        ("--final-eval", a.final_eval)):  # fmt: skip
+        if given:
+            ap.error(f"--phases trains its own phases: {flag} does not combine with it")
+    return out
+
+
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="default", choices=sorted(PRESETS))
@@ -112,6 +134,10 @@ def make_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="set any QPGConfig field (or env.FIELD of EnvConfig); repeatable",
     )
+    ap.add_argument("--phases", nargs="+", metavar="W:N",
+                    help="train in phases of clearance weight W (env.w_clear) for N iterations each, every phase "
+                         "fine-tuning the previous one (OUT/phase<k>); the result, the last phase's best periodic "
+                         "evaluation, is copied to OUT")  # fmt: skip
     ap.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
                     help="train one run per seed in one program (vmapped), each in OUT/seed_<SEED>")  # fmt: skip
     ap.add_argument("--no-critic", action="store_true", help="BPTT baseline (no bootstrap)")
@@ -134,6 +160,7 @@ def main(argv=None):
         ap.error(f"--out {out} is a file; a run directory is needed")
     if a.stop_at is not None and a.stop_at < 1:
         ap.error(f"--stop-at {a.stop_at}: an iteration must be >= 1")
+    phases = parse_phases(ap, a)
     if a.seeds and a.algo == "ppo":
         raise SystemExit("--seeds is for QPG and its baselines; run PPO once per --seed")
     if a.algo == "ppo":
@@ -148,6 +175,13 @@ def main(argv=None):
         return 0
     print(f"stage 1 ({'QPG' if cfg.critic else 'BPTT'}{'' if cfg.value_grad else ', no value grad'}) "
           f"physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {out}")  # fmt: skip
+    if phases:
+        from mjx_gap.algos.qpg.train import train_phases
+
+        result = train_phases(cfg, out, phases, resume=not a.no_resume)
+        print(f"result: {result}; evaluate it with python -m train.evaluate --checkpoint {out}" if result else
+              "stopped by --max-minutes: run the same command again to go on")  # fmt: skip
+        return 0
     if a.seeds:
         from mjx_gap.algos.qpg.train import train_seeds
 

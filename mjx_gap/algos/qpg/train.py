@@ -903,6 +903,38 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
     return _train_runs(cfg, [out_dir], [cfg.seed], resume, log, stop_at)[0]
 
 
+def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=print) -> str:
+    """Train in phases, each with its own clearance weight: ``phases`` is a sequence of (env.w_clear, iterations).
+
+    Phase k is the run directory ``out_dir/phase<k>`` (1-based), trained to its iterations (``stop_at``; the learning
+    rates keep decaying over ``cfg.iterations``); every phase after the first starts from the previous one's actor,
+    critic, target critic and normaliser with fresh optimisers (``init_from``), the first from ``cfg.init_from`` or
+    random initialisation. The result is the last phase's ``best`` (its best periodic evaluation), or its last
+    policy where no evaluation succeeded; its config.json and policy.msgpack are copied to ``out_dir``, which then
+    evaluates like any run. ``cfg.max_minutes`` (if set) bounds the whole call: a phase stopped by it ends the call
+    (None is returned), and running again resumes the phase that was under way. Returns the result's directory."""
+    phases = [(float(w), int(n)) for w, n in phases]
+    if not phases or any(n < 1 or n > cfg.iterations or w < 0 for w, n in phases):
+        raise ValueError(f"phases must be (w_clear >= 0, 1 <= iterations <= {cfg.iterations}) pairs, got {phases}")
+    prev, t0 = cfg.init_from, time.time()
+    for k, (w, n) in enumerate(phases, 1):
+        d = os.path.join(out_dir, f"phase{k}")
+        left = cfg.max_minutes - (time.time() - t0) / 60  # a phase begun past the limit trains one iteration
+        log(f"phase {k}/{len(phases)}: w_clear {w:g}, {n} iterations -> {d}")
+        phase = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, w_clear=w), init_from=prev,
+                                    max_minutes=max(left, 1e-6) if cfg.max_minutes > 0 else 0.0)  # fmt: skip
+        if int(train(phase, d, resume=resume, log=log, stop_at=n).iteration) < n:
+            return None  # stopped by the time limit: the same call again goes on from here
+        prev = d
+    best = os.path.join(prev, "best")
+    result = best if os.path.exists(os.path.join(best, "policy.msgpack")) else prev
+    for name in ("config.json", "policy.msgpack"):
+        with open(os.path.join(result, name), "rb") as f:
+            _atomic_write(os.path.join(out_dir, name), f.read())
+    log(f"result: {result} (copied to {out_dir})")
+    return result
+
+
 def train_seeds(cfg: QPGConfig, out_dir: str, seeds, resume: bool = True, log=print,
                 stop_at: int | None = None) -> list[TrainState]:  # fmt: skip
     """Train one run per seed in a single program (the iteration vmapped over a leading seed axis of the state).
