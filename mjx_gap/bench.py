@@ -212,7 +212,8 @@ def bench_iteration(n: int, physics: str, collision_capacity: float = 0.0, seeds
     over it), timed together."""
     import dataclasses
 
-    from mjx_gap.algos.qpg.train import QPGConfig, make_seeds_trainer, make_trainer, stack_runs
+    from mjx_gap.algos.qpg.train import make_seeds_trainer, make_trainer, stack_runs
+    from mjx_gap.config import QPGConfig
     from mjx_gap.env import EnvConfig
 
     env = EnvConfig(physics=physics, collision_capacity=collision_capacity)
@@ -242,7 +243,8 @@ def bench_visual_iteration(n: int, h: int, physics: str, time_it: bool = True):
     cannot run in reasonable time; compile seconds). Records XLA's memory analysis in LAST_MB."""
     import dataclasses
 
-    from mjx_gap.algos.qpg.train import QPGConfig, make_trainer
+    from mjx_gap.algos.qpg.train import make_trainer
+    from mjx_gap.config import QPGConfig
     from mjx_gap.env import EnvConfig
 
     env = EnvConfig(physics=physics, visual=True, cameras="two")
@@ -268,7 +270,8 @@ def bench_iteration_split(n: int, physics: str):
     backward, critic update (epochs x minibatches). Returns (dict of times, dict of compile times)."""
     import dataclasses
 
-    from mjx_gap.algos.qpg.train import QPGConfig, trainer_parts
+    from mjx_gap.algos.qpg.train import trainer_parts
+    from mjx_gap.config import QPGConfig
     from mjx_gap.env import EnvConfig
 
     cfg = dataclasses.replace(QPGConfig(), env=EnvConfig(physics=physics), num_envs=n)
@@ -293,10 +296,11 @@ def bench_export_latency(reps: int = 200):
     the same step jitted in JAX. Returns [(name, ms)]."""
     import onnxruntime as ort
 
-    from mjx_gap.algos.qpg.train import ActorSpec, QPGConfig, load_policy, make_policy
+    from mjx_gap.config import QPGConfig
     from mjx_gap.env import PRIVILEGED_DIM, EnvConfig
     from mjx_gap.export import expert_model, visual_model
     from mjx_gap.networks import RunningStats
+    from mjx_gap.policy import ActorSpec, load_policy, make_policy
 
     cfg = QPGConfig(actor="visual", env=EnvConfig(visual=True))
     spec = ActorSpec(cfg)

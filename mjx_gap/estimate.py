@@ -471,7 +471,7 @@ def tracking_policy(expert, cfg: TrackerConfig):
     """A policy of the student's inputs alone (``obs["mask"]``, ``obs["lowdim"]``): the tracker's estimate fed to a
     privileged ``expert`` (a ``qpg.train.Policy`` of the 29-value observation, carry-free). Its carry is the tracker
     state (zeros at an episode's start)."""
-    from mjx_gap.algos.qpg.train import Policy
+    from mjx_gap.policy import Policy
 
     if expert.carry_dim != 0:
         raise ValueError("tracking_policy needs a privileged expert without recurrent state")

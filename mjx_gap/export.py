@@ -132,7 +132,7 @@ def visual_model(actor, actor_params, mask_shape):
 
 def checkpoint_model(ckpt_dir: str):
     """The ONNX model of a QPG run directory's policy (expert or visual)."""
-    from mjx_gap.algos.qpg.train import ActorSpec, load_policy
+    from mjx_gap.policy import ActorSpec, load_policy
 
     cfg, actor_params, stats, _, _ = load_policy(ckpt_dir)
     spec = ActorSpec(cfg)
@@ -198,8 +198,9 @@ def main(argv=None) -> int:
     if a.verify:
         import jax
 
-        from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
         from mjx_gap.env import full_distribution
+        from mjx_gap.evaluation import evaluate
+        from mjx_gap.policy import load_policy, make_policy
 
         cfg, ap_, stats, _, _ = load_policy(a.checkpoint)
         env_cfg = dataclasses.replace(full_distribution(cfg.env), physics="mjx")  # SPEC §11's evaluation physics

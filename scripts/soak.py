@@ -49,8 +49,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if min(a.resumes, a.chunk, a.evals, a.episodes) < 1:
         ap.error("--resumes, --chunk, --evals and --episodes must be positive")
-    from mjx_gap.algos.qpg.train import PRESETS, evaluate, load_policy, make_policy, train
+    from mjx_gap.algos.qpg.train import PRESETS, train
     from mjx_gap.env import full_distribution
+    from mjx_gap.evaluation import evaluate
+    from mjx_gap.policy import load_policy, make_policy
 
     cfg = dataclasses.replace(PRESETS["qpg"], iterations=a.resumes * a.chunk, eval_every=0, tensorboard=False)
     episodes = a.episodes

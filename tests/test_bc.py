@@ -9,8 +9,8 @@ import pytest
 
 from mjx_gap.algos.bc import demos as dm
 from mjx_gap.algos.bc import train as bt
-from mjx_gap.algos.qpg.train import load_policy, make_policy
 from mjx_gap.env import EnvConfig, GapEnv, full_distribution
+from mjx_gap.policy import load_policy, make_policy
 from mjx_gap.tools import feasibility as fe
 
 CFG = full_distribution(EnvConfig(physics="jax"))
@@ -238,8 +238,8 @@ def test_fit_with_widen_starts_from_the_same_functions():
     mu = bt.ActorSpec(qcfg).apply(params, {"privileged": obs}, stats, None)[0]
     mu0 = bt.ActorSpec(qcfg0).apply(actor0, {"privileged": obs}, stats, None)[0]
     np.testing.assert_allclose(mu, mu0, atol=1e-4)
-    v = jax.vmap(lambda o: bt._networks(qcfg)[1].apply(critic, o))(obs)
-    v0 = jax.vmap(lambda o: bt._networks(qcfg0)[1].apply(critic0, o))(obs)
+    v = jax.vmap(lambda o: bt.networks(qcfg)[1].apply(critic, o))(obs)
+    v0 = jax.vmap(lambda o: bt.networks(qcfg0)[1].apply(critic0, o))(obs)
     np.testing.assert_allclose(v, v0, rtol=1e-4, atol=1e-4)
     with pytest.raises(ValueError, match="hidden"):
         bt.BCConfig(widen=True)

@@ -54,7 +54,7 @@ def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
     its training, DEVIATIONS 22) apart from the per-call time limit; it refuses to run without a run to start from."""
     import dataclasses
 
-    from mjx_gap.algos.qpg.train import load_config
+    from mjx_gap.rundir import load_config
     from train.expert import build_config, make_parser
 
     cfg = build_config(make_parser().parse_args(["--preset", "gpu_continue", "--init-from", "pretrained/expert_first",
@@ -102,7 +102,7 @@ def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):
 
 
 def test_load_policy_names_the_missing_file(tmp_path):
-    from mjx_gap.algos.qpg.train import load_policy
+    from mjx_gap.policy import load_policy
 
     with pytest.raises(FileNotFoundError, match="config.json"):
         load_policy(str(tmp_path))
@@ -110,7 +110,7 @@ def test_load_policy_names_the_missing_file(tmp_path):
 
 def test_suites():
     from mjx_gap.env import EnvConfig
-    from train.evaluate import REAL_ROLLS_DEG, suite_configs
+    from mjx_gap.evaluation import REAL_ROLLS_DEG, suite_configs
 
     ((name, real),) = suite_configs(EnvConfig(gate_roll_max=0.1), "real")
     assert name == "real" and len(real.gate_roll_values) == len(REAL_ROLLS_DEG)
@@ -176,7 +176,7 @@ def test_evaluate_flies_the_expert_on_the_tracker(tmp_path):
 
 
 def test_roll_tables_keep_an_exact_roll_in_one_bin_and_count_each_roll():
-    from mjx_gap.algos.qpg.train import roll_tables
+    from mjx_gap.evaluation import roll_tables
 
     # gates set to exactly ±45, 60, 70, 80° read back with float error on either side of the bins' edges
     roll = np.array([44.999997, -45.000003, 59.999996, 60.000004, -70.0, 70.000001, 79.999999, -90.000002])

@@ -129,7 +129,8 @@ def test_capacity_validated():
 
 def test_qpg_iteration_same_with_gating():
     """The differentiated rollout through the gated batch step gives the ungated loss and gradient."""
-    from mjx_gap.algos.qpg.train import QPGConfig, make_trainer
+    from mjx_gap.algos.qpg.train import make_trainer
+    from mjx_gap.config import QPGConfig
 
     env = EnvConfig(physics="jax", start_near_gate=0.5, near_gate_distance=(0.0, 0.3))
     cfg = QPGConfig(env=env, num_envs=8, horizon=4, hidden=(16, 16), critic_epochs=1, critic_minibatches=1)

@@ -32,8 +32,8 @@ def _rollout_obs(env_cfg, policy, worlds: int, steps: int):
 
 @pytest.mark.parametrize("ckpt", ["pretrained/expert", "pretrained/expert_first"])  # without and with LayerNorm
 def test_expert_matches_the_jax_policy_on_recorded_observations(ckpt):
-    from mjx_gap.algos.qpg.train import load_policy, make_policy
     from mjx_gap.export import checkpoint_model
+    from mjx_gap.policy import load_policy, make_policy
 
     cfg, ap, stats, _, _ = load_policy(ckpt)
     policy = make_policy(cfg, ap, stats)
@@ -47,10 +47,11 @@ def test_expert_matches_the_jax_policy_on_recorded_observations(ckpt):
 def test_visual_actor_matches_step_by_step_with_its_gru_state_carried():
     """A visual actor (random weights) flown 50 steps: onnxruntime, fed its own ``carry_out`` back, gives the JAX
     policy's actions and GRU states on the recorded masks."""
-    from mjx_gap.algos.qpg.train import ActorSpec, QPGConfig, make_policy
+    from mjx_gap.config import QPGConfig
     from mjx_gap.env import PRIVILEGED_DIM, EnvConfig
     from mjx_gap.export import visual_model
     from mjx_gap.networks import RunningStats
+    from mjx_gap.policy import ActorSpec, make_policy
 
     cfg = QPGConfig(actor="visual", env=EnvConfig(visual=True, physics="jax"))
     spec = ActorSpec(cfg)
@@ -91,9 +92,10 @@ def test_cli_writes_the_model_and_refuses_bad_paths(tmp_path, capsys):
 def test_exported_expert_flies_the_episodes_the_jax_policy_flies():
     """Closed loop: the exported expert, stepped in onnxruntime inside the environment's loop, succeeds in the same
     episodes as the JAX policy under ``evaluate`` (pure-JAX physics here; the CLI's --verify uses MJX)."""
-    from mjx_gap.algos.qpg.train import _eval_runner, load_policy, make_policy
     from mjx_gap.env import full_distribution
+    from mjx_gap.evaluation import _eval_runner
     from mjx_gap.export import checkpoint_model, fly_onnx
+    from mjx_gap.policy import load_policy, make_policy
 
     cfg, ap, stats, _, _ = load_policy("pretrained/expert")
     env_cfg = dataclasses.replace(full_distribution(cfg.env), physics="jax", gate_roll_max=0.5)

@@ -1,8 +1,10 @@
 import jax
 import pytest
 
-from mjx_gap.algos.qpg.train import QPGConfig, save_policy_run, trainer_parts
+from mjx_gap.algos.qpg.train import trainer_parts
+from mjx_gap.config import QPGConfig
 from mjx_gap.env import EnvConfig
+from mjx_gap.rundir import save_policy_run
 from mjx_gap.tools.gradcheck import diagnose, main
 
 

@@ -30,7 +30,7 @@ def _rows(out) -> int:
 
 @pytest.mark.slow
 def test_sigkill_during_checkpoint_writes_then_resume_equals_an_uninterrupted_run(tmp_path):
-    from mjx_gap.algos.qpg.train import load_policy
+    from mjx_gap.policy import load_policy
 
     assert _train(tmp_path / "ref").wait(timeout=600) == 0
     proc = _train(tmp_path / "cut")

@@ -82,7 +82,8 @@ def test_stopped_terminal_value_is_bptt():
 def test_learning_rates_decay_over_the_whole_run():
     """The critic takes epochs x minibatches updates per iteration: its schedule must span all of them
     (a schedule counted in iterations would reach 0 after 1/16 of the run)."""
-    from mjx_gap.algos.qpg.train import QPGConfig, lr_schedules
+    from mjx_gap.algos.qpg.train import lr_schedules
+    from mjx_gap.config import QPGConfig
 
     cfg = QPGConfig(iterations=1000, critic_epochs=8, critic_minibatches=4)
     actor, critic = lr_schedules(cfg)
@@ -111,7 +112,9 @@ def curriculum_run(tmp_path_factory):
 def test_trainer_runs_resumes_exactly_and_evaluates(curriculum_run):
     import os
 
-    from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy, train
+    from mjx_gap.algos.qpg.train import train
+    from mjx_gap.evaluation import evaluate
+    from mjx_gap.policy import load_policy, make_policy
 
     cfg, root, full = curriculum_run
     quiet = lambda *_: None  # noqa: E731
@@ -145,7 +148,8 @@ def test_trainer_runs_resumes_exactly_and_evaluates(curriculum_run):
 
 
 def test_value_grad_weight_warmup_and_ramp():
-    from mjx_gap.algos.qpg.train import QPGConfig, value_grad_weight
+    from mjx_gap.algos.qpg.train import value_grad_weight
+    from mjx_gap.config import QPGConfig
 
     cfg = QPGConfig(value_grad_warmup=10, value_grad_ramp=4)
     w = [float(value_grad_weight(cfg, jnp.asarray(i))) for i in (0, 9, 10, 11, 13, 100)]
@@ -178,7 +182,9 @@ def test_state_features_mask_the_action_channels_of_the_observation():
 
 def test_evaluation_compiles_once_per_architecture():
     """New weights of the same configuration reuse the compiled evaluation (no re-jit per evaluation)."""
-    from mjx_gap.algos.qpg.train import PRESETS, _eval_runner, evaluate, make_policy, make_trainer
+    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
+    from mjx_gap.evaluation import _eval_runner, evaluate
+    from mjx_gap.policy import make_policy
 
     env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4)
     cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1)
@@ -195,8 +201,10 @@ def test_evaluate_mean_return_equals_a_plain_loop_over_single_world_steps():
     """``evaluate``'s mean return is SPEC §6's reward summed over each episode's steps (its last one included, none
     after it): the same as stepping each of its episodes alone, unbatched, until ``done``. One policy flies the whole
     episodes, another cuts the thrust so that episodes end early on the floor."""
-    from mjx_gap.algos.qpg.train import PRESETS, evaluate, make_policy, make_trainer
+    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
     from mjx_gap.env import GapEnv
+    from mjx_gap.evaluation import evaluate
+    from mjx_gap.policy import make_policy
 
     env_cfg = dataclasses.replace(PRESETS["cpu"].env, physics="jax", episode_steps=60, goal_hold_steps=4)
     cfg = dataclasses.replace(PRESETS["cpu"], env=env_cfg, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1)
@@ -228,7 +236,8 @@ def test_evaluate_mean_return_equals_a_plain_loop_over_single_world_steps():
 def test_roll_curriculum_widens_on_success_and_caps():
     import math
 
-    from mjx_gap.algos.qpg.train import QPGConfig, initial_roll, widen_roll
+    from mjx_gap.algos.qpg.train import initial_roll, widen_roll
+    from mjx_gap.config import QPGConfig
     from mjx_gap.env import EnvConfig
 
     cfg = QPGConfig(env=EnvConfig(gate_roll_max=math.radians(25)), roll_curriculum=True, roll_start_deg=10,
@@ -264,7 +273,8 @@ def test_curriculum_run_records_its_range_and_init_from_copies(curriculum_run):
     import math
     import os
 
-    from mjx_gap.algos.qpg.train import load_policy, make_trainer, train
+    from mjx_gap.algos.qpg.train import make_trainer, train
+    from mjx_gap.policy import load_policy
 
     cfg, root, ts = curriculum_run
     assert float(ts.gate_roll_max) == pytest.approx(math.radians(90), abs=1e-6)
@@ -297,7 +307,8 @@ def test_curriculum_run_records_its_range_and_init_from_copies(curriculum_run):
 def test_mastered_roll_reads_the_curriculum(tmp_path):
     import math
 
-    from mjx_gap.algos.qpg.train import QPGConfig, mastered_roll
+    from mjx_gap.algos.qpg.train import mastered_roll
+    from mjx_gap.config import QPGConfig
     from mjx_gap.env import EnvConfig
 
     cfg = QPGConfig(env=EnvConfig(gate_roll_max=math.radians(90)), roll_curriculum=True, roll_threshold=0.6)
@@ -315,7 +326,7 @@ def test_mastered_roll_reads_the_curriculum(tmp_path):
 def test_csv_rows_keep_the_columns_of_an_existing_file(tmp_path):
     import csv
 
-    from mjx_gap.algos.qpg.train import append_csv_row
+    from mjx_gap.rundir import append_csv_row
 
     path = str(tmp_path / "eval.csv")
     append_csv_row(path, {"iteration": 1, "success": 0.5})
@@ -327,7 +338,7 @@ def test_csv_rows_keep_the_columns_of_an_existing_file(tmp_path):
 
 
 def test_tensorboard_scalars_skip_undefined_values():
-    from mjx_gap.algos.qpg.train import _tb_scalars
+    from mjx_gap.rundir import tb_scalars
 
     class Writer:
         def __init__(self):
@@ -341,9 +352,9 @@ def test_tensorboard_scalars_skip_undefined_values():
 
     w = Writer()
     row = {"iteration": 5, "time_to_pass_s": float("nan"), "success": np.float32(0.25), "note": "x", "n": 3}
-    _tb_scalars(w, "eval", row, 5, flush=True)
+    tb_scalars(w, "eval", row, 5, flush=True)
     assert w.got == {"eval/success": (0.25, 5), "eval/n": (3.0, 5)} and w.flushed
-    _tb_scalars(None, "eval", row, 5)  # no writer: nothing to do
+    tb_scalars(None, "eval", row, 5)  # no writer: nothing to do
 
 
 def test_obs_gradient_changes_the_actor_gradient_and_not_the_loss():
@@ -389,7 +400,7 @@ def test_train_state_types_are_a_fixed_point_of_the_iteration(actor):
 
 
 def test_drop_rows_after_keeps_the_header_and_the_rows_up_to_the_iteration(tmp_path):
-    from mjx_gap.algos.qpg.train import drop_rows_after
+    from mjx_gap.rundir import drop_rows_after
 
     path = tmp_path / "m.csv"
     path.write_text("iteration,x\n" + "".join(f"{i},{i * 0.5}\n" for i in range(1, 6)))

@@ -12,7 +12,6 @@ import pytest
 
 from mjx_gap import estimate
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import load_policy
 from mjx_gap.algos.readout.train import (
     ReadoutConfig,
     ReadoutNet,
@@ -29,6 +28,7 @@ from mjx_gap.algos.readout.train import (
     visual_env,
 )
 from mjx_gap.env import GapEnv
+from mjx_gap.policy import load_policy
 
 TEACHER = "pretrained/expert_track"
 
@@ -76,9 +76,9 @@ def test_packed_masks_unpack_to_the_rendered_ones_and_read_the_same(states):
 def test_policy_carries_the_gru_as_the_fit_unrolls_it(states):
     """Step by step with its carry, the policy acts as the expert does on the reading that the sequence model gives
     for the same observations unrolled from the zero state (what the fit fits is what flies)."""
-    from mjx_gap.algos.qpg.train import make_policy
     from mjx_gap.algos.readout.train import readout_policy
     from mjx_gap.env import step_batch
+    from mjx_gap.policy import make_policy
 
     env, s = states
     tcfg, actor, stats, _, _ = load_policy(TEACHER)
@@ -165,8 +165,8 @@ def test_pose_reading_flies_the_expert_on_the_tracker_filter(tmp_path, states):
     """read="pose": the reading (ψ, cos 2φ, sin 2φ) round-trips the pose across φ's wrap; the policy steps the
     tracker's filter with the read pose, so with the network's reading replaced by the truth it acts as the expert on
     estimate.track_pose of the true pose; a small run writes the pose errors and its policy loads with that carry."""
-    from mjx_gap.algos.qpg.train import make_policy
     from mjx_gap.algos.readout.train import HIDDEN, readout_policy
+    from mjx_gap.policy import make_policy
 
     env, s = states
     tc = estimate.TrackerConfig.from_env(env.config)

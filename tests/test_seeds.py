@@ -9,7 +9,8 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_gap.algos.qpg.train import PRESETS, load_config, train, train_seeds
+from mjx_gap.algos.qpg.train import PRESETS, train, train_seeds
+from mjx_gap.rundir import load_config
 
 
 @pytest.fixture(autouse=True, scope="module")

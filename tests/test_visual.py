@@ -8,20 +8,13 @@ import numpy as np
 import optax
 import pytest
 
-from mjx_gap.algos.qpg.train import (
-    PRESETS,
-    QPGConfig,
-    _networks,
-    evaluate,
-    load_policy,
-    make_policy,
-    make_trainer,
-    save_policy_run,
-    train,
-    trainer_parts,
-)
+from mjx_gap.algos.qpg.train import PRESETS, make_trainer, train, trainer_parts
+from mjx_gap.config import QPGConfig
 from mjx_gap.env import PRIVILEGED_DIM, EnvConfig
+from mjx_gap.evaluation import evaluate
 from mjx_gap.networks import RunningStats
+from mjx_gap.policy import load_policy, make_policy, networks
+from mjx_gap.rundir import save_policy_run
 
 
 def tiny_stage1():
@@ -43,7 +36,7 @@ def warm_visual(tmp_path_factory):
     (``make_trainer`` is cached per config)."""
     root = tmp_path_factory.mktemp("warm")
     s1 = tiny_stage1()
-    actor, critic = _networks(s1)
+    actor, critic = networks(s1)
     cp1 = critic.init(jax.random.PRNGKey(11), jnp.zeros((PRIVILEGED_DIM,)))
     tp1 = critic.init(jax.random.PRNGKey(12), jnp.zeros((PRIVILEGED_DIM,)))
     stats1 = RunningStats.create(PRIVILEGED_DIM).update(jax.random.normal(jax.random.PRNGKey(13), (8, PRIVILEGED_DIM)))
@@ -192,7 +185,7 @@ def test_visual_actor_remat_matches_stored_activations():
 def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
     import json
 
-    from mjx_gap.algos.qpg.train import config_to_dict
+    from mjx_gap.rundir import config_to_dict
     from train.visual import build_config, make_parser
 
     s1 = dataclasses.replace(tiny_stage1(), log_std_init=-2.5, value_grad_warmup=7)
@@ -217,7 +210,7 @@ def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
 def test_visual_cli_rejects_missing_critic(capsys, tmp_path):
     import json
 
-    from mjx_gap.algos.qpg.train import config_to_dict
+    from mjx_gap.rundir import config_to_dict
     from train.visual import main
 
     with pytest.raises(SystemExit):

@@ -154,8 +154,8 @@ def main(argv=None):
 
     from mjx_gap.algos.bc.demos import collect, collect_dagger, merge, rerecord
     from mjx_gap.algos.bc.train import BCConfig, fit, save_run
-    from mjx_gap.algos.qpg.train import load_config
     from mjx_gap.env import full_distribution
+    from mjx_gap.rundir import load_config
 
     parts, source = [], {}
     env_cfg = dataclasses.replace(full_distribution(load_config(a.init_from).env), physics=a.physics)

@@ -27,7 +27,9 @@ def main(argv=None):
     import jax
     from tqdm import tqdm
 
-    from mjx_gap.algos.qpg.train import PRESETS, evaluate, make_policy, train
+    from mjx_gap.algos.qpg.train import PRESETS, train
+    from mjx_gap.evaluation import evaluate
+    from mjx_gap.policy import make_policy
     from viz import curves, rollout
 
     t0 = time.time()

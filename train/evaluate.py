@@ -18,26 +18,11 @@ import sys
 
 import jax
 
-SUITES = ("train", "real", "shapes")
-REAL_ROLLS_DEG = (-80.0, -70.0, -60.0, -45.0, 45.0, 60.0, 70.0, 80.0)
-
-
-def suite_configs(env_cfg, suite: str):
-    """[(name, EnvConfig)] of a named suite, always with the full reset distribution otherwise."""
-    from mjx_gap.env import full_distribution
-
-    full = full_distribution(env_cfg)
-    if suite == "train":
-        return [("train", full)]
-    if suite == "real":
-        return [("real", dataclasses.replace(full, gate_roll_values=tuple(math.radians(r) for r in REAL_ROLLS_DEG)))]
-    if suite == "shapes":
-        return [(s, dataclasses.replace(full, gate_shape=s)) for s in ("ellipse", "trapezoid", "triangle")]
-    raise ValueError(f"unknown suite {suite!r}; expected one of {SUITES}")
+from mjx_gap.evaluation import SUITES, suite_configs
 
 
 def _is_ppo_run(run_dir: str) -> bool:
-    from mjx_gap.algos.qpg.train import run_algo
+    from mjx_gap.rundir import run_algo
 
     return run_algo(run_dir) == "ppo"
 
@@ -65,8 +50,9 @@ def readout_overrides(ap: argparse.ArgumentParser, a) -> dict:
 
 
 def main(argv=None):
-    from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
     from mjx_gap.env import limit_gate_roll
+    from mjx_gap.evaluation import evaluate
+    from mjx_gap.policy import load_policy, make_policy
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(

@@ -20,8 +20,11 @@ import json
 import os
 import sys
 
-from mjx_gap.algos.qpg.train import PRESETS, QPGConfig, evaluate, make_policy, train
+from mjx_gap.algos.qpg.train import PRESETS, train
+from mjx_gap.config import QPGConfig
 from mjx_gap.env import EnvConfig
+from mjx_gap.evaluation import evaluate
+from mjx_gap.policy import make_policy
 
 
 def build_config(a) -> QPGConfig:

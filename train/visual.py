@@ -19,7 +19,9 @@ import math
 import os
 import sys
 
-from mjx_gap.algos.qpg.train import QPGConfig, load_config, train
+from mjx_gap.algos.qpg.train import train
+from mjx_gap.config import QPGConfig
+from mjx_gap.rundir import load_config
 from train.expert import apply_sets
 
 # Training fields a stage-2 run inherits from the stage-1 run it starts from (the recipe the critic was trained

@@ -30,8 +30,8 @@ def rollout(env_cfg, policy, key, steps=None):
     import jax
     import jax.numpy as jnp
 
-    from mjx_gap.algos.qpg.train import as_policy
     from mjx_gap.env import GapEnv
+    from mjx_gap.policy import as_policy
     from mjx_gap.render import render_masks
 
     env = GapEnv(env_cfg)
@@ -205,11 +205,12 @@ def main(argv=None):
     import jax
 
     from mjx_gap.env import EnvConfig, limit_gate_roll
-    from train.evaluate import suite_configs
+    from mjx_gap.evaluation import suite_configs
 
     if a.checkpoint:
-        from mjx_gap.algos.qpg.train import load_policy, make_policy, mastered_roll
+        from mjx_gap.algos.qpg.train import mastered_roll
         from mjx_gap.algos.readout.train import is_readout_run, load_readout_policy
+        from mjx_gap.policy import load_policy, make_policy
 
         if is_readout_run(a.checkpoint):
             try:

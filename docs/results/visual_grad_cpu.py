@@ -14,8 +14,9 @@ import time
 import jax
 import jax.numpy as jnp
 
-from mjx_gap.algos.qpg.train import PRESETS, _networks, trainer_parts
+from mjx_gap.algos.qpg.train import PRESETS, trainer_parts
 from mjx_gap.networks import encode_masks
+from mjx_gap.policy import networks
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--envs", type=int, default=16)
@@ -42,7 +43,7 @@ def encoder_stopped(ap):
 
 
 masks = jnp.zeros((args.horizon * args.envs, *ts.env_state.obs["mask"].shape[1:]), jnp.bool_)
-ACTOR = _networks(cfg)[0].net  # the VisualActor module
+ACTOR = networks(cfg)[0].net  # the VisualActor module
 
 
 def encoder_grad(ap, ts, eps):

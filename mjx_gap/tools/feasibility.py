@@ -283,7 +283,7 @@ def trace(roll: float, env_cfg: EnvConfig, actions=None, run_dir: str | None = N
     gate, start, goal = nominal_problem(roll, env_cfg)
     s0 = _start_state(env, gate, start, goal)
     if run_dir is not None:
-        from mjx_gap.algos.qpg.train import load_policy, make_policy
+        from mjx_gap.policy import load_policy, make_policy
 
         cfg, actor, stats, _, _ = load_policy(run_dir)
         pol = make_policy(cfg, actor, stats)

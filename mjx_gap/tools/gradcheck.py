@@ -24,9 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_gap.algos.qpg.train import TrainState, load_policy, make_policy, trainer_parts
+from mjx_gap.algos.qpg.train import TrainState, trainer_parts
 from mjx_gap.env import GapEnv, VecEnv, full_distribution, step_frozen
 from mjx_gap.networks import Critic
+from mjx_gap.policy import load_policy, make_policy
 
 
 def _fly(env: GapEnv, policy, state, steps: int):

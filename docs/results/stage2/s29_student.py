@@ -21,7 +21,8 @@ import flax
 import jax
 import numpy as np
 
-from mjx_gap.algos.qpg.train import ActorSpec, load_config, load_policy, save_policy_run
+from mjx_gap.policy import ActorSpec, load_policy
+from mjx_gap.rundir import load_config, save_policy_run
 
 
 def _same(a, b) -> bool:

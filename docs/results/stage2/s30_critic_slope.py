@@ -18,8 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_gap.algos.qpg.train import _networks, load_policy, make_policy, step_frozen
+from mjx_gap.algos.qpg.train import step_frozen
 from mjx_gap.env import GapEnv, full_distribution
+from mjx_gap.policy import load_policy, make_policy, networks
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("checkpoint")
@@ -29,7 +30,7 @@ args = ap.parse_args()
 
 cfg, actor_params, stats, cp, _ = load_policy(args.checkpoint)
 policy = make_policy(cfg, actor_params, stats)
-_, critic = _networks(cfg)
+_, critic = networks(cfg)
 env_cfg = full_distribution(dataclasses.replace(cfg.env, physics="jax"))
 env = GapEnv(env_cfg)
 BINS = (-2.5, -2.0, -1.5, -1.0, -0.5, 0.0)

@@ -12,11 +12,11 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from mjx_gap.algos.qpg.train import _networks, load_policy
 from mjx_gap.audit import GATE_Z, _batched_rewards, sequence_return
 from mjx_gap.env import GapEnv
 from mjx_gap.geometry import Gate
 from mjx_gap.physics import QuadState
+from mjx_gap.policy import load_policy, networks
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--checkpoint", default="pretrained/expert_track")
@@ -25,7 +25,7 @@ args = ap.parse_args()
 cfg, _, stats, cp, tp = load_policy(args.checkpoint)
 env_cfg = dataclasses.replace(cfg.env, physics="jax", accel_noise=0.0)
 env = GapEnv(env_cfg)
-_, critic = _networks(cfg)
+_, critic = networks(cfg)
 gate = Gate.rectangle(jnp.array([0.0, 0.0, GATE_Z]), 0.0, 0.0)
 goal = jnp.array([env_cfg.goal_offset, 0.0, GATE_Z])
 base = env.reset(jax.random.PRNGKey(0)).replace(gate=gate, goal=goal)

@@ -14,8 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_gap.algos.qpg.train import load_policy, make_policy, step_frozen
+from mjx_gap.algos.qpg.train import step_frozen
 from mjx_gap.env import GapEnv, full_distribution
+from mjx_gap.policy import load_policy, make_policy
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--checkpoint", default="pretrained/expert_track")

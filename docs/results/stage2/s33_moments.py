@@ -17,8 +17,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_gap.algos.qpg.train import LOWDIM_DIM, ActorSpec, load_policy, save_policy_run
+from mjx_gap.algos.qpg.train import LOWDIM_DIM
+from mjx_gap.policy import ActorSpec, load_policy
 from mjx_gap.render import mask_moments
+from mjx_gap.rundir import save_policy_run
 
 
 def widen(cfg, actor_params):

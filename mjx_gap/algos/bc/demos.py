@@ -141,7 +141,7 @@ def record(env_cfg: EnvConfig, actions, gates, starts, goals, prev_actions=None,
 
 
 def _load_mlp_policy(run_dir: str):
-    from mjx_gap.algos.qpg.train import load_policy, make_policy
+    from mjx_gap.policy import load_policy, make_policy
 
     cfg, actor, stats, _, _ = load_policy(run_dir)
     if cfg.actor != "mlp":

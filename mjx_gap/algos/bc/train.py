@@ -24,16 +24,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjx_gap.algos.qpg.train import (
-    ActorSpec,
-    _atomic_write,
-    _networks,
-    load_config,
-    load_policy,
-    save_policy_run,
-)
 from mjx_gap.env import PRIVILEGED_DIM
 from mjx_gap.networks import RunningStats, widen_mlp
+from mjx_gap.policy import ActorSpec, load_policy, networks
+from mjx_gap.rundir import atomic_write, load_config, save_policy_run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,7 +104,7 @@ def fit(cfg: BCConfig, demos: dict, log=print):
             critic = {"params": {"MLP_0": wide(critic["params"]["MLP_0"], k_c)}}
             target = {"params": {"MLP_0": wide(target["params"]["MLP_0"], k_c)}}
         else:
-            net, critic_net = _networks(qcfg)
+            net, critic_net = networks(qcfg)
             actor_params = net.init(k_a)
             critic = target = critic_net.init(k_c, jnp.zeros((PRIVILEGED_DIM,)))
     obs, act, plan = demo_arrays(demos)
@@ -162,7 +156,7 @@ def save_run(out_dir: str, cfg: BCConfig, qcfg, actor_params, stats, critic, tar
     """Write a QPG run directory (policy.msgpack, config.json) and bc.json, each atomically."""
     save_policy_run(out_dir, qcfg, actor_params, stats, critic, target, dict(behaviour_cloning=dataclasses.asdict(cfg)))
     bc = dict(config=dataclasses.asdict(cfg), history=history, demos=summary)
-    _atomic_write(os.path.join(out_dir, "bc.json"), json.dumps(bc, indent=2).encode())
+    atomic_write(os.path.join(out_dir, "bc.json"), json.dumps(bc, indent=2).encode())
 
 
 def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, out_dir: str, rounds: int = 2,

@@ -149,7 +149,7 @@ def load_ppo_policy(run_dir: str):
 
     import flax.serialization
 
-    from mjx_gap.algos.qpg.train import Policy
+    from mjx_gap.policy import Policy
 
     cfg_path = os.path.join(run_dir, "config.json")
     if not os.path.exists(cfg_path):
@@ -177,7 +177,7 @@ def load_ppo_policy(run_dir: str):
 
 
 def ppo_config_from_dict(d: dict) -> PPOConfig:
-    from mjx_gap.algos.qpg.train import env_config_from_dict
+    from mjx_gap.rundir import env_config_from_dict
 
     d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
     return PPOConfig(env=env_config_from_dict(d.pop("env")), **d)
@@ -194,7 +194,9 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
 
     import flax.serialization
 
-    from mjx_gap.algos.qpg.train import Policy, _atomic_write, append_csv_row, config_to_dict, evaluate
+    from mjx_gap.evaluation import evaluate
+    from mjx_gap.policy import Policy
+    from mjx_gap.rundir import append_csv_row, atomic_write, config_to_dict
 
     os.makedirs(out_dir, exist_ok=True)
     ckpt, cfg_path = os.path.join(out_dir, "checkpoint.msgpack"), os.path.join(out_dir, "config.json")
@@ -217,12 +219,12 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
 
     def save():
         host = jax.device_get(st)
-        _atomic_write(ckpt, flax.serialization.to_bytes(host))
+        atomic_write(ckpt, flax.serialization.to_bytes(host))
         policy = dict(actor_params=host.actor_params, critic_params=host.critic_params, obs_stats=host.obs_stats,
                       iteration=host.iteration)  # fmt: skip
-        _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(policy))
+        atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(policy))
         meta = {"algo": "ppo", "config": config_to_dict(cfg), "train_seconds": train_s}
-        _atomic_write(cfg_path, json.dumps(meta, indent=2).encode())
+        atomic_write(cfg_path, json.dumps(meta, indent=2).encode())
 
     t0 = time.time()
     start = int(st.iteration)

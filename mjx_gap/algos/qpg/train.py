@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
-import io
 import json
 import math
 import os
@@ -28,149 +27,35 @@ import numpy as np
 import optax
 from flax import struct
 
-from mjx_gap import math as qm
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
+from mjx_gap.config import QPGConfig
 from mjx_gap.env import (
     FIRST_TASK,
-    LOWDIM_DIM,
     PRIVILEGED_DIM,
     EnvConfig,
     GapEnv,
     VecEnv,
     full_distribution,
     limit_gate_roll,
-    step_frozen,
 )
-from mjx_gap.networks import Actor, Critic, RunningStats, VisualActor, encode_masks
-from mjx_gap.plant import PlantParams
+from mjx_gap.evaluation import evaluate
+from mjx_gap.networks import RunningStats, encode_masks
+from mjx_gap.policy import load_policy, make_policy, networks
+from mjx_gap.rundir import (
+    append_csv_row,
+    atomic_write,
+    best_success,
+    config_to_dict,
+    csv_writer,
+    drop_rows_after,
+    load_config,
+    save_policy_run,
+    tb_scalars,
+    tensorboard_writer,
+)
 
 # privileged observation layout (SPEC §7): v^b 0:3, q 3:7, ã^b 7:10, corners 10:22, p^b_goal 22:25, u_{k-1} 25:29
 STATE_FEATURES = np.array([True] * 7 + [False] * 3 + [True] * 15 + [False] * 4)
-
-
-@dataclasses.dataclass(frozen=True)
-class QPGConfig:
-    """Stage-1 training configuration. Defaults are SPEC §10's values or recorded deviations."""
-
-    env: EnvConfig = EnvConfig()
-    """Task configuration (physics backend, reward, reset distribution)."""
-    num_envs: int = 1024
-    """Parallel environments."""
-    horizon: int = 64
-    """Short horizon h (500 with critic=False is full-episode BPTT)."""
-    iterations: int = 25000
-    """Maximum iterations (the learning rates decay linearly to 0 over them)."""
-    gamma: float = 0.99
-    lam: float = 0.95
-    """TD-λ λ."""
-    actor_lr: float = 5e-4
-    critic_lr: float = 2e-3
-    betas: tuple[float, float] = (0.7, 0.95)
-    """Adam betas (SHAC's reference)."""
-    grad_clip: float = 1.0
-    critic: bool = True
-    """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
-    value_grad: bool = True
-    """Back-propagate through the terminal value (False: the QPG-without-value-gradient baseline)."""
-    value_grad_state_only: bool = True
-    """The terminal adjoint flows through the critic's kinematic inputs only (velocity, attitude, gate corners,
-    goal); u_{k-1} and the accelerometer (≡ T_ref in the surrogate) enter it stop-gradiented, so the actor
-    cannot raise V by moving its last action along the critic's spurious slopes (docs/DEVIATIONS.md)."""
-    value_grad_warmup: int = 100
-    """Iterations before the terminal value's gradient is used (the critic learns first; its values are
-    bootstrapped from the start). Early critics fitted to a few iterations of data have slopes the actor
-    exploits: the drone flies off along them and the critic follows (docs/DEVIATIONS.md)."""
-    value_grad_ramp: int = 100
-    """Iterations over which the value gradient's weight then rises linearly from 0 to 1."""
-    critic_epochs: int = 8
-    critic_minibatches: int = 4
-    target_alpha: float = 0.2
-    """Soft target update: target <- α target + (1 - α) critic."""
-    reward_scale: float = 0.1
-    """Rewards are multiplied by this in the losses (value normalisation; see docs/DEVIATIONS.md)."""
-    log_std_init: float = -3.5
-    """Initial log σ of the exploration noise (SPEC §6: −1 drifts a hovering drone out of tolerance; −2
-    still made QPG unable to learn hover on CPU, −3.5 learnt it: docs/DEVIATIONS.md)."""
-    hidden: tuple[int, ...] = (256, 256, 256)
-    layer_norm: bool = True
-    actor: str = "mlp"
-    """"mlp": privileged expert (stage 1); "visual": CNN+GRU on masks + low-dim values (stage 2; needs
-    env.visual=True). The critic always sees the privileged observation (asymmetric in stage 2)."""
-    visual_features: int = 32
-    """Visual actor: the flattened CNN output is projected to this many features before the GRU (0: fed directly,
-    as SPEC §10 states: 12 M parameters, most of them the GRU's input weights)."""
-    visual_moments: bool = False
-    """Visual actor: also feed the GRU the mask's fixed image moments (``render.mask_moments``: per camera view
-    the outline's pixel fraction, centroid, second moments, bounding box and border contacts)."""
-    visual_remat: bool = True
-    """Recompute the visual actor's CNN in the backward pass rather than store its activations: same gradients,
-    about a tenth of the memory at 1,024 envs × h = 64."""
-    visual_encoder_grad: str = "scan"
-    """Visual actor: how the CNN encoder's gradient is taken. "scan": through the rollout's scan, one convolution's
-    backward pass a step; "batched": the rollout computes the features with the encoder's parameters stopped, takes
-    the gradient with respect to them (∂L/∂f_t, through zero offsets), and one batched vector-Jacobian product of the
-    encoder over the horizon's masks gives the encoder's gradient. The same gradient (the masks are constants);
-    on the CPU "batched" is about four times faster, and it holds the first-layer
-    activations of all h × E masks at once (about 12 GB at 1,024 × 64)."""
-    critic_from: str = ""
-    """Warm start: copy critic, target critic and normaliser from this stage-1 run directory."""
-    init_from: str = ""
-    """Fine-tune: start actor, critic, target critic and normaliser from this run directory (same layer sizes);
-    optimisers and learning-rate schedules start afresh."""
-    init_critic: bool = True
-    """With ``init_from``: False copies the actor alone; the critic, target critic and normaliser are then fresh,
-    or warm-started from ``critic_from`` (a fitted visual actor fine-tuned with a cold-start critic)."""
-    roll_curriculum: bool = False
-    """Automatic gate-roll curriculum: train on ±roll_start_deg, widen by roll_step_deg (up to env.gate_roll_max)
-    whenever a periodic evaluation on SPEC's start distribution restricted to the current roll range reaches
-    roll_threshold success. The range is part of the checkpoint (resume continues it)."""
-    roll_start_deg: float = 0.0
-    roll_step_deg: float = 10.0
-    roll_threshold: float = 0.6
-    train_critic: bool = True
-    """False freezes the critic (the frozen-critic ablation)."""
-    obs_gradient: bool = False
-    """True lets the actor's observations carry gradient (back-propagation through the closed loop, as in SHAC);
-    False is QPG's stop-gradient on every observation (the paper). An ablation."""
-    seed: int = 0
-    eval_every: int = 50
-    """Evaluate every K iterations (0: never during training)."""
-    eval_envs: int = 256
-    """Episodes per evaluation during training."""
-    desync: bool = True
-    """Start the worlds at random points of their first episode (step counter uniform in [0, 500)), so that
-    every batch mixes all phases of an episode (docs/DEVIATIONS.md)."""
-    eval_full: bool = True
-    """Evaluate on SPEC §5's full reset distribution (False: on the training distribution, for diagnosis)."""
-    checkpoint_every: int = 50
-    tensorboard: bool = True
-    """Also write the per-iteration and evaluation metrics as TensorBoard events under <out>/tb (tensorboardX; skipped
-    with a note where it is not installed). The CSVs are always written."""
-    max_minutes: float = 0.0
-    """Stop (and checkpoint) after this many minutes of this run (0: no limit)."""
-
-    def __post_init__(self):
-        if self.horizon < 1 or self.num_envs < 1 or self.iterations < 1:
-            raise ValueError("horizon, num_envs and iterations must be positive")
-        if not (0.0 < self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
-            raise ValueError(f"gamma must lie in (0, 1] and lam in [0, 1], got gamma={self.gamma}, lam={self.lam}")
-        if not (self.actor_lr > 0 and self.critic_lr > 0 and self.grad_clip > 0):
-            raise ValueError(f"actor_lr, critic_lr and grad_clip must be positive, got {self.actor_lr}, "
-                             f"{self.critic_lr}, {self.grad_clip} (train_critic=False freezes the critic)")  # fmt: skip
-        if not (0.0 <= self.target_alpha <= 1.0 and self.reward_scale > 0):
-            raise ValueError(f"target_alpha must lie in [0, 1] and reward_scale be positive, got {self.target_alpha}, "
-                             f"{self.reward_scale}")  # fmt: skip
-        if self.actor not in ("mlp", "visual"):
-            raise ValueError(f"actor must be 'mlp' or 'visual', got {self.actor!r}")
-        if self.actor == "visual" and not self.env.visual:
-            raise ValueError("actor='visual' needs EnvConfig(visual=True)")
-        if (self.horizon * self.num_envs) % self.critic_minibatches:
-            raise ValueError("horizon * num_envs must divide into critic_minibatches")
-        if not self.init_critic and self.actor == "mlp":
-            raise ValueError("init_critic=False is for the visual actor: the privileged actor reads the normaliser, "
-                             "which belongs to it")  # fmt: skip
-        if self.visual_encoder_grad not in ("scan", "batched"):
-            raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.visual_encoder_grad!r}")
 
 
 # CPU preset: trains end to end in minutes on 2 cores (pure-JAX physics, small batch) and learns the level gate: level
@@ -277,44 +162,6 @@ def widen_roll(cfg: QPGConfig, current: float, success: float) -> float:
     return cfg.env.gate_roll_max if nxt >= cfg.env.gate_roll_max - 1e-6 else nxt
 
 
-class ActorSpec:
-    """One interface over the expert MLP and the visual CNN+GRU actor:
-    ``apply(params, obs, stats, carry) -> (μ, log σ, carry)`` on one world or a batch."""
-
-    def __init__(self, cfg: QPGConfig):
-        hover = cfg.env.params.hover_action
-        bias = (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0)
-        self.visual = cfg.actor == "visual"
-        if self.visual:
-            self.net = VisualActor(features=cfg.visual_features, moments=cfg.visual_moments, remat=cfg.visual_remat,
-                                   mean_bias=bias, log_std_init=cfg.log_std_init)  # fmt: skip
-            self.carry_dim = self.net.gru
-            self.mask_shape = cfg.env.rig.shape
-        else:
-            self.net = Actor(cfg.hidden, bias, cfg.log_std_init, cfg.layer_norm)
-            self.carry_dim = 0
-
-    def init(self, key):
-        if self.visual:
-            return self.net.init(key, jnp.zeros(self.mask_shape), jnp.zeros(LOWDIM_DIM), jnp.zeros(self.carry_dim))
-        return self.net.init(key, jnp.zeros(PRIVILEGED_DIM))
-
-    def apply(self, params, obs, stats: RunningStats, carry):
-        if self.visual:
-            return self.net.apply(params, obs["mask"], obs["lowdim"], carry)
-        mu, log_std = self.net.apply(params, stats.normalize(obs["privileged"]))
-        return mu, log_std, carry
-
-    def apply_features(self, params, lowdim, carry, features):
-        """The visual actor from its encoder's output ``features`` (``encode_masks``) instead of masks:
-        (μ, log σ, carry); one step or a batch."""
-        return self.net.apply(params, None, lowdim, carry, features=features)
-
-
-def _networks(cfg: QPGConfig):
-    return ActorSpec(cfg), Critic(cfg.hidden, cfg.layer_norm)
-
-
 def value_grad_weight(cfg: QPGConfig, iteration):
     """Weight of the terminal value's gradient at ``iteration`` (0-based): 0 during the warm-up, then a
     linear ramp to 1."""
@@ -357,7 +204,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         raise ValueError("env.grad_model='full' differentiates the pure-JAX full model: train with physics='jax'")
     env = GapEnv(cfg.env)
     venv = VecEnv(env, cfg.num_envs)
-    actor, critic = _networks(cfg)
+    actor, critic = networks(cfg)
     actor_opt, critic_opt = _optimizers(cfg)
     h, e = cfg.horizon, cfg.num_envs
 
@@ -540,181 +387,7 @@ def shard_state(ts: TrainState, devices=None) -> TrainState:
 # -------------------------------------------------------------------------------------------- evaluation
 
 
-@dataclasses.dataclass(frozen=True)
-class Policy:
-    """A deterministic policy for one world: ``apply(params, obs_dict, carry) -> (action (4,), carry)``;
-    ``carry_dim`` is the size of its recurrent state (0 for the expert; episodes start from a zero carry).
-
-    ``apply`` is a pure function cached per configuration and ``params`` its weights, so evaluating new
-    weights of the same architecture reuses the compiled evaluation (see ``evaluate``)."""
-
-    apply: object
-    params: object = None
-    carry_dim: int = 0
-
-    def step(self, obs, carry):
-        return self.apply(self.params, obs, carry)
-
-
-def as_policy(policy) -> Policy:
-    """Accept a Policy or a plain function of the privileged observation (29,) -> action (4,)."""
-    if isinstance(policy, Policy):
-        return policy
-    return Policy(lambda params, obs, carry: (policy(obs["privileged"]), carry), None, 0)
-
-
-@functools.lru_cache(maxsize=16)
-def _policy_apply(cfg: QPGConfig):
-    actor, _ = _networks(cfg)
-
-    def apply(params, obs, carry):
-        actor_params, obs_stats = params
-        mu, _, carry = actor.apply(actor_params, obs, obs_stats, carry)
-        return jnp.tanh(mu), carry
-
-    return apply, actor.carry_dim
-
-
-def make_policy(cfg: QPGConfig, actor_params, obs_stats: RunningStats) -> Policy:
-    """Deterministic (ε = 0) policy of a trained actor, expert or visual."""
-    apply, carry_dim = _policy_apply(cfg)
-    return Policy(apply, (actor_params, obs_stats), carry_dim)
-
-
-ROLL_BINS = (0, 15, 30, 45, 60, 75, 90)
-
-
-@functools.lru_cache(maxsize=16)
-def _eval_runner(env_cfg: EnvConfig, apply, carry_dim: int, batch: int):
-    """Jitted ``run(params, key)`` of one batch of full episodes; cached so repeated evaluations during
-    training compile once."""
-    env = GapEnv(env_cfg)
-    steps = env_cfg.episode_steps
-
-    @jax.jit
-    def run(params, key):
-        n = batch
-        s0 = jax.vmap(env.reset)(jax.random.split(key, n))
-        step = jax.vmap(lambda o, c: apply(params, o, c))
-
-        def body(carry, _):
-            s, final, vmax, ret, hc = carry
-            a, hc = step(s.obs, hc)
-            nxt = step_frozen(env, s, a)  # finished worlds (s.done) stay as they were
-            fin = s.done
-            final = jax.tree.map(lambda f, x: jnp.where(nxt.done & ~fin, x, f), final, nxt.metrics)
-            vmax = jnp.where(fin, vmax, jnp.maximum(vmax, nxt.metrics["speed"]))
-            ret = ret + jnp.where(fin, 0.0, nxt.reward)  # the episode's steps only, its last one included
-            return (nxt, final, vmax, ret, hc), nxt.metrics["speed"] * ~fin
-
-        init = (s0, s0.metrics, jnp.zeros(n), jnp.zeros(n), jnp.zeros((n, carry_dim)))
-        (s, final, vmax, ret, _), speeds = jax.lax.scan(body, init, None, length=steps)
-        roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
-        final = dict(final, d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1), episode_return=ret,
-                     x_gate_end=jax.vmap(lambda g, p: g.to_gate_frame(p)[0])(s.gate, s.quad.pos))  # fmt: skip
-        return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), roll
-
-    return run
-
-
-def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, progress=None) -> dict:
-    """Roll out ``episodes`` full episodes with a deterministic policy (a ``Policy``, or a function of the
-    privileged observation).
-
-    Returns SPEC §11's metrics: success, clean-traversal, collision rates, speeds, time to pass, and
-    success per |gate roll| bin; beside them where the drones end up (stalled, distance to the goal) and the mean
-    undiscounted return of the episodes (``mean_return``: SPEC §6's reward summed over each episode's steps)."""
-    pol = as_policy(policy)
-    batch = min(batch, episodes)
-    run = _eval_runner(env_cfg, pol.apply, pol.carry_dim, batch)
-    run = functools.partial(run, pol.params)
-    outs = []
-    for i in range(math.ceil(episodes / batch)):
-        key, k = jax.random.split(key)
-        outs.append(jax.device_get(run(k)))
-        if progress:
-            progress(min((i + 1) * batch, episodes), episodes)
-    final = {k: np.concatenate([o[0][k] for o in outs])[:episodes] for k in outs[0][0]}
-    vmax = np.concatenate([o[1] for o in outs])[:episodes]
-    vmean = np.concatenate([o[2] for o in outs])[:episodes]
-    signed_roll = np.degrees(np.concatenate([o[3] for o in outs])[:episodes])
-    roll = np.abs(signed_roll)
-    # gate roll minus drone roll at the first crossing or termination, signed so that > 0 means under-rolled
-    under = np.degrees(final["roll_error_at_gate"]) * np.where(signed_roll < 0, -1.0, 1.0)
-    passed = final["pass_step"] >= 0
-    res = dict(
-        episodes=int(episodes), success=float(final["success"].mean()), clean=float(final["clean"].mean()),
-        traversed=float(final["traversed"].mean()), collision=float(final["collision"].mean()),
-        floor=float(final["crashed_floor"].mean()), out_of_bounds=float(final["out_of_bounds"].mean()),
-        nonfinite=float(final["nonfinite"].mean()), mean_speed=float(vmean.mean()), max_speed=float(vmax.max()),
-        mean_max_speed=float(vmax.mean()),
-        time_to_pass_s=float(final["pass_step"][passed].mean() * env_cfg.dt) if passed.any() else float("nan"),
-        # where the drones end up: still in front of the gate at the end, and the final distance to the goal
-        stalled=float(((final["pass_step"] < 0) & (final["x_gate_end"] < 0) & ~final["collision"]
-                       & ~final["crashed_floor"] & ~final["out_of_bounds"]).mean()),
-        median_d_goal_end=float(np.median(final["d_goal_end"])),
-        # crossed the gate plane outside the opening without touching the frame (flew around it)
-        missed=float((final["traversed"] & ~final["clean"] & ~final["collision"]).mean()),
-        under_roll_deg=_nanmedian(under), mean_return=float(final["episode_return"].mean()),
-    )  # fmt: skip
-    res.update(roll_tables(roll, final["success"], under))
-    return res
-
-
-def roll_tables(roll_deg, success, under) -> dict:
-    """Success and median under-roll per |gate roll| bin (``ROLL_BINS``, [lo, hi), the last one closed), and, where
-    the episodes hold at most 8 distinct gate rolls (a fixed-roll suite such as ``real``), success and episode count
-    per roll. The rolls, recovered from the gates' quaternions, are rounded to 1e-4° first: a gate set to exactly 45°
-    reads 44.99999° or 45.00001°, which would split it between two bins."""
-    roll = np.round(np.abs(np.asarray(roll_deg, np.float64)), 4)
-    success = np.asarray(success, bool)
-    out = {"success_by_roll_deg": {}, "under_roll_by_roll_deg": {}}
-    for lo, hi in zip(ROLL_BINS[:-1], ROLL_BINS[1:]):
-        sel = (roll >= lo) & ((roll < hi) | ((hi == ROLL_BINS[-1]) & (roll <= hi)))
-        out["success_by_roll_deg"][f"{lo}-{hi}"] = float(success[sel].mean()) if sel.any() else float("nan")
-        out["under_roll_by_roll_deg"][f"{lo}-{hi}"] = _nanmedian(np.asarray(under)[sel])
-    values = np.unique(np.round(roll, 1))
-    if values.size <= 8:
-        near = np.round(roll, 1)
-        out["success_by_gate_roll_deg"] = {f"{v:g}": float(success[near == v].mean()) for v in values}
-        out["episodes_by_gate_roll_deg"] = {f"{v:g}": int((near == v).sum()) for v in values}
-    return out
-
-
-def _nanmedian(x) -> float:
-    """Median of the finite entries (NaN if none)."""
-    x = np.asarray(x, np.float64)
-    x = x[np.isfinite(x)]
-    return float(np.median(x)) if x.size else float("nan")
-
-
 # ------------------------------------------------------------------------------------- checkpoints / IO
-
-
-def config_to_dict(cfg) -> dict:
-    return dataclasses.asdict(cfg)
-
-
-def env_config_from_dict(d: dict) -> EnvConfig:
-    """The EnvConfig of a config.json (lists back to tuples)."""
-    env = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-    env["params"] = PlantParams(**env["params"])
-    env.setdefault("miss_terminates", False)  # written before the option existed: those runs trained without it
-    for k in ("collision_terminates", "w_clear"):  # written before SPEC's revision: the first task
-        env.setdefault(k, FIRST_TASK[k])
-    return EnvConfig(**env)
-
-
-def config_from_dict(d: dict) -> QPGConfig:
-    d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-    return QPGConfig(env=env_config_from_dict(d.pop("env")), **d)
-
-
-def _atomic_write(path: str, data: bytes):
-    tmp = path + ".tmp"
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
 
 
 def save_checkpoint(out_dir: str, cfg: QPGConfig, ts: TrainState, extra: dict | None = None):
@@ -722,68 +395,12 @@ def save_checkpoint(out_dir: str, cfg: QPGConfig, ts: TrainState, extra: dict | 
     critic, small) + config.json, each written atomically."""
     os.makedirs(out_dir, exist_ok=True)
     ts = jax.device_get(ts)
-    _atomic_write(os.path.join(out_dir, "checkpoint.msgpack"), flax.serialization.to_bytes(ts))
+    atomic_write(os.path.join(out_dir, "checkpoint.msgpack"), flax.serialization.to_bytes(ts))
     policy = dict(actor_params=ts.actor_params, critic_params=ts.critic_params, target_params=ts.target_params,
                   obs_stats=ts.obs_stats, iteration=ts.iteration)  # fmt: skip
-    _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(policy))
+    atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(policy))
     meta = dict(config=config_to_dict(cfg), **(extra or {}))
-    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
-
-
-def save_policy_run(
-    out_dir: str, cfg: QPGConfig, actor_params, obs_stats, critic_params, target_params, meta: dict | None = None
-):
-    """Write a run directory without a training state (a fitted actor: behaviour cloning):
-    policy.msgpack (actor, critic, target critic, normaliser; iteration 0) and config.json (``cfg`` and ``meta``),
-    each atomically; ``load_policy``, ``train.evaluate`` and ``init_from`` accept it."""
-    os.makedirs(out_dir, exist_ok=True)
-    policy = dict(actor_params=actor_params, critic_params=critic_params, target_params=target_params,
-                  obs_stats=obs_stats, iteration=jnp.zeros((), jnp.int32))  # fmt: skip
-    _atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(jax.device_get(policy)))
-    data = dict(config=config_to_dict(cfg), **(meta or {}))
-    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(data, indent=2).encode())
-
-
-def run_algo(run_dir: str) -> str | None:
-    """The ``algo`` a run directory's config.json names ("ppo", "readout"; None for QPG, BPTT and cloning runs, or
-    where there is no config.json)."""
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        return None
-    try:
-        with open(path) as f:
-            return json.load(f).get("algo")
-    except (json.JSONDecodeError, AttributeError):  # not a config: load_config names the problem
-        return None
-
-
-# Options of routes that no committed result uses, removed: a config.json that names one at the value that left it off
-# loads as before; any other value is refused (the run cannot be repeated by this version).
-RETIRED = dict(actor_optimizer="adam", actor_warmup=0, bc_demos=[], bc_weight=0.0, bc_batch=4096, bc_decay=0,
-               teacher_from="", teacher_weight=0.0, qpg_weight=1.0, imitation_epochs=0, imitation_minibatches=1,
-               update_normaliser=True, eval_same_episodes=False, reset_each_iteration=False)  # fmt: skip
-
-
-def load_config(ckpt_dir: str) -> QPGConfig:
-    path = os.path.join(ckpt_dir, "config.json")
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no config.json in {ckpt_dir!r}: not a checkpoint directory")
-    try:
-        with open(path) as f:
-            d = json.load(f)["config"]
-    except (json.JSONDecodeError, KeyError, TypeError) as e:
-        raise ValueError(f"{path} is not a training config ({type(e).__name__}: {e})") from None
-    for k, inert in RETIRED.items():  # options this version no longer has: harmless where they were off
-        if k in d:
-            if d[k] != inert:
-                raise ValueError(f"{path} was trained with {k}={d[k]!r}, an option this version no longer has")
-            del d[k]
-    unknown = sorted(set(d) - {f.name for f in dataclasses.fields(QPGConfig)})
-    unknown += sorted(f"env.{k}" for k in set(d.get("env", {})) - {f.name for f in dataclasses.fields(EnvConfig)})
-    if unknown:
-        raise ValueError(f"{path} has fields this version does not know ({', '.join(unknown)}): written by another "
-                         "version or algorithm")  # fmt: skip
-    return config_from_dict(d)
+    atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
 
 
 def mastered_roll(ckpt_dir: str, cfg: QPGConfig | None = None) -> float:
@@ -800,96 +417,7 @@ def mastered_roll(ckpt_dir: str, cfg: QPGConfig | None = None) -> float:
     return math.radians(max(passed)) if passed else initial_roll(cfg)
 
 
-def load_policy(ckpt_dir: str):
-    """(config, actor_params, obs_stats, critic_params, target_params) from a checkpoint directory."""
-    cfg = load_config(ckpt_dir)
-    path = os.path.join(ckpt_dir, "policy.msgpack")
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no policy.msgpack in {ckpt_dir!r}")
-    actor, critic = _networks(cfg)
-    cp = critic.init(jax.random.PRNGKey(0), jnp.zeros((PRIVILEGED_DIM,)))
-    template = dict(actor_params=actor.init(jax.random.PRNGKey(0)), critic_params=cp, target_params=cp,
-                    obs_stats=RunningStats.create(PRIVILEGED_DIM), iteration=jnp.zeros((), jnp.int32))  # fmt: skip
-    with open(path, "rb") as f:
-        data = f.read()
-    try:
-        p = flax.serialization.from_bytes(template, data)
-    except Exception as e:  # msgpack's and flax's errors for truncated or foreign bytes have no common base
-        raise ValueError(f"{path} is corrupt or holds other networks than its config.json ({type(e).__name__})") from e
-    return cfg, p["actor_params"], p["obs_stats"], p["critic_params"], p["target_params"]
-
-
 # ------------------------------------------------------------------------------------------- host loop
-
-
-def _tensorboard(out_dir: str, log):
-    """A tensorboardX SummaryWriter on <out_dir>/tb, or None (with a note) if tensorboardX is missing."""
-    try:
-        from tensorboardX import SummaryWriter
-    except ImportError:
-        log("note: tensorboardX is not installed; metrics go to the CSVs only")
-        return None
-    return SummaryWriter(os.path.join(out_dir, "tb"))
-
-
-def best_success(eval_csv: str) -> float:
-    """The highest success among the periodic evaluations in ``eval_csv`` (-1 without any)."""
-    if not os.path.exists(eval_csv):
-        return -1.0
-    with open(eval_csv, newline="") as f:
-        return max((float(r["success"]) for r in csv.DictReader(f) if r.get("success")), default=-1.0)
-
-
-def drop_rows_after(path: str, iteration: int):
-    """Rewrite the CSV file ``path`` (atomically) without its rows of iterations after ``iteration``."""
-    if not os.path.exists(path):
-        return
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows or "iteration" not in rows[0]:
-        return
-    col = rows[0].index("iteration")
-    kept = [rows[0]] + [r for r in rows[1:] if r and r[col] and int(float(r[col])) <= iteration]
-    if len(kept) == len(rows):
-        return
-    buf = io.StringIO()
-    csv.writer(buf).writerows(kept)
-    _atomic_write(path, buf.getvalue().encode())
-
-
-def append_csv_row(path: str, row: dict):
-    """Append ``row`` to a CSV file, writing the header for a new file; an existing file keeps its columns (a run
-    resumed by a newer version of the code does not shift them: new keys are dropped, missing ones left empty)."""
-    with open(path, "a", newline="") as f:
-        csv_writer(f, path, row).writerow(row)
-
-
-def csv_writer(f, path: str, row: dict) -> csv.DictWriter:
-    """A DictWriter on ``f`` (``path`` opened for appending) with the columns of the existing file, or those of
-    ``row`` for a new file, whose header it then writes."""
-    if f.tell() > 0:
-        with open(path, newline="") as g:
-            fields = next(csv.reader(g))
-        return csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-    w = csv.DictWriter(f, fieldnames=list(row), extrasaction="ignore")
-    w.writeheader()
-    return w
-
-
-def _tb_scalars(tb, prefix: str, row: dict, step: int, flush: bool = False):
-    """Write the finite numeric entries of a CSV row as TensorBoard scalars (a metric that is undefined at this
-    step, e.g. the time to pass when nothing passed, is NaN in the CSV and absent from the events)."""
-    if tb is None:
-        return
-    for k, v in row.items():
-        try:
-            v = float(v)
-        except (TypeError, ValueError):
-            continue
-        if k != "iteration" and math.isfinite(v):
-            tb.add_scalar(f"{prefix}/{k}", v, step)
-    if flush:
-        tb.flush()
 
 
 def _fmt_time(s: float) -> str:
@@ -930,7 +458,7 @@ def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=
     result = best if os.path.exists(os.path.join(best, "policy.msgpack")) else prev
     for name in ("config.json", "policy.msgpack"):
         with open(os.path.join(result, name), "rb") as f:
-            _atomic_write(os.path.join(out_dir, name), f.read())
+            atomic_write(os.path.join(out_dir, name), f.read())
     log(f"result: {result} (copied to {out_dir})")
     return result
 
@@ -1024,7 +552,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
         log(f"already at iteration {start_it} (iterations {cfg.iterations}, stop at {stop_at})")
         return [run_ts(k) for k in range(n)]
     rolls = [float(run_ts(k).gate_roll_max) for k in range(n)]
-    tbs = [_tensorboard(d, log) if cfg.tensorboard else None for d in out_dirs]
+    tbs = [tensorboard_writer(d, log) if cfg.tensorboard else None for d in out_dirs]
     for d in out_dirs:  # rows written after the checkpoint a killed process last wrote are done again now
         for name in ("metrics.csv", "eval.csv", "curriculum.csv"):
             drop_rows_after(os.path.join(d, name), start_it)
@@ -1045,7 +573,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                 if writers[k] is None:  # a resumed run keeps the columns of its metrics.csv
                     writers[k] = csv_writer(files[k], os.path.join(out_dirs[k], "metrics.csv"), row)
                 writers[k].writerow(row)
-                _tb_scalars(tbs[k], "train", row, it + 1)
+                tb_scalars(tbs[k], "train", row, it + 1)
             t_last = now
             rate = (now - t_start) / (it + 1 - start_it)
             if (it + 1) % max(1, min(10, cfg.eval_every or 10)) == 0 or it == start_it:
@@ -1121,7 +649,7 @@ def _evaluate_run(cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: f
         save_policy_run(os.path.join(out_dir, "best"), cfg, ts.actor_params, ts.obs_stats, ts.critic_params,
                         ts.target_params, dict(iteration=it + 1, eval_success=ev["success"]))  # fmt: skip
     append_csv_row(path, erow)
-    _tb_scalars(tb, "eval", erow, it + 1, flush=True)
+    tb_scalars(tb, "eval", erow, it + 1, flush=True)
     log(f"  {prefix}eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
         f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
         f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m return {ev['mean_return']:.0f} "

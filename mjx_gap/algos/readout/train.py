@@ -56,17 +56,11 @@ import optax
 
 from mjx_gap import estimate
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import (
-    Policy,
-    QPGConfig,
-    _atomic_write,
-    config_to_dict,
-    load_policy,
-    make_policy,
-    run_algo,
-)
+from mjx_gap.config import QPGConfig
 from mjx_gap.env import LOWDIM_GAIN, EnvConfig, GapEnv, full_distribution, step_frozen
 from mjx_gap.networks import MaskEncoder
+from mjx_gap.policy import Policy, load_policy, make_policy
+from mjx_gap.rundir import atomic_write, config_to_dict, run_algo
 
 READ_SIZES = {"corners": 12, "state": 19, "pose": 3}
 CORNERS = slice(10, 22)
@@ -394,7 +388,7 @@ def _check_finite(tree, what: str):
 def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | None = None) -> dict:
     """Fly, fit and write ``cfg.rounds`` rounds into ``out_dir`` (resuming after the last round written there);
     ``stop_after`` ends the run once that many rounds are written. Returns the history (readout.json)."""
-    from mjx_gap.algos.qpg.train import evaluate
+    from mjx_gap.evaluation import evaluate
 
     t_start = time.time()
     tcfg, actor, stats, _, _ = load_policy(cfg.teacher)
@@ -459,7 +453,7 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
         entry = dict(round=r, fraction_flown_by_readout=fraction, episodes=cfg.episodes, episodes_by_readout=mine,
                      **fit)  # fmt: skip
         if cfg.eval_episodes:
-            from train.evaluate import suite_configs
+            from mjx_gap.evaluation import suite_configs
 
             pol = readout_policy(teacher, net, params, mean, spread, cfg.read, tracker, cfg.refine_pixels)
             res = evaluate(suite_configs(env_cfg, "train")[0][1], pol, jax.random.PRNGKey(7), cfg.eval_episodes,
@@ -586,12 +580,12 @@ def save_readout(out_dir: str, cfg: ReadoutConfig, teacher_cfg: QPGConfig, param
     config.json last, so a directory with it is complete."""
     os.makedirs(out_dir, exist_ok=True)
     blob = flax.serialization.to_bytes(jax.device_get(dict(params=params, mean=mean, spread=spread)))
-    _atomic_write(os.path.join(out_dir, "readout.msgpack"), blob)
-    _atomic_write(os.path.join(out_dir, "readout.json"), json.dumps(history, indent=2).encode())
+    atomic_write(os.path.join(out_dir, "readout.msgpack"), blob)
+    atomic_write(os.path.join(out_dir, "readout.json"), json.dumps(history, indent=2).encode())
     env_cfg = visual_env(teacher_cfg)
     meta = dict(algo="readout", readout=dataclasses.asdict(cfg),
                 config=config_to_dict(dataclasses.replace(teacher_cfg, env=env_cfg)))  # fmt: skip
-    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
+    atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
 
 
 def is_readout_run(run_dir: str) -> bool:

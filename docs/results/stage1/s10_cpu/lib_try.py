@@ -10,8 +10,8 @@ import numpy as np
 from mjx_gap import math as qm
 from mjx_gap.algos.bc import demos as dm
 from mjx_gap.algos.bc import tracking as tk
-from mjx_gap.algos.qpg.train import load_config
 from mjx_gap.env import full_distribution
+from mjx_gap.rundir import load_config
 from mjx_gap.tools.feasibility import sample_problem_batch
 
 env_cfg = dataclasses.replace(full_distribution(load_config("pretrained/expert").env), physics="jax")

@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_gap.algos.qpg.train import load_config
 from mjx_gap.env import GapEnv, full_distribution
 from mjx_gap.physics import QuadState, full_step
+from mjx_gap.rundir import load_config
 from mjx_gap.tools.feasibility import _frozen_step, _start_state, sample_problem_batch
 
 env_cfg = dataclasses.replace(full_distribution(load_config("pretrained/expert").env), physics="jax")

@@ -31,8 +31,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_gap.algos.qpg.losses import actor_objective
-from mjx_gap.algos.qpg.train import PRESETS, evaluate, init_from_run, make_policy, trainer_parts
+from mjx_gap.algos.qpg.train import PRESETS, init_from_run, trainer_parts
 from mjx_gap.env import full_distribution
+from mjx_gap.evaluation import evaluate
+from mjx_gap.policy import make_policy
 
 
 def probe_config(num_envs: int, horizon: int, grad_model: str = "surrogate", from_reset: bool = False):

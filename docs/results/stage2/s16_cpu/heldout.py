@@ -10,9 +10,9 @@ import json
 import sys
 
 import jax
-
 from mjx_gap.algos.distill import train as dt
-from mjx_gap.algos.qpg.train import ActorSpec, load_policy
+
+from mjx_gap.policy import ActorSpec, load_policy
 
 run, n, seed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 saved = json.load(open(f"{run}/distill.json"))["config"]  # fields added since the run take their defaults

@@ -15,9 +15,9 @@ import sys
 
 import jax
 import numpy as np
-
 from mjx_gap.algos.distill import train as dt
-from mjx_gap.algos.qpg.train import ActorSpec, load_policy
+
+from mjx_gap.policy import ActorSpec, load_policy
 
 run, n = sys.argv[1], int(sys.argv[2])
 saved = json.load(open(f"{run}/distill.json"))["config"]

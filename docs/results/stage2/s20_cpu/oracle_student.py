@@ -37,9 +37,10 @@ import numpy as np
 import optax
 
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import Policy, evaluate, load_policy, make_policy
 from mjx_gap.env import LOWDIM_GAIN, GapEnv, full_distribution, step_frozen
+from mjx_gap.evaluation import evaluate
 from mjx_gap.networks import MLP, VisualActor
+from mjx_gap.policy import Policy, load_policy, make_policy
 
 TEACHER = "pretrained/expert_track"
 CORNERS, VELOCITY = slice(10, 22), slice(0, 3)  # in the 29 privileged values (GapEnv.observe's order)

@@ -30,9 +30,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjx_gap.algos.qpg.train import evaluate, load_policy, make_policy
 from mjx_gap.env import GapEnv, full_distribution, step_frozen
+from mjx_gap.evaluation import evaluate
 from mjx_gap.networks import MLP
+from mjx_gap.policy import load_policy, make_policy
 
 TEACHER = "pretrained/expert_track"
 

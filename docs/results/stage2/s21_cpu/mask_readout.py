@@ -27,9 +27,9 @@ import numpy as np
 import optax
 
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import load_policy, make_policy
 from mjx_gap.env import GapEnv, full_distribution, step_frozen
 from mjx_gap.networks import MaskEncoder
+from mjx_gap.policy import load_policy, make_policy
 from mjx_gap.render import WIDTH, corners_in_view
 
 TEACHER = "pretrained/expert_track"

@@ -17,8 +17,9 @@ import json
 import jax
 import jax.numpy as jnp
 
-from mjx_gap.algos.qpg.train import Policy, evaluate, load_policy, make_policy
 from mjx_gap.env import full_distribution
+from mjx_gap.evaluation import evaluate
+from mjx_gap.policy import Policy, load_policy, make_policy
 
 TEACHER = "pretrained/expert_track"
 GROUPS = dict(velocity=slice(0, 3), attitude=slice(3, 7), acceleration=slice(7, 10), corners=slice(10, 22),

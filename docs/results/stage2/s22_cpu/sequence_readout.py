@@ -48,9 +48,10 @@ import numpy as np
 import optax
 
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import Policy, evaluate, load_policy, make_policy
 from mjx_gap.env import GapEnv, full_distribution, step_frozen
+from mjx_gap.evaluation import evaluate
 from mjx_gap.networks import MaskEncoder
+from mjx_gap.policy import Policy, load_policy, make_policy
 from mjx_gap.render import corners_in_view
 
 TEACHER = "pretrained/expert_track"

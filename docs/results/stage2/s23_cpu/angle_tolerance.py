@@ -34,8 +34,9 @@ import jax
 import jax.numpy as jnp
 
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import Policy, evaluate, load_policy, make_policy
 from mjx_gap.env import full_distribution
+from mjx_gap.evaluation import evaluate
+from mjx_gap.policy import Policy, load_policy, make_policy
 
 TEACHER = "pretrained/expert_track"
 DEFAULT_SIGMAS = dict(roll=[2.0, 5.0, 10.0], yaw_goal=[0.5, 1.0, 2.0, 5.0], yaw_centre=[2.0, 5.0, 10.0],

@@ -48,8 +48,9 @@ import numpy as np
 import optax
 
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import Policy, evaluate, load_policy, make_policy
 from mjx_gap.env import LOWDIM_GAIN, GapEnv, full_distribution, step_frozen
+from mjx_gap.evaluation import evaluate
+from mjx_gap.policy import Policy, load_policy, make_policy
 from mjx_gap.render import MOMENTS_PER_CAMERA, corners_in_view, mask_moments
 from train.evaluate import suite_configs
 

@@ -16,8 +16,9 @@ import jax
 import jax.numpy as jnp
 
 from mjx_gap import math as qm
-from mjx_gap.algos.qpg.train import Policy, evaluate, load_policy, make_policy
 from mjx_gap.env import full_distribution
+from mjx_gap.evaluation import evaluate
+from mjx_gap.policy import Policy, load_policy, make_policy
 
 
 def main():

@@ -1,0 +1,136 @@
+"""The run configuration (``QPGConfig``): environment, networks, QPG's optimisation and the run's bookkeeping.
+
+Every route's run directory describes its policy by one of these (config.json): the networks' sizes and the
+environment they were trained on. QPG's trainer (``mjx_gap.algos.qpg``) reads all of it; the other routes set the
+fields that describe their policy."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from mjx_gap.env import EnvConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class QPGConfig:
+    """Stage-1 training configuration. Defaults are SPEC §10's values or recorded deviations."""
+
+    env: EnvConfig = EnvConfig()
+    """Task configuration (physics backend, reward, reset distribution)."""
+    num_envs: int = 1024
+    """Parallel environments."""
+    horizon: int = 64
+    """Short horizon h (500 with critic=False is full-episode BPTT)."""
+    iterations: int = 25000
+    """Maximum iterations (the learning rates decay linearly to 0 over them)."""
+    gamma: float = 0.99
+    lam: float = 0.95
+    """TD-λ λ."""
+    actor_lr: float = 5e-4
+    critic_lr: float = 2e-3
+    betas: tuple[float, float] = (0.7, 0.95)
+    """Adam betas (SHAC's reference)."""
+    grad_clip: float = 1.0
+    critic: bool = True
+    """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
+    value_grad: bool = True
+    """Back-propagate through the terminal value (False: the QPG-without-value-gradient baseline)."""
+    value_grad_state_only: bool = True
+    """The terminal adjoint flows through the critic's kinematic inputs only (velocity, attitude, gate corners,
+    goal); u_{k-1} and the accelerometer (≡ T_ref in the surrogate) enter it stop-gradiented, so the actor
+    cannot raise V by moving its last action along the critic's spurious slopes (docs/DEVIATIONS.md)."""
+    value_grad_warmup: int = 100
+    """Iterations before the terminal value's gradient is used (the critic learns first; its values are
+    bootstrapped from the start). Early critics fitted to a few iterations of data have slopes the actor
+    exploits: the drone flies off along them and the critic follows (docs/DEVIATIONS.md)."""
+    value_grad_ramp: int = 100
+    """Iterations over which the value gradient's weight then rises linearly from 0 to 1."""
+    critic_epochs: int = 8
+    critic_minibatches: int = 4
+    target_alpha: float = 0.2
+    """Soft target update: target <- α target + (1 - α) critic."""
+    reward_scale: float = 0.1
+    """Rewards are multiplied by this in the losses (value normalisation; see docs/DEVIATIONS.md)."""
+    log_std_init: float = -3.5
+    """Initial log σ of the exploration noise (SPEC §6: −1 drifts a hovering drone out of tolerance; −2
+    still made QPG unable to learn hover on CPU, −3.5 learnt it: docs/DEVIATIONS.md)."""
+    hidden: tuple[int, ...] = (256, 256, 256)
+    layer_norm: bool = True
+    actor: str = "mlp"
+    """"mlp": privileged expert (stage 1); "visual": CNN+GRU on masks + low-dim values (stage 2; needs
+    env.visual=True). The critic always sees the privileged observation (asymmetric in stage 2)."""
+    visual_features: int = 32
+    """Visual actor: the flattened CNN output is projected to this many features before the GRU (0: fed directly,
+    as SPEC §10 states: 12 M parameters, most of them the GRU's input weights)."""
+    visual_moments: bool = False
+    """Visual actor: also feed the GRU the mask's fixed image moments (``render.mask_moments``: per camera view
+    the outline's pixel fraction, centroid, second moments, bounding box and border contacts)."""
+    visual_remat: bool = True
+    """Recompute the visual actor's CNN in the backward pass rather than store its activations: same gradients,
+    about a tenth of the memory at 1,024 envs × h = 64."""
+    visual_encoder_grad: str = "scan"
+    """Visual actor: how the CNN encoder's gradient is taken. "scan": through the rollout's scan, one convolution's
+    backward pass a step; "batched": the rollout computes the features with the encoder's parameters stopped, takes
+    the gradient with respect to them (∂L/∂f_t, through zero offsets), and one batched vector-Jacobian product of the
+    encoder over the horizon's masks gives the encoder's gradient. The same gradient (the masks are constants);
+    on the CPU "batched" is about four times faster, and it holds the first-layer
+    activations of all h × E masks at once (about 12 GB at 1,024 × 64)."""
+    critic_from: str = ""
+    """Warm start: copy critic, target critic and normaliser from this stage-1 run directory."""
+    init_from: str = ""
+    """Fine-tune: start actor, critic, target critic and normaliser from this run directory (same layer sizes);
+    optimisers and learning-rate schedules start afresh."""
+    init_critic: bool = True
+    """With ``init_from``: False copies the actor alone; the critic, target critic and normaliser are then fresh,
+    or warm-started from ``critic_from`` (a fitted visual actor fine-tuned with a cold-start critic)."""
+    roll_curriculum: bool = False
+    """Automatic gate-roll curriculum: train on ±roll_start_deg, widen by roll_step_deg (up to env.gate_roll_max)
+    whenever a periodic evaluation on SPEC's start distribution restricted to the current roll range reaches
+    roll_threshold success. The range is part of the checkpoint (resume continues it)."""
+    roll_start_deg: float = 0.0
+    roll_step_deg: float = 10.0
+    roll_threshold: float = 0.6
+    train_critic: bool = True
+    """False freezes the critic (the frozen-critic ablation)."""
+    obs_gradient: bool = False
+    """True lets the actor's observations carry gradient (back-propagation through the closed loop, as in SHAC);
+    False is QPG's stop-gradient on every observation (the paper). An ablation."""
+    seed: int = 0
+    eval_every: int = 50
+    """Evaluate every K iterations (0: never during training)."""
+    eval_envs: int = 256
+    """Episodes per evaluation during training."""
+    desync: bool = True
+    """Start the worlds at random points of their first episode (step counter uniform in [0, 500)), so that
+    every batch mixes all phases of an episode (docs/DEVIATIONS.md)."""
+    eval_full: bool = True
+    """Evaluate on SPEC §5's full reset distribution (False: on the training distribution, for diagnosis)."""
+    checkpoint_every: int = 50
+    tensorboard: bool = True
+    """Also write the per-iteration and evaluation metrics as TensorBoard events under <out>/tb (tensorboardX; skipped
+    with a note where it is not installed). The CSVs are always written."""
+    max_minutes: float = 0.0
+    """Stop (and checkpoint) after this many minutes of this run (0: no limit)."""
+
+    def __post_init__(self):
+        if self.horizon < 1 or self.num_envs < 1 or self.iterations < 1:
+            raise ValueError("horizon, num_envs and iterations must be positive")
+        if not (0.0 < self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
+            raise ValueError(f"gamma must lie in (0, 1] and lam in [0, 1], got gamma={self.gamma}, lam={self.lam}")
+        if not (self.actor_lr > 0 and self.critic_lr > 0 and self.grad_clip > 0):
+            raise ValueError(f"actor_lr, critic_lr and grad_clip must be positive, got {self.actor_lr}, "
+                             f"{self.critic_lr}, {self.grad_clip} (train_critic=False freezes the critic)")  # fmt: skip
+        if not (0.0 <= self.target_alpha <= 1.0 and self.reward_scale > 0):
+            raise ValueError(f"target_alpha must lie in [0, 1] and reward_scale be positive, got {self.target_alpha}, "
+                             f"{self.reward_scale}")  # fmt: skip
+        if self.actor not in ("mlp", "visual"):
+            raise ValueError(f"actor must be 'mlp' or 'visual', got {self.actor!r}")
+        if self.actor == "visual" and not self.env.visual:
+            raise ValueError("actor='visual' needs EnvConfig(visual=True)")
+        if (self.horizon * self.num_envs) % self.critic_minibatches:
+            raise ValueError("horizon * num_envs must divide into critic_minibatches")
+        if not self.init_critic and self.actor == "mlp":
+            raise ValueError("init_critic=False is for the visual actor: the privileged actor reads the normaliser, "
+                             "which belongs to it")  # fmt: skip
+        if self.visual_encoder_grad not in ("scan", "batched"):
+            raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.visual_encoder_grad!r}")
