@@ -1,4 +1,6 @@
+import gc
 import os
+import resource
 import subprocess
 import sys
 
@@ -40,6 +42,42 @@ if os.environ.get("MJX_GAP_TEST_CACHE", "1") != "0":
     jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_compilation_cache_max_size", 4 << 30)  # bytes; any limit turns the lock on
+
+
+# Memory: a pytest-xdist worker runs many test files in one process, and every program it compiles stays in JAX's
+# in-memory caches; one worker was seen at 6.3 GB resident when the kernel's OOM killer ended it ("node down: Not
+# properly terminated"), with other JAX processes running beside the suite. Each module's compiled programs are
+# dropped when the module is done (later modules that need them read the persistent cache), and every worker
+# reports its peak resident memory at the end of the run.
+@pytest.fixture(autouse=True, scope="module")
+def _drop_compiled_programs():
+    yield
+    jax.clear_caches()
+    gc.collect()
+
+
+def _peak_rss_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # kB on Linux
+
+
+def pytest_sessionfinish(session):
+    if hasattr(session.config, "workeroutput"):  # a pytest-xdist worker: its controller prints it
+        session.config.workeroutput["peak_rss_gib"] = _peak_rss_gib()
+
+
+_WORKER_RSS = {}
+
+
+def pytest_testnodedown(node, error):
+    _WORKER_RSS[node.gateway.id] = getattr(node, "workeroutput", {}).get("peak_rss_gib")
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _WORKER_RSS:
+        peaks = ", ".join(f"{k} {v:.2f}" if v is not None else f"{k} ?" for k, v in sorted(_WORKER_RSS.items()))
+        terminalreporter.write_line(f"peak resident memory per worker [GiB]: {peaks}")
+    elif not hasattr(terminalreporter.config, "workeroutput"):
+        terminalreporter.write_line(f"peak resident memory [GiB]: {_peak_rss_gib():.2f}")
 
 
 def pytest_configure(config):
