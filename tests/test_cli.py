@@ -246,8 +246,8 @@ def test_evaluate_refuses_bad_counts_and_names(tmp_path, capsys, argv, why):
 
 def test_expert_phases_chain_the_runs_and_copy_the_result(tmp_path, capsys):
     """--phases W:N ...: phase k trains N iterations with env.w_clear = W in OUT/phase<k>, each after the first
-    starting from the previous one (init_from); the last phase's best periodic evaluation (or its last policy) is
-    copied to OUT; a time limit ends the call inside a phase and the same command goes on from there; once done, it
+    starting from the previous one (init_from); the last phase's best periodic evaluation (here, without evaluations,
+    its last policy) is copied to OUT; a time limit ends the call inside a phase and the same command goes on from there; once done, it
     trains nothing more. Malformed phases and flags the phases decide are usage
     errors (exit 2) that write nothing."""
     import json
@@ -256,7 +256,7 @@ def test_expert_phases_chain_the_runs_and_copy_the_result(tmp_path, capsys):
 
     out = tmp_path / "ph"
     argv = ["--preset", "cpu", "--physics", "jax", "--num-envs", "2", "--horizon", "2", "--iterations", "8",
-            "--eval-every", "1", "--eval-envs", "2", "--set", "hidden=8,8", "--set", "critic_epochs=1",
+            "--eval-every", "0", "--set", "hidden=8,8", "--set", "critic_epochs=1",
             "--set", "critic_minibatches=1", "--set", "tensorboard=false", "--set", "env.episode_steps=12",
             "--set", "env.goal_hold_steps=2", "--out", str(out), "--phases", "0:2", "10:3"]  # fmt: skip
     rows = lambda k: (out / f"phase{k}" / "metrics.csv").read_text().splitlines()[1:]  # noqa: E731
@@ -267,8 +267,8 @@ def test_expert_phases_chain_the_runs_and_copy_the_result(tmp_path, capsys):
     assert [c["env"]["w_clear"] for c in cfgs] == [0.0, 10.0]
     assert cfgs[0]["init_from"] == "" and cfgs[1]["init_from"] == str(out / "phase1")
     assert [len(rows(1)), len(rows(2))] == [2, 3]
-    result = out / "phase2" / "best" if (out / "phase2" / "best").exists() else out / "phase2"
-    assert (out / "policy.msgpack").read_bytes() == (result / "policy.msgpack").read_bytes()
+    assert not (out / "phase2" / "best").exists()  # no periodic evaluation: the result is the last policy
+    assert (out / "policy.msgpack").read_bytes() == (out / "phase2" / "policy.msgpack").read_bytes()
     assert json.loads((out / "config.json").read_text())["config"]["env"]["w_clear"] == 10.0
     assert main(argv) == 0 and [len(rows(1)), len(rows(2))] == [2, 3]  # resumed: already there
     for bad, why in ((["--phases", "10"], "expected W:N"), (["--phases=-1:3"], "must be >= 0"),

@@ -410,3 +410,18 @@ def test_drop_rows_after_keeps_the_header_and_the_rows_up_to_the_iteration(tmp_p
     assert path.read_text().splitlines() == ["iteration,x"]
     drop_rows_after(str(tmp_path / "missing.csv"), 3)  # nothing to do
     assert not (tmp_path / "missing.csv").exists()
+
+
+def test_runs_that_differ_in_host_fields_share_one_compiled_iteration():
+    """make_trainer keys its cache on the config without RUN_ONLY's fields (seed, init_from, evaluation and
+    checkpoint cadence, time limit): those runs share the jitted functions; any field the iteration reads does not."""
+    import dataclasses
+
+    from mjx_gap.algos.qpg.train import QPGConfig, make_trainer
+
+    base = QPGConfig(num_envs=4, horizon=2, hidden=(8,))
+    same = dataclasses.replace(base, seed=7, init_from="runs/x", eval_every=3, max_minutes=2.0, tensorboard=False)
+    assert make_trainer(same) is make_trainer(base)
+    other = dataclasses.replace(base, env=dataclasses.replace(base.env, w_clear=base.env.w_clear + 1.0))
+    assert make_trainer(other) is not make_trainer(base)
+    assert make_trainer(dataclasses.replace(base, gamma=0.9)) is not make_trainer(base)

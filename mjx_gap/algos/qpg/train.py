@@ -186,11 +186,21 @@ def _optimizers(cfg: QPGConfig):
     return opt(actor_sched), opt(critic_sched)
 
 
-@functools.lru_cache(maxsize=8)
+# Fields the host loop reads and the jitted iteration does not: runs that differ only in them share one program.
+RUN_ONLY = dict(init_from="", critic_from="", init_critic=True, max_minutes=0.0, seed=0, eval_every=0, eval_envs=1,
+                eval_full=True, checkpoint_every=1, tensorboard=False, roll_step_deg=10.0, roll_threshold=0.6)  # fmt: skip
+
+
 def make_trainer(cfg: QPGConfig):
     """Returns (init(key) -> TrainState, iteration(TrainState) -> (TrainState, metrics)), both jitted.
 
-    Cached per (hashable, frozen) config, so repeated ``train`` calls reuse the compiled functions."""
+    Cached per (hashable, frozen) config, ``RUN_ONLY`` fields aside, so repeated ``train`` calls (a resumed run, the
+    phases of ``train_phases`` at one weight, runs that differ in their seed) reuse the compiled functions."""
+    return _make_trainer(dataclasses.replace(cfg, **RUN_ONLY))
+
+
+@functools.lru_cache(maxsize=8)
+def _make_trainer(cfg: QPGConfig):
     parts = trainer_parts(cfg)
     return jax.jit(parts["init"]), jax.jit(parts["iteration"])
 
