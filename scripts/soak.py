@@ -6,9 +6,9 @@ non-finite values, recompilations after the first round, and memory growth.
 Without --quick it trains the `qpg` preset (1,024 environments: a GPU); --quick shrinks it for a CPU. Each resume
 trains ``--chunk`` more iterations from the last checkpoint, as a resumed command would; then ``--evals``
 evaluations of the result (MJX physics, ``--episodes`` each, the same program every time). Reported: backend
-compilations per round (after the first round of each kind there should be none), device memory in use (GPU) or the
-process's resident memory (CPU), in GiB, before and after, and any non-finite metric or parameter. Exits 1 if it
-finds a non-finite value or a recompilation.
+compilations per round (after the first round of each kind there should be none), device memory in use and its peak
+(GPU) or the process's peak resident memory (CPU) in MiB after each round, and any non-finite metric or parameter.
+Exits 1 if it finds a non-finite value or a recompilation.
 """
 
 from __future__ import annotations
@@ -30,12 +30,15 @@ def _on_duration(event: str, *_args, **_kw):
         COMPILES[0] += 1
 
 
-def memory_gib() -> float:
-    """Device memory in use (GPU), else this process's peak resident memory [GiB]."""
+def memory_mib() -> tuple[float, float]:
+    """(in use, peak) device memory (GPU), else this process's peak resident memory twice [MiB]. Between rounds a
+    QPG run holds only its state and weights (a few MiB at 1,024 environments); the peak holds an iteration's
+    temporaries."""
     stats = jax.devices()[0].memory_stats() if jax.default_backend() != "cpu" else None
     if stats and "bytes_in_use" in stats:
-        return stats["bytes_in_use"] / 2**30
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # kB on Linux
+        return stats["bytes_in_use"] / 2**20, stats.get("peak_bytes_in_use", 0) / 2**20
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10  # kB on Linux
+    return rss, rss
 
 
 def main(argv=None) -> int:
@@ -62,15 +65,15 @@ def main(argv=None) -> int:
         episodes = 16
     jax.monitoring.register_event_duration_secs_listener(_on_duration)
     bad, report = [], []
-    start = memory_gib()
-    print(f"device {jax.devices()[0]}, memory {start:.2f} GiB at the start", flush=True)
+    start = memory_mib()
+    print(f"device {jax.devices()[0]}, memory {start[0]:.1f} MiB in use at the start", flush=True)
     for r in range(a.resumes):
         before = COMPILES[0]
         ts = train(cfg, a.out, resume=r > 0, log=lambda *_: None, stop_at=(r + 1) * a.chunk)
         leaves = jax.tree.leaves((ts.actor_params, ts.critic_params))
         if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
             bad.append(f"resume {r}: non-finite parameters")
-        report.append((f"train round {r + 1} (to iteration {int(ts.iteration)})", COMPILES[0] - before, memory_gib()))
+        report.append((f"train round {r + 1} (to iteration {int(ts.iteration)})", COMPILES[0] - before, *memory_mib()))
     _, ap_, stats, _, _ = load_policy(a.out)
     env_cfg = dataclasses.replace(full_distribution(cfg.env), physics="mjx")
     policy = make_policy(cfg, ap_, stats)
@@ -79,16 +82,19 @@ def main(argv=None) -> int:
         ev = evaluate(env_cfg, policy, jax.random.PRNGKey(e), episodes, batch=episodes)
         if not all(np.isfinite(v) for v in (ev["success"], ev["mean_return"], ev["mean_speed"])):
             bad.append(f"evaluation {e}: non-finite metrics")
-        report.append((f"evaluation {e + 1} (success {ev['success']:.3f})", COMPILES[0] - before, memory_gib()))
-    print(f"{'round':<44}{'compilations':>13}{'memory GiB':>12}")
-    for name, compiles, mem in report:
-        print(f"{name:<44}{compiles:>13}{mem:>12.2f}")
+        report.append((f"evaluation {e + 1} (success {ev['success']:.3f})", COMPILES[0] - before, *memory_mib()))
+    print(f"{'round':<44}{'compilations':>13}{'in use MiB':>12}{'peak MiB':>10}")
+    for name, compiles, mem, peak in report:
+        print(f"{name:<44}{compiles:>13}{mem:>12.1f}{peak:>10.0f}")
     # the first training round and the first evaluation compile; a resumed process would compile again, but these
     # rounds share one process, so any later compilation is a recompilation
-    recompiled = [n for i, (n, c, _) in enumerate(report) if c and i not in (0, a.resumes)]
+    recompiled = [n for i, (n, c, *_) in enumerate(report) if c and i not in (0, a.resumes)]
     if recompiled:
         bad.append(f"recompiled in: {', '.join(recompiled)}")
-    print(f"memory {start:.2f} -> {report[-1][2]:.2f} GiB; " + ("; ".join(bad) if bad else "no problem found"))
+    print(
+        f"memory in use {start[0]:.1f} -> {report[-1][2]:.1f} MiB (peak {report[-1][3]:.0f} MiB); "
+        + ("; ".join(bad) if bad else "no problem found")
+    )
     return 1 if bad else 0
 
 
