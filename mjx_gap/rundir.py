@@ -74,9 +74,22 @@ def run_algo(run_dir: str) -> str | None:
 
 # Options of routes that no committed result uses, removed: a config.json that names one at the value that left it off
 # loads as before; any other value is refused (the run cannot be repeated by this version).
-RETIRED = dict(actor_optimizer="adam", actor_warmup=0, bc_demos=[], bc_weight=0.0, bc_batch=4096, bc_decay=0,
-               teacher_from="", teacher_weight=0.0, qpg_weight=1.0, imitation_epochs=0, imitation_minibatches=1,
-               update_normaliser=True, eval_same_episodes=False, reset_each_iteration=False)  # fmt: skip
+RETIRED = dict(
+    actor_optimizer="adam",
+    actor_warmup=0,
+    bc_demos=[],
+    bc_weight=0.0,
+    bc_batch=4096,
+    bc_decay=0,
+    teacher_from="",
+    teacher_weight=0.0,
+    qpg_weight=1.0,
+    imitation_epochs=0,
+    imitation_minibatches=1,
+    update_normaliser=True,
+    eval_same_episodes=False,
+    reset_each_iteration=False,
+)
 
 
 def load_config(ckpt_dir: str) -> QPGConfig:

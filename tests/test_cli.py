@@ -215,8 +215,12 @@ def test_evaluate_names_a_bad_checkpoint_and_exits_2(tmp_path, capsys):
     (cases["garbled"] / "config.json").write_text("{not json")
     data = (cases["truncated"] / "policy.msgpack").read_bytes()
     (cases["truncated"] / "policy.msgpack").write_bytes(data[: len(data) // 3])
-    why = {"foreign": "does not know (env.gate_colour)", "garbled": "is not a training config",
-           "retired": "teacher_weight=0.5, an option this version no longer has", "truncated": "is corrupt"}  # fmt: skip
+    why = {
+        "foreign": "does not know (env.gate_colour)",
+        "garbled": "is not a training config",
+        "retired": "teacher_weight=0.5, an option this version no longer has",
+        "truncated": "is corrupt",
+    }
     for name, d in cases.items():
         out = tmp_path / f"{name}.json"
         with pytest.raises(SystemExit) as e:
@@ -255,10 +259,11 @@ def test_expert_phases_chain_the_runs_and_copy_the_result(tmp_path, capsys):
     from train.expert import main
 
     out = tmp_path / "ph"
-    argv = ["--preset", "cpu", "--physics", "jax", "--num-envs", "2", "--horizon", "2", "--iterations", "8",
-            "--eval-every", "0", "--set", "hidden=8,8", "--set", "critic_epochs=1",
-            "--set", "critic_minibatches=1", "--set", "tensorboard=false", "--set", "env.episode_steps=12",
-            "--set", "env.goal_hold_steps=2", "--out", str(out), "--phases", "0:2", "10:3"]  # fmt: skip
+    argv = (
+        "--preset cpu --physics jax --num-envs 2 --horizon 2 --iterations 8 --eval-every 0 --set hidden=8,8 "
+        "--set critic_epochs=1 --set critic_minibatches=1 --set tensorboard=false --set env.episode_steps=12 "
+        "--set env.goal_hold_steps=2"
+    ).split() + ["--out", str(out), "--phases", "0:2", "10:3"]
     rows = lambda k: (out / f"phase{k}" / "metrics.csv").read_text().splitlines()[1:]  # noqa: E731
     assert main([*argv, "--max-minutes", "1e-9"]) == 0  # out of time after phase 1's first iteration
     assert len(rows(1)) == 1 and not (out / "phase2").exists() and not (out / "policy.msgpack").exists()
@@ -271,9 +276,12 @@ def test_expert_phases_chain_the_runs_and_copy_the_result(tmp_path, capsys):
     assert (out / "policy.msgpack").read_bytes() == (out / "phase2" / "policy.msgpack").read_bytes()
     assert json.loads((out / "config.json").read_text())["config"]["env"]["w_clear"] == 10.0
     assert main(argv) == 0 and [len(rows(1)), len(rows(2))] == [2, 3]  # resumed: already there
-    for bad, why in ((["--phases", "10"], "expected W:N"), (["--phases=-1:3"], "must be >= 0"),
-                     (["--phases", "0:2", "--seeds", "0", "1"], "--seeds does not combine"),
-                     (["--phases", "0:2", "--stop-at", "1"], "--stop-at does not combine")):  # fmt: skip
+    for bad, why in (
+        (["--phases", "10"], "expected W:N"),
+        (["--phases=-1:3"], "must be >= 0"),
+        (["--phases", "0:2", "--seeds", "0", "1"], "--seeds does not combine"),
+        (["--phases", "0:2", "--stop-at", "1"], "--stop-at does not combine"),
+    ):
         with pytest.raises(SystemExit) as e:
             main(["--preset", "cpu", "--out", str(tmp_path / "never"), *bad])
         assert e.value.code == 2 and why in capsys.readouterr().err

@@ -77,8 +77,9 @@ def test_no_import_circles_and_the_layers_hold():
     graph = import_graph()
     assert "mjx_gap.algos.qpg.train" in graph and "mjx_gap.policy" in graph["mjx_gap.algos.qpg.train"]
     assert cycles(graph) == []
-    upward = sorted((m, d) for m, deps in graph.items() if m.startswith("mjx_gap") for d in deps
-                    if not d.startswith("mjx_gap"))  # fmt: skip
+    upward = sorted(
+        (m, d) for m, deps in graph.items() if m.startswith("mjx_gap") for d in deps if not d.startswith("mjx_gap")
+    )
     assert upward == [], upward
     algo = lambda m: m.split(".")[2] if m.startswith("mjx_gap.algos.") and m.count(".") >= 2 else None  # noqa: E731
     across = sorted((m, d) for m, deps in graph.items() for d in deps if algo(m) and algo(d) and algo(m) != algo(d))

@@ -70,8 +70,11 @@ def test_cli_seeds_errors(capsys):
     from train.expert import main
 
     # the config's own checks reach the user as usage errors, before anything is written
-    for bad, said in ((["--num-envs", "0"], "must be positive"), (["--set", "actor_lr=-1"], "actor_lr"),
-                      (["--set", "env.gate_shape=hexagon"], "gate_shape")):  # fmt: skip
+    for bad, said in (
+        (["--num-envs", "0"], "must be positive"),
+        (["--set", "actor_lr=-1"], "actor_lr"),
+        (["--set", "env.gate_shape=hexagon"], "gate_shape"),
+    ):
         with pytest.raises(SystemExit) as e:
             main(["--preset", "cpu", "--out", "/nonexistent/never_written", *bad])
         assert e.value.code == 2 and said in capsys.readouterr().err

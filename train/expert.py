@@ -99,8 +99,12 @@ def parse_phases(ap, a) -> list[tuple[float, int]]:
             ap.error(f"--phases {item}: expected W:N (a clearance weight and a number of iterations)")
         if out[-1][0] < 0 or out[-1][1] < 1:
             ap.error(f"--phases {item}: the weight must be >= 0 and the iterations >= 1")
-    for flag, given in (("--seeds", a.seeds), ("--stop-at", a.stop_at), ("--algo ppo", a.algo == "ppo"),
-                        ("--final-eval", a.final_eval)):  # fmt: skip
+    for flag, given in (
+        ("--seeds", a.seeds),
+        ("--stop-at", a.stop_at),
+        ("--algo ppo", a.algo == "ppo"),
+        ("--final-eval", a.final_eval),
+    ):
         if given:
             ap.error(f"--phases trains its own phases: {flag} does not combine with it")
     return out
@@ -137,10 +141,14 @@ def make_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="set any QPGConfig field (or env.FIELD of EnvConfig); repeatable",
     )
-    ap.add_argument("--phases", nargs="+", metavar="W:N",
-                    help="train in phases of clearance weight W (env.w_clear) for N iterations each, every phase "
-                         "fine-tuning the previous one (OUT/phase<k>); the result, the last phase's best periodic "
-                         "evaluation, is copied to OUT")  # fmt: skip
+    ap.add_argument(
+        "--phases",
+        nargs="+",
+        metavar="W:N",
+        help="train in phases of clearance weight W (env.w_clear) for N iterations each, every phase "
+        "fine-tuning the previous one (OUT/phase<k>); the result, the last phase's best periodic "
+        "evaluation, is copied to OUT",
+    )
     ap.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
                     help="train one run per seed in one program (vmapped), each in OUT/seed_<SEED>")  # fmt: skip
     ap.add_argument("--no-critic", action="store_true", help="BPTT baseline (no bootstrap)")
@@ -182,8 +190,11 @@ def main(argv=None):
         from mjx_gap.algos.qpg.train import train_phases
 
         result = train_phases(cfg, out, phases, resume=not a.no_resume)
-        print(f"result: {result}; evaluate it with python -m train.evaluate --checkpoint {out}" if result else
-              "stopped by --max-minutes: run the same command again to go on")  # fmt: skip
+        print(
+            f"result: {result}; evaluate it with python -m train.evaluate --checkpoint {out}"
+            if result
+            else "stopped by --max-minutes: run the same command again to go on"
+        )
         return 0
     if a.seeds:
         from mjx_gap.algos.qpg.train import train_seeds

@@ -187,8 +187,20 @@ def _optimizers(cfg: QPGConfig):
 
 
 # Fields the host loop reads and the jitted iteration does not: runs that differ only in them share one program.
-RUN_ONLY = dict(init_from="", critic_from="", init_critic=True, max_minutes=0.0, seed=0, eval_every=0, eval_envs=1,
-                eval_full=True, checkpoint_every=1, tensorboard=False, roll_step_deg=10.0, roll_threshold=0.6)  # fmt: skip
+RUN_ONLY = dict(
+    init_from="",
+    critic_from="",
+    init_critic=True,
+    max_minutes=0.0,
+    seed=0,
+    eval_every=0,
+    eval_envs=1,
+    eval_full=True,
+    checkpoint_every=1,
+    tensorboard=False,
+    roll_step_deg=10.0,
+    roll_threshold=0.6,
+)
 
 
 def make_trainer(cfg: QPGConfig):
@@ -459,8 +471,12 @@ def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=
         d = os.path.join(out_dir, f"phase{k}")
         left = cfg.max_minutes - (time.time() - t0) / 60  # a phase begun past the limit trains one iteration
         log(f"phase {k}/{len(phases)}: w_clear {w:g}, {n} iterations -> {d}")
-        phase = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, w_clear=w), init_from=prev,
-                                    max_minutes=max(left, 1e-6) if cfg.max_minutes > 0 else 0.0)  # fmt: skip
+        phase = dataclasses.replace(
+            cfg,
+            env=dataclasses.replace(cfg.env, w_clear=w),
+            init_from=prev,
+            max_minutes=max(left, 1e-6) if cfg.max_minutes > 0 else 0.0,
+        )
         if int(train(phase, d, resume=resume, log=log, stop_at=n).iteration) < n:
             return None  # stopped by the time limit: the same call again goes on from here
         prev = d
