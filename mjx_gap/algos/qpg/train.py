@@ -453,7 +453,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
     return _train_runs(cfg, [out_dir], [cfg.seed], resume, log, stop_at)[0]
 
 
-def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=print) -> str:
+def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=print) -> str | None:
     """Train in phases, each with its own clearance weight: ``phases`` is a sequence of (env.w_clear, iterations).
 
     Phase k is the run directory ``out_dir/phase<k>`` (1-based), trained to its iterations (``stop_at``; the learning
