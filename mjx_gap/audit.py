@@ -82,8 +82,16 @@ def _batched_rewards(config: EnvConfig, gate_roll: float, drone_roll: float):
     return jax.jit(jax.vmap(one))
 
 
-def sequence_return(config: EnvConfig, x_end: float, v: float, z_offset: float = 0.0, y_offset: float = 0.0,
-                    gate_roll: float = 0.0, drone_roll: float = 0.0, gamma: float = GAMMA):  # fmt: skip
+def sequence_return(
+    config: EnvConfig,
+    x_end: float,
+    v: float,
+    z_offset: float = 0.0,
+    y_offset: float = 0.0,
+    gate_roll: float = 0.0,
+    drone_roll: float = 0.0,
+    gamma: float = GAMMA,
+):
     """Discounted return of one scripted sequence and whether it touched the frame or missed the opening.
     ``y_offset``: fly that far to the side and turn back onto the axis between x = 0.4 m and the goal; rolls [rad]."""
     xs, vs = _profile(x_end, v, config.episode_steps, config.dt)
@@ -94,8 +102,10 @@ def sequence_return(config: EnvConfig, x_end: float, v: float, z_offset: float =
     vel = np.stack([vs, np.zeros(n), np.zeros(n)], 1)
     passed = np.maximum.accumulate(xs >= 0.0)
     fn = _batched_rewards(config, float(gate_roll), float(drone_roll))
-    r, hit, inside = (np.asarray(a, np.float64) for a in fn(jnp.asarray(pos, jnp.float32),
-                                                            jnp.asarray(vel, jnp.float32), jnp.asarray(passed)))  # fmt: skip
+    r, hit, inside = (
+        np.asarray(a, np.float64)
+        for a in fn(jnp.asarray(pos, jnp.float32), jnp.asarray(vel, jnp.float32), jnp.asarray(passed))
+    )
     hit = hit.astype(bool)
     miss = np.zeros(n, bool)
     if passed.any():
@@ -135,8 +145,12 @@ def _speeds(results: dict):
 def _pairs(results: dict):
     """(a, b) name pairs of the per-speed part of the verdict: clean pass a must beat b."""
     others = FAILING + ("park_inside", "park_front")
-    return [(a, b) for v in _speeds(results) for a in (f"clean_{v}", f"clean45_{v}")
-            for b in [f"{o}_{v}" for o in others] + ["hover_start"]]  # fmt: skip
+    return [
+        (a, b)
+        for v in _speeds(results)
+        for a in (f"clean_{v}", f"clean45_{v}")
+        for b in [f"{o}_{v}" for o in others] + ["hover_start"]
+    ]
 
 
 def verdict(results: dict, terminating: bool = False) -> tuple[bool, bool]:

@@ -131,8 +131,9 @@ def bench_env_step(n: int, steps: int, physics: str, near_fraction: float, capac
     env = GapEnv(cfg)
     s = VecEnv(env, n).reset(jax.random.PRNGKey(0))
     rot = jax.vmap(lambda g: g.rot())(s.gate)  # (n, 3, 3)
-    local = jax.random.uniform(jax.random.PRNGKey(1), (n, 3), minval=jnp.array([-0.3, -0.1, -0.05]),
-                               maxval=jnp.array([0.1, 0.1, 0.05]))  # fmt: skip
+    local = jax.random.uniform(
+        jax.random.PRNGKey(1), (n, 3), minval=jnp.array([-0.3, -0.1, -0.05]), maxval=jnp.array([0.1, 0.1, 0.05])
+    )
     sel = (jnp.arange(n) < int(near_fraction * n))[:, None]
     pos = jnp.where(sel, s.gate.center + jnp.einsum("nij,nj->ni", rot, local), s.quad.pos)
     vel = jnp.where(sel, 3.0 * rot[:, :, 0], s.quad.vel)
@@ -283,9 +284,11 @@ def bench_iteration_split(n: int, physics: str):
     (_, (_, traj)) = fwd(ts.actor_params, ts, eps)
     crit = jax.jit(parts["critic_update"])
     times, comps = {}, {}
-    for name, fn, args in (("rollout (forward)", fwd, (ts.actor_params, ts, eps)),
-                           ("rollout + actor backward", bwd, (ts.actor_params, ts, eps)),
-                           ("critic update", crit, (ts, traj, jax.random.PRNGKey(2)))):  # fmt: skip
+    for name, fn, args in (
+        ("rollout (forward)", fwd, (ts.actor_params, ts, eps)),
+        ("rollout + actor backward", bwd, (ts.actor_params, ts, eps)),
+        ("critic update", crit, (ts, traj, jax.random.PRNGKey(2))),
+    ):
         times[name], comps[name], _ = _time(fn, *args, reps=2)
     return times, comps
 
@@ -307,14 +310,24 @@ def bench_export_latency(reps: int = 200):
     vp = spec.init(jax.random.PRNGKey(0))
     vis = make_policy(cfg, vp, RunningStats.create(PRIVILEGED_DIM))
     rng = np.random.default_rng(0)
-    feeds = dict(mask=(rng.random((1, *spec.mask_shape)) < 0.01).astype(np.float32),
-                 lowdim=rng.normal(size=(1, 12)).astype(np.float32), carry=np.zeros((1, spec.carry_dim), np.float32))  # fmt: skip
+    feeds = dict(
+        mask=(rng.random((1, *spec.mask_shape)) < 0.01).astype(np.float32),
+        lowdim=rng.normal(size=(1, 12)).astype(np.float32),
+        carry=np.zeros((1, spec.carry_dim), np.float32),
+    )
     ecfg, eap, est, _, _ = load_policy("pretrained/expert")
     exp = make_policy(ecfg, eap, est)
     obs = rng.normal(size=(1, PRIVILEGED_DIM)).astype(np.float32)
-    cases = (("visual actor", visual_model(spec.net, vp, tuple(spec.mask_shape)), feeds, vis,
-              ({"mask": feeds["mask"][0], "lowdim": feeds["lowdim"][0]}, feeds["carry"][0])),
-             ("expert", expert_model(eap, est), dict(obs=obs), exp, ({"privileged": obs[0]}, np.zeros(0, np.float32))))  # fmt: skip
+    cases = (
+        (
+            "visual actor",
+            visual_model(spec.net, vp, tuple(spec.mask_shape)),
+            feeds,
+            vis,
+            ({"mask": feeds["mask"][0], "lowdim": feeds["lowdim"][0]}, feeds["carry"][0]),
+        ),
+        ("expert", expert_model(eap, est), dict(obs=obs), exp, ({"privileged": obs[0]}, np.zeros(0, np.float32))),
+    )
 
     def ms(fn):
         fn()
@@ -332,8 +345,12 @@ def bench_export_latency(reps: int = 200):
             label = "1 thread" if threads == 1 else "all threads"
             out.append((f"{name} step, onnxruntime CPU, {label}", ms(lambda s=sess, f=feed: s.run(None, f))))
         step = jax.jit(lambda ob, ca, p=policy: p.apply(p.params, ob, ca))
-        out.append((f"{name} step, JAX jit ({jax.default_backend()})",
-                    ms(lambda st=step, ob=o, ca=c: jax.block_until_ready(st(ob, ca)))))  # fmt: skip
+        out.append(
+            (
+                f"{name} step, JAX jit ({jax.default_backend()})",
+                ms(lambda st=step, ob=o, ca=c: jax.block_until_ready(st(ob, ca))),
+            )
+        )
     return out
 
 
@@ -359,8 +376,13 @@ def main(argv=None):
     if a.quick:
         a.grad_envs, a.iter_envs = min(a.grad_envs, 64), min(a.iter_envs, 64)
     dev = jax.devices()[0]
-    info = dict(device=str(getattr(dev, "device_kind", dev.platform)), backend=jax.default_backend(),
-                jax=jax.__version__, python=platform.python_version(), date=time.strftime("%Y-%m-%d"))  # fmt: skip
+    info = dict(
+        device=str(getattr(dev, "device_kind", dev.platform)),
+        backend=jax.default_backend(),
+        jax=jax.__version__,
+        python=platform.python_version(),
+        date=time.strftime("%Y-%m-%d"),
+    )
     import mujoco
 
     info["mujoco"] = mujoco.__version__
@@ -368,16 +390,21 @@ def main(argv=None):
 
     def add(what, n, value, unit, compile_s):
         mb = LAST_MB[0]
-        rows.append(dict(what=what, envs=n, value=value, unit=unit, compile_s=compile_s, memory_mb=mb,
-                         peak_mb=_peak_mb()))  # fmt: skip
+        rows.append(
+            dict(what=what, envs=n, value=value, unit=unit, compile_s=compile_s, memory_mb=mb, peak_mb=_peak_mb())
+        )
         mem = f"{mb:>10.1f}" if mb is not None else f"{'-':>10}"
         print(f"{what:<46}{n:>7}{value:>14.4g} {unit:<16}{compile_s:>8.1f}s{mem}", flush=True)
 
     print(f"device: {info['device']} ({info['backend']}), jax {info['jax']}, mujoco {info['mujoco']}")
     print(f"{'what':<46}{'envs':>7}{'value':>14} {'unit':<16}{'compile':>9}{'MiB':>10}")
     for n in sizes if a.only in ("all", "steps") else ():
-        for name, backend, col in (("MJX full model (N=10)", "mjx", True), ("MJX full model, no collision", "mjx", False),
-                                   ("pure-JAX full model (N=10)", "jax", True), ("surrogate", "surrogate", True)):  # fmt: skip
+        for name, backend, col in (
+            ("MJX full model (N=10)", "mjx", True),
+            ("MJX full model, no collision", "mjx", False),
+            ("pure-JAX full model (N=10)", "jax", True),
+            ("surrogate", "surrogate", True),
+        ):
             v, c = bench_step(backend, n, a.steps, col)
             add(name, n, v, "ctrl steps/s", c)
         v, c = bench_step_gated(n, a.steps, a.near_fraction, a.capacity)
@@ -387,8 +414,11 @@ def main(argv=None):
     for physics in ("jax", "mjx") if a.only in ("all", "collisions") else ():
         for n in sizes:
             for near in (0.0, 0.05, 0.2):
-                for label, cap in (("no collision", None), ("every world", 0.0), (f"gated, cap {a.capacity:.0%}",
-                                                                               a.capacity)):  # fmt: skip
+                for label, cap in (
+                    ("no collision", None),
+                    ("every world", 0.0),
+                    (f"gated, cap {a.capacity:.0%}", a.capacity),
+                ):
                     v, c = bench_env_step(n, a.steps, physics, near, cap)
                     add(f"env step {physics}, {near:.0%} at the gate, {label}", n, v, "ctrl steps/s", c)
     if a.only in ("all", "iterations", "visual"):
@@ -409,8 +439,13 @@ def main(argv=None):
     for physics in ("mjx", "jax") if a.only in ("all", "seeds") else ():
         for k in a.seeds:
             dt, c = bench_iteration(a.iter_envs, physics, a.capacity, seeds=k)
-            add(f"QPG iteration, {k} seed(s) in one program ({physics}, cap {a.capacity:.0%})", a.iter_envs, dt,
-                "s / iteration", c)  # fmt: skip
+            add(
+                f"QPG iteration, {k} seed(s) in one program ({physics}, cap {a.capacity:.0%})",
+                a.iter_envs,
+                dt,
+                "s / iteration",
+                c,
+            )
     for name, t in bench_export_latency() if a.only == "export" else ():
         add(name, 1, t, "ms / step", 0.0)
     if a.json:

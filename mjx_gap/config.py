@@ -118,11 +118,15 @@ class QPGConfig:
         if not (0.0 < self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
             raise ValueError(f"gamma must lie in (0, 1] and lam in [0, 1], got gamma={self.gamma}, lam={self.lam}")
         if not (self.actor_lr > 0 and self.critic_lr > 0 and self.grad_clip > 0):
-            raise ValueError(f"actor_lr, critic_lr and grad_clip must be positive, got {self.actor_lr}, "
-                             f"{self.critic_lr}, {self.grad_clip} (train_critic=False freezes the critic)")  # fmt: skip
+            raise ValueError(
+                f"actor_lr, critic_lr and grad_clip must be positive, got {self.actor_lr}, "
+                f"{self.critic_lr}, {self.grad_clip} (train_critic=False freezes the critic)"
+            )
         if not (0.0 <= self.target_alpha <= 1.0 and self.reward_scale > 0):
-            raise ValueError(f"target_alpha must lie in [0, 1] and reward_scale be positive, got {self.target_alpha}, "
-                             f"{self.reward_scale}")  # fmt: skip
+            raise ValueError(
+                f"target_alpha must lie in [0, 1] and reward_scale be positive, got {self.target_alpha}, "
+                f"{self.reward_scale}"
+            )
         if self.actor not in ("mlp", "visual"):
             raise ValueError(f"actor must be 'mlp' or 'visual', got {self.actor!r}")
         if self.actor == "visual" and not self.env.visual:
@@ -130,7 +134,9 @@ class QPGConfig:
         if (self.horizon * self.num_envs) % self.critic_minibatches:
             raise ValueError("horizon * num_envs must divide into critic_minibatches")
         if not self.init_critic and self.actor == "mlp":
-            raise ValueError("init_critic=False is for the visual actor: the privileged actor reads the normaliser, "
-                             "which belongs to it")  # fmt: skip
+            raise ValueError(
+                "init_critic=False is for the visual actor: the privileged actor reads the normaliser, "
+                "which belongs to it"
+            )
         if self.visual_encoder_grad not in ("scan", "batched"):
             raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.visual_encoder_grad!r}")

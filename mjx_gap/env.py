@@ -182,10 +182,25 @@ class EnvConfig:
 # ends the episode with a one-time penalty of 1,000, any other crash likewise, and no continuous clearance cost
 FIRST_TASK = dict(collision_terminates=True, w_collision=1000.0, w_crash=1000.0, miss_terminates=True, w_clear=0.0)
 
-RESET_FIELDS = ("gate_z", "gate_roll_max", "gate_roll_values", "gate_yaw_max", "start_distance", "start_lateral",
-                "start_vertical", "start_speed", "start_yaw_dev", "start_tilt", "start_past_gate", "start_near_gate",
-                "near_gate_distance", "near_gate_lateral", "near_gate_speed", "near_gate_roll_slack",
-                "near_gate_ballistic")  # fmt: skip
+RESET_FIELDS = (
+    "gate_z",
+    "gate_roll_max",
+    "gate_roll_values",
+    "gate_yaw_max",
+    "start_distance",
+    "start_lateral",
+    "start_vertical",
+    "start_speed",
+    "start_yaw_dev",
+    "start_tilt",
+    "start_past_gate",
+    "start_near_gate",
+    "near_gate_distance",
+    "near_gate_lateral",
+    "near_gate_speed",
+    "near_gate_roll_slack",
+    "near_gate_ballistic",
+)
 
 
 def full_distribution(config: EnvConfig) -> EnvConfig:
@@ -295,10 +310,23 @@ class GapEnv:
         f = jnp.array(False)
         zero = jnp.zeros(())
         state = State(
-            quad=quad, gate=gate, goal=goal, prev_action=hover, step=jnp.zeros((), jnp.int32), passed=past,
-            clean_cross=past, collided=f, goal_streak=jnp.zeros((), jnp.int32), obs={}, reward=zero, done=f,
-            terminated=f, truncated=f, metrics=self._zero_metrics(), key=key,
-        )  # fmt: skip
+            quad=quad,
+            gate=gate,
+            goal=goal,
+            prev_action=hover,
+            step=jnp.zeros((), jnp.int32),
+            passed=past,
+            clean_cross=past,
+            collided=f,
+            goal_streak=jnp.zeros((), jnp.int32),
+            obs={},
+            reward=zero,
+            done=f,
+            terminated=f,
+            truncated=f,
+            metrics=self._zero_metrics(),
+            key=key,
+        )
         return state.replace(obs=self.observe(state, kn))
 
     def _zero_metrics(self):
@@ -386,9 +414,15 @@ class GapEnv:
     def total_reward(self, terms, collided, crashed=None):
         """Weighted sum of the terms, minus the one-time penalties of a collision or another crash."""
         c = self.config
-        r = (c.w_prog * terms["r_prog"] + c.w_align * terms["r_align"] + c.w_margin * terms["r_margin"]
-             + c.w_hover * terms["r_hover"] + c.w_action * terms["r_action"] + c.w_center * terms["r_center"]
-             + c.w_clear * terms["r_clear"])  # fmt: skip
+        r = (
+            c.w_prog * terms["r_prog"]
+            + c.w_align * terms["r_align"]
+            + c.w_margin * terms["r_margin"]
+            + c.w_hover * terms["r_hover"]
+            + c.w_action * terms["r_action"]
+            + c.w_center * terms["r_center"]
+            + c.w_clear * terms["r_clear"]
+        )
         r = r - c.w_collision * collided.astype(r.dtype)
         if crashed is not None:
             r = r - c.w_crash * (crashed & ~collided).astype(r.dtype)
@@ -413,8 +447,9 @@ class GapEnv:
             x_full, pos, quat = full_step_poses(c.params, state.quad, action, state.gate, c.physics, c.substeps, c.dt)
             return x_full, x_full, sg(pos), sg(quat)
         x_sim = surrogate_step(c.params, state.quad, action, c.dt)
-        x_full, pos, quat = full_step_poses(c.params, sg(state.quad), sg(action), state.gate, c.physics, c.substeps,
-                                            c.dt)  # fmt: skip
+        x_full, pos, quat = full_step_poses(
+            c.params, sg(state.quad), sg(action), state.gate, c.physics, c.substeps, c.dt
+        )
         return x_sim, x_full, pos, quat
 
     def finish_step(self, state: State, action, x_sim: QuadState, x_full: QuadState, hit) -> State:
@@ -458,20 +493,39 @@ class GapEnv:
         metrics = dict(terms)
         metrics.update(
             r_collision=-c.w_collision * penalised.astype(jnp.float32),
-            r_crash=-c.w_crash * (crashed & ~penalised).astype(jnp.float32), speed=qm.safe_norm(sg(x_new.vel)),
-            traversed=passed, clean=clean, collision=collided, crashed_floor=floor, out_of_bounds=oob,
-            nonfinite=~finite, missed=missed, success=success,
+            r_crash=-c.w_crash * (crashed & ~penalised).astype(jnp.float32),
+            speed=qm.safe_norm(sg(x_new.vel)),
+            traversed=passed,
+            clean=clean,
+            collision=collided,
+            crashed_floor=floor,
+            out_of_bounds=oob,
+            nonfinite=~finite,
+            missed=missed,
+            success=success,
             pass_step=jnp.where(crossing, step, state.metrics["pass_step"]),
             # gate roll minus drone roll about the gate normal [rad] at the first crossing or the termination,
             # whichever comes first (NaN before): > 0 for a gate rolled positively means under-rolled
-            roll_error_at_gate=jnp.where(jnp.isnan(state.metrics["roll_error_at_gate"]) & (crossing | terminated),
-                                         roll_error(gate, sg(x_new.quat)), state.metrics["roll_error_at_gate"]),
-        )  # fmt: skip
+            roll_error_at_gate=jnp.where(
+                jnp.isnan(state.metrics["roll_error_at_gate"]) & (crossing | terminated),
+                roll_error(gate, sg(x_new.quat)),
+                state.metrics["roll_error_at_gate"],
+            ),
+        )
         new = state.replace(
-            quad=x_new, prev_action=jnp.where(jnp.isfinite(action), action, 0.0), step=step, passed=passed,
-            clean_cross=clean_cross, collided=collided, goal_streak=streak, reward=reward, done=terminated | truncated, terminated=terminated,
-            truncated=truncated, metrics=metrics,
-        )  # fmt: skip
+            quad=x_new,
+            prev_action=jnp.where(jnp.isfinite(action), action, 0.0),
+            step=step,
+            passed=passed,
+            clean_cross=clean_cross,
+            collided=collided,
+            goal_streak=streak,
+            reward=reward,
+            done=terminated | truncated,
+            terminated=terminated,
+            truncated=truncated,
+            metrics=metrics,
+        )
         key, kn = jax.random.split(state.key)
         return new.replace(key=key, obs=self.observe(new, kn))
 
@@ -549,8 +603,9 @@ def step_frozen(env: GapEnv, state: State, action) -> State:
     the steps that belong to an episode (``~state.done``) and ``nxt.done & ~state.done`` the step that ends one."""
     nxt = step_batch(env, state, action, active=~state.done)
     done = state.done
-    return jax.tree.map(lambda old, new: jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), old, new),
-                        state, nxt)  # fmt: skip
+    return jax.tree.map(
+        lambda old, new: jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), old, new), state, nxt
+    )
 
 
 def auto_reset(env: GapEnv, stepped: State, gate_roll_max=None) -> State:
@@ -565,5 +620,10 @@ def auto_reset(env: GapEnv, stepped: State, gate_roll_max=None) -> State:
 
     out = jax.tree.map(pick, fresh, stepped)
     # keep the step's reward, flags and metrics visible on the returned state
-    return out.replace(reward=stepped.reward, done=stepped.done, terminated=stepped.terminated,
-                       truncated=stepped.truncated, metrics=stepped.metrics)  # fmt: skip
+    return out.replace(
+        reward=stepped.reward,
+        done=stepped.done,
+        terminated=stepped.terminated,
+        truncated=stepped.truncated,
+        metrics=stepped.metrics,
+    )

@@ -107,9 +107,15 @@ class TrackerConfig:
         if not env_config.lowdim_prev_action:
             raise ValueError("the tracker's prediction step needs the last action in lowdim (lowdim_prev_action=True)")
         return cls(
-            rig=env_config.rig, shape=env_config.gate_shape, goal_offset=env_config.goal_offset, dt=env_config.dt,
-            lowdim_gain=LOWDIM_GAIN, params=env_config.params, substeps=env_config.substeps, **kw,
-        )  # fmt: skip
+            rig=env_config.rig,
+            shape=env_config.gate_shape,
+            goal_offset=env_config.goal_offset,
+            dt=env_config.dt,
+            lowdim_gain=LOWDIM_GAIN,
+            params=env_config.params,
+            substeps=env_config.substeps,
+            **kw,
+        )
 
     @property
     def roll_period(self) -> float:
@@ -295,8 +301,10 @@ def _fuse_pose(prior, t_cov, pose, seen_before, cfg: TrackerConfig):
     r = jnp.diag(jnp.asarray(cfg.pose_std, jnp.float32) ** 2)
     innovation = (pose - prior).at[1].set(wrap_roll(pose[1] - prior[1], cfg))
     gain = t_cov @ jnp.linalg.inv(t_cov + r)
-    return (jnp.where(seen_before, prior + gain @ innovation, pose),
-            jnp.where(seen_before, (jnp.eye(2) - gain) @ t_cov, r))  # fmt: skip
+    return (
+        jnp.where(seen_before, prior + gain @ innovation, pose),
+        jnp.where(seen_before, (jnp.eye(2) - gain) @ t_cov, r),
+    )
 
 
 def track(state, mask, lowdim, cfg: TrackerConfig):
@@ -447,13 +455,19 @@ def _filter(state, theta, t_cov, seen, lowdim, pred, cfg: TrackerConfig):
         turn = qm.quat_to_rot(qm.euler_quat(0.0, 0.0, theta[0] - psi_z))
         pos, vel = turn @ pos, turn @ vel
     zero3 = jnp.zeros(3)
-    return jnp.concatenate([
-        jnp.stack([steps + 1, jnp.asarray(seen, jnp.float32)]), theta, pos, vel,
-        jnp.stack([c_out[0, 0], c_out[0, 1], c_out[1, 1]]),
-        jnp.where(first, zero3, rate_dot), jnp.where(first, zero3, rate),
-        jnp.stack([roll, pitch, acc_b[2] * cfg.params.mass]),
-        jnp.stack([t_cov[0, 0], t_cov[0, 1], t_cov[1, 1]]),
-    ])  # fmt: skip
+    return jnp.concatenate(
+        [
+            jnp.stack([steps + 1, jnp.asarray(seen, jnp.float32)]),
+            theta,
+            pos,
+            vel,
+            jnp.stack([c_out[0, 0], c_out[0, 1], c_out[1, 1]]),
+            jnp.where(first, zero3, rate_dot),
+            jnp.where(first, zero3, rate),
+            jnp.stack([roll, pitch, acc_b[2] * cfg.params.mass]),
+            jnp.stack([t_cov[0, 0], t_cov[0, 1], t_cov[1, 1]]),
+        ]
+    )
 
 
 def privileged(state, lowdim, cfg: TrackerConfig):

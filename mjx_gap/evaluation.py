@@ -48,8 +48,12 @@ def _eval_runner(env_cfg: EnvConfig, apply, carry_dim: int, batch: int):
         init = (s0, s0.metrics, jnp.zeros(n), jnp.zeros(n), jnp.zeros((n, carry_dim)))
         (s, final, vmax, ret, _), speeds = jax.lax.scan(body, init, None, length=steps)
         roll, _ = jax.vmap(qm.roll_pitch)(s0.gate.quat)
-        final = dict(final, d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1), episode_return=ret,
-                     x_gate_end=jax.vmap(lambda g, p: g.to_gate_frame(p)[0])(s.gate, s.quad.pos))  # fmt: skip
+        final = dict(
+            final,
+            d_goal_end=jnp.linalg.norm(s.quad.pos - s.goal, axis=-1),
+            episode_return=ret,
+            x_gate_end=jax.vmap(lambda g, p: g.to_gate_frame(p)[0])(s.gate, s.quad.pos),
+        )
         return final, vmax, speeds.sum(0) / jnp.maximum((speeds > 0).sum(0), 1), roll
 
     return run
@@ -81,20 +85,34 @@ def evaluate(env_cfg: EnvConfig, policy, key, episodes: int, batch: int = 1024, 
     under = np.degrees(final["roll_error_at_gate"]) * np.where(signed_roll < 0, -1.0, 1.0)
     passed = final["pass_step"] >= 0
     res = dict(
-        episodes=int(episodes), success=float(final["success"].mean()), clean=float(final["clean"].mean()),
-        traversed=float(final["traversed"].mean()), collision=float(final["collision"].mean()),
-        floor=float(final["crashed_floor"].mean()), out_of_bounds=float(final["out_of_bounds"].mean()),
-        nonfinite=float(final["nonfinite"].mean()), mean_speed=float(vmean.mean()), max_speed=float(vmax.max()),
+        episodes=int(episodes),
+        success=float(final["success"].mean()),
+        clean=float(final["clean"].mean()),
+        traversed=float(final["traversed"].mean()),
+        collision=float(final["collision"].mean()),
+        floor=float(final["crashed_floor"].mean()),
+        out_of_bounds=float(final["out_of_bounds"].mean()),
+        nonfinite=float(final["nonfinite"].mean()),
+        mean_speed=float(vmean.mean()),
+        max_speed=float(vmax.max()),
         mean_max_speed=float(vmax.mean()),
         time_to_pass_s=float(final["pass_step"][passed].mean() * env_cfg.dt) if passed.any() else float("nan"),
         # where the drones end up: still in front of the gate at the end, and the final distance to the goal
-        stalled=float(((final["pass_step"] < 0) & (final["x_gate_end"] < 0) & ~final["collision"]
-                       & ~final["crashed_floor"] & ~final["out_of_bounds"]).mean()),
+        stalled=float(
+            (
+                (final["pass_step"] < 0)
+                & (final["x_gate_end"] < 0)
+                & ~final["collision"]
+                & ~final["crashed_floor"]
+                & ~final["out_of_bounds"]
+            ).mean()
+        ),
         median_d_goal_end=float(np.median(final["d_goal_end"])),
         # crossed the gate plane outside the opening without touching the frame (flew around it)
         missed=float((final["traversed"] & ~final["clean"] & ~final["collision"]).mean()),
-        under_roll_deg=_nanmedian(under), mean_return=float(final["episode_return"].mean()),
-    )  # fmt: skip
+        under_roll_deg=_nanmedian(under),
+        mean_return=float(final["episode_return"].mean()),
+    )
     res.update(roll_tables(roll, final["success"], under))
     return res
 

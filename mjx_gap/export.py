@@ -60,8 +60,14 @@ class _Graph:
             if i < depth - 1 or elu_out:
                 if f"LayerNorm_{i}" in p:
                     ln = p[f"LayerNorm_{i}"]
-                    x = self.op("LayerNormalization", x, self.const(ln["scale"], "scale"),
-                                self.const(ln["bias"], "ln_bias"), axis=-1, epsilon=1e-6)  # fmt: skip
+                    x = self.op(
+                        "LayerNormalization",
+                        x,
+                        self.const(ln["scale"], "scale"),
+                        self.const(ln["bias"], "ln_bias"),
+                        axis=-1,
+                        epsilon=1e-6,
+                    )
                 x = self.op("Elu", x, alpha=1.0)
         return x
 
@@ -71,8 +77,7 @@ class _Graph:
         def info(n, shape):
             return helper.make_tensor_value_info(n, TensorProto.FLOAT, shape)
 
-        graph = helper.make_graph(self.nodes, name, [info(*i) for i in inputs], [info(*o) for o in outputs],
-                                  self.inits)  # fmt: skip
+        graph = helper.make_graph(self.nodes, name, [info(*i) for i in inputs], [info(*o) for o in outputs], self.inits)
         model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="mjx_gap")
         checker.check_model(model)
         return model
@@ -126,8 +131,11 @@ def visual_model(actor, actor_params, mask_shape):
     h = g.op("Add", n, g.op("Mul", z, g.op("Sub", "carry", n)), out="carry_out")
     g.op("Tanh", g.mlp(h, p["MLP_0"]), out="action")
     gru = actor.gru
-    return g.model([("mask", ["N", *mask_shape]), ("lowdim", ["N", 12]), ("carry", ["N", gru])],
-                   [("action", ["N", 4]), ("carry_out", ["N", gru])], "mjx_gap_visual")  # fmt: skip
+    return g.model(
+        [("mask", ["N", *mask_shape]), ("lowdim", ["N", 12]), ("carry", ["N", gru])],
+        [("action", ["N", 4]), ("carry_out", ["N", gru])],
+        "mjx_gap_visual",
+    )
 
 
 def checkpoint_model(ckpt_dir: str):
@@ -163,8 +171,10 @@ def fly_onnx(model, env_cfg, key, episodes: int):
         if carry is None:
             (action,) = sess.run(["action"], {"obs": np.asarray(obs["privileged"], np.float32)})
         else:
-            action, carry = sess.run(["action", "carry_out"], {"mask": np.asarray(obs["mask"], np.float32),
-                                                               "lowdim": obs["lowdim"], "carry": carry})  # fmt: skip
+            action, carry = sess.run(
+                ["action", "carry_out"],
+                {"mask": np.asarray(obs["mask"], np.float32), "lowdim": obs["lowdim"], "carry": carry},
+            )
         s = step(s, action)
     return np.asarray(s.metrics["success"])
 
@@ -173,9 +183,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", required=True, help="run directory with config.json and policy.msgpack")
     ap.add_argument("--out", required=True, help="the .onnx file to write")
-    ap.add_argument("--verify", type=int, default=0, metavar="EPISODES",
-                    help="then fly this many episodes of the train suite with the written model in onnxruntime and "
-                         "with the JAX policy (MJX physics, seed 0) and compare their success")  # fmt: skip
+    ap.add_argument(
+        "--verify",
+        type=int,
+        default=0,
+        metavar="EPISODES",
+        help="then fly this many episodes of the train suite with the written model in onnxruntime and "
+        "with the JAX policy (MJX physics, seed 0) and compare their success",
+    )
     a = ap.parse_args(argv)
     if a.verify < 0:
         ap.error(f"--verify {a.verify}: a number of episodes must be >= 0")
@@ -207,8 +222,9 @@ def main(argv=None) -> int:
         key = jax.random.PRNGKey(0)
         got = fly_onnx(model, env_cfg, key, a.verify)
         ref = evaluate(env_cfg, make_policy(cfg, ap_, stats), key, a.verify, batch=a.verify)["success"]
-        print(f"closed loop, {a.verify} episodes ({env_cfg.physics}): success onnxruntime {got.mean():.3f}, "
-              f"JAX {ref:.3f}")  # fmt: skip
+        print(
+            f"closed loop, {a.verify} episodes ({env_cfg.physics}): success onnxruntime {got.mean():.3f}, JAX {ref:.3f}"
+        )
     return 0
 
 

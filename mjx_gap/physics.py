@@ -289,8 +289,15 @@ def _run_full(params, state, action, gate, backend, substeps, dt, collisions):
     return fn(params, state, thrust_ref, rate_ref, gate, substeps, dt / substeps, collisions)
 
 
-def full_step_poses(params: PlantParams, state: QuadState, action, gate: Gate, backend: str = "mjx",
-                    substeps: int = SUBSTEPS, dt: float = DT_CONTROL):  # fmt: skip
+def full_step_poses(
+    params: PlantParams,
+    state: QuadState,
+    action,
+    gate: Gate,
+    backend: str = "mjx",
+    substeps: int = SUBSTEPS,
+    dt: float = DT_CONTROL,
+):
     """``full_step`` without its collision work, returning instead the poses that ``full_step`` checks:
     (QuadState, pos (N+1, 3), quat (N+1, 4)): the start pose of every substep, then the final pose.
     ``collision_at_poses`` on them gives ``full_step``'s flag; ``batch_collisions`` does it for a batch,
@@ -299,8 +306,9 @@ def full_step_poses(params: PlantParams, state: QuadState, action, gate: Gate, b
     return new, pos, quat
 
 
-def collision_at_poses(pos, quat, gate: Gate, backend: str = "mjx", params: PlantParams = PlantParams(),
-                       dt: float = DT_CONTROL / SUBSTEPS):  # fmt: skip
+def collision_at_poses(
+    pos, quat, gate: Gate, backend: str = "mjx", params: PlantParams = PlantParams(), dt: float = DT_CONTROL / SUBSTEPS
+):
     """Whether the drone collides with the gate at any of the poses pos (P, 3), quat (P, 4) (one world)."""
     _check_shape("pos", pos, (pos.shape[0], 3))
     _check_shape("quat", quat, (pos.shape[0], 4))
@@ -316,8 +324,16 @@ def gate_bound_radius(shape: str) -> float:
     return float(np.sqrt(np.max(np.sum(pieces**2, -1)) + HALF_THICKNESS**2))
 
 
-def batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str = "mjx",
-                     params: PlantParams = PlantParams(), dt: float = DT_CONTROL / SUBSTEPS, active=None):  # fmt: skip
+def batch_collisions(
+    pos,
+    quat,
+    gates: Gate,
+    capacity: int,
+    backend: str = "mjx",
+    params: PlantParams = PlantParams(),
+    dt: float = DT_CONTROL / SUBSTEPS,
+    active=None,
+):
     """Collision flags (E,) of a batch of worlds at their poses pos (E, P, 3), quat (E, P, 4).
 
     Broad phase: a world whose every pose keeps the drone's bounding sphere clear of the frame's bounding
@@ -339,11 +355,13 @@ def batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str = "mjx"
 
     @flags.def_vmap
     def _fold(axis_size, in_batched, p, q, g, a):  # (S, E, ...) -> (S·E, ...) -> flags (S, E)
-        p, q, g, a = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + x.shape),
-                                  (p, q, g, a), tuple(in_batched))  # fmt: skip
+        p, q, g, a = jax.tree.map(
+            lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + x.shape), (p, q, g, a), tuple(in_batched)
+        )
         flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-        hit = batch_collisions(flat(p), flat(q), jax.tree.map(flat, g), capacity * axis_size, backend, params, dt,
-                               flat(a))  # fmt: skip
+        hit = batch_collisions(
+            flat(p), flat(q), jax.tree.map(flat, g), capacity * axis_size, backend, params, dt, flat(a)
+        )
         return hit.reshape(axis_size, -1), True
 
     return flags(pos, quat, gates, active)

@@ -27,8 +27,13 @@ class ActorSpec:
         bias = (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0)
         self.visual = cfg.actor == "visual"
         if self.visual:
-            self.net = VisualActor(features=cfg.visual_features, moments=cfg.visual_moments, remat=cfg.visual_remat,
-                                   mean_bias=bias, log_std_init=cfg.log_std_init)  # fmt: skip
+            self.net = VisualActor(
+                features=cfg.visual_features,
+                moments=cfg.visual_moments,
+                remat=cfg.visual_remat,
+                mean_bias=bias,
+                log_std_init=cfg.log_std_init,
+            )
             self.carry_dim = self.net.gru
             self.mask_shape = cfg.env.rig.shape
         else:
@@ -105,8 +110,13 @@ def load_policy(ckpt_dir: str):
         raise FileNotFoundError(f"no policy.msgpack in {ckpt_dir!r}")
     actor, critic = networks(cfg)
     cp = critic.init(jax.random.PRNGKey(0), jnp.zeros((PRIVILEGED_DIM,)))
-    template = dict(actor_params=actor.init(jax.random.PRNGKey(0)), critic_params=cp, target_params=cp,
-                    obs_stats=RunningStats.create(PRIVILEGED_DIM), iteration=jnp.zeros((), jnp.int32))  # fmt: skip
+    template = dict(
+        actor_params=actor.init(jax.random.PRNGKey(0)),
+        critic_params=cp,
+        target_params=cp,
+        obs_stats=RunningStats.create(PRIVILEGED_DIM),
+        iteration=jnp.zeros((), jnp.int32),
+    )
     with open(path, "rb") as f:
         data = f.read()
     try:

@@ -152,11 +152,24 @@ def mask_moments(mask, rig: CameraRig = TWO_CAMERAS):
     cxx, cyy = (col * dx**2).sum(-1) / safe, (row * dy**2).sum(-1) / safe
     cxy = jnp.einsum("...hw,...h,...w->...", views, dy, dx) / safe
     on_c, on_r = col > 0, row > 0
-    feats = jnp.stack([
-        n / (h * w), cx, cy, cxx, cxy, cyy,
-        jnp.where(on_c, xs, 2.0).min(-1), jnp.where(on_c, xs, -2.0).max(-1),
-        jnp.where(on_r, ys, 2.0).min(-1), jnp.where(on_r, ys, -2.0).max(-1),
-        views[..., :, 0].max(-1), views[..., :, -1].max(-1), views[..., 0, :].max(-1), views[..., -1, :].max(-1),
-    ], -1)  # fmt: skip  # (..., n, 14)
+    feats = jnp.stack(
+        [
+            n / (h * w),
+            cx,
+            cy,
+            cxx,
+            cxy,
+            cyy,
+            jnp.where(on_c, xs, 2.0).min(-1),
+            jnp.where(on_c, xs, -2.0).max(-1),
+            jnp.where(on_r, ys, 2.0).min(-1),
+            jnp.where(on_r, ys, -2.0).max(-1),
+            views[..., :, 0].max(-1),
+            views[..., :, -1].max(-1),
+            views[..., 0, :].max(-1),
+            views[..., -1, :].max(-1),
+        ],
+        -1,
+    )  # (..., n, 14)
     feats = jnp.where((n > 0)[..., None], feats, 0.0)
     return feats.reshape(feats.shape[:-2] + (MOMENTS_PER_CAMERA * cams,))

@@ -52,8 +52,13 @@ def save_policy_run(
     policy.msgpack (actor, critic, target critic, normaliser; iteration 0) and config.json (``cfg`` and ``meta``),
     each atomically; ``load_policy``, ``train.evaluate`` and ``init_from`` accept it."""
     os.makedirs(out_dir, exist_ok=True)
-    policy = dict(actor_params=actor_params, critic_params=critic_params, target_params=target_params,
-                  obs_stats=obs_stats, iteration=jnp.zeros((), jnp.int32))  # fmt: skip
+    policy = dict(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_params=target_params,
+        obs_stats=obs_stats,
+        iteration=jnp.zeros((), jnp.int32),
+    )
     atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(jax.device_get(policy)))
     data = dict(config=config_to_dict(cfg), **(meta or {}))
     atomic_write(os.path.join(out_dir, "config.json"), json.dumps(data, indent=2).encode())
@@ -109,8 +114,10 @@ def load_config(ckpt_dir: str) -> QPGConfig:
     unknown = sorted(set(d) - {f.name for f in dataclasses.fields(QPGConfig)})
     unknown += sorted(f"env.{k}" for k in set(d.get("env", {})) - {f.name for f in dataclasses.fields(EnvConfig)})
     if unknown:
-        raise ValueError(f"{path} has fields this version does not know ({', '.join(unknown)}): written by another "
-                         "version or algorithm")  # fmt: skip
+        raise ValueError(
+            f"{path} has fields this version does not know ({', '.join(unknown)}): written by another "
+            "version or algorithm"
+        )
     return config_from_dict(d)
 
 

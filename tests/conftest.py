@@ -8,8 +8,8 @@ import sys
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 # Test-only: the suite's programs are tiny, so on CPU its time is mostly XLA compilation; the backend's optimisation
-# level 0 without LLVM's expensive passes compiles about a third faster (tests/test_qpg.py cold: 270 s -> 189 s,
-# docs/RESULTS.md "CPU test suite"). Training and benchmarks keep XLA's defaults. An explicit level in XLA_FLAGS wins.
+# level 0 without LLVM's expensive passes compiles about a third faster. Training and benchmarks keep XLA's defaults.
+# An explicit level in XLA_FLAGS wins.
 # XLA aborts on a flag it does not know, so a jaxlib without these flags is probed for once (the pytest-xdist workers
 # inherit the result through XLA_FLAGS) and then runs with its defaults.
 _FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
@@ -20,8 +20,12 @@ def _with_fast_compile(flags: str) -> str:
         return flags
     fast = f"{flags} {_FAST_COMPILE}".strip()
     try:
-        probe = subprocess.run([sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
-                               env=dict(os.environ, XLA_FLAGS=fast, JAX_PLATFORMS="cpu"), capture_output=True, timeout=300)  # fmt: skip
+        probe = subprocess.run(
+            [sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
+            env=dict(os.environ, XLA_FLAGS=fast, JAX_PLATFORMS="cpu"),
+            capture_output=True,
+            timeout=300,
+        )
     except subprocess.TimeoutExpired:  # a probe that hangs is treated as a refusal: XLA's defaults
         return flags
     return fast if probe.returncode == 0 else flags
@@ -33,8 +37,8 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 # Test-only: a persistent compilation cache in .jax_cache (MJX_GAP_TEST_CACHE=0 turns it off). Even in a clean
-# checkout the suite reuses it, since several tests compile the same programs: a clean-clone run without it took
-# 23 min 6 s against 15 min 12 s with it (docs/RESULTS.md "CPU test suite"). The pytest-xdist workers share it. Without
+# checkout the suite reuses it, since several tests compile the same programs (a clean-clone run takes about a third
+# less time with it). The pytest-xdist workers share it. Without
 # a size limit JAX's file cache takes no lock and writes an entry in place, so one worker could read an entry that
 # another was still writing and crash deserialising it (a segmentation fault in get_executable_and_time); with a
 # limit, reads and writes hold a file lock (the filelock package).

@@ -77,8 +77,15 @@ def _synthetic_demos(n_plans=4, steps=20, seed=0):
     valid = np.ones((n_plans, steps), bool)
     valid[0, 15:] = False
     feasible = np.array([True] * (n_plans - 1) + [False])
-    return dict(obs=obs, action=act, valid=valid, feasible=feasible, clean=feasible, collision=~feasible,
-                gate_roll_deg=np.linspace(-60, 60, n_plans))  # fmt: skip
+    return dict(
+        obs=obs,
+        action=act,
+        valid=valid,
+        feasible=feasible,
+        clean=feasible,
+        collision=~feasible,
+        gate_roll_deg=np.linspace(-60, 60, n_plans),
+    )
 
 
 def test_demo_arrays_keep_valid_steps_of_feasible_plans_and_reject_bad_input():
@@ -136,8 +143,26 @@ def test_cli_errors_and_fit_from_a_demo_file(tmp_path, capsys):
     # planning from resets end to end (tiny: 2 starts, 1 iteration), demonstrations written and reloadable
     sweep = tmp_path / "sweep.json"
     sweep.write_text('{"results": [{"roll_deg": 0.0, "feasible": true, "actions": [[-0.5, 0.0, 0.1, 0.0]]}]}')
-    argv = ["--plans", str(sweep), "--starts", "2", "--iters", "1", "--steps", "60", "--physics", "jax",
-            "--updates", "5", "--demos", str(path), "--demos-out", str(tmp_path / "new.npz"), "--out", str(tmp_path / "r2")]  # fmt: skip
+    argv = [
+        "--plans",
+        str(sweep),
+        "--starts",
+        "2",
+        "--iters",
+        "1",
+        "--steps",
+        "60",
+        "--physics",
+        "jax",
+        "--updates",
+        "5",
+        "--demos",
+        str(path),
+        "--demos-out",
+        str(tmp_path / "new.npz"),
+        "--out",
+        str(tmp_path / "r2"),
+    ]
     assert bc.main(argv) == 0
     assert np.load(tmp_path / "new.npz")["obs"].shape == (2, 60, 29)
     both = dm.merge([_synthetic_demos(), dict(np.load(tmp_path / "new.npz"))])  # 20 and 60 steps: padded
@@ -228,8 +253,16 @@ def test_widen_mlp_keeps_the_function_and_noise_tells_copies_apart():
 
 def test_fit_with_widen_starts_from_the_same_functions():
     d = _synthetic_demos(n_plans=4, steps=20)
-    cfg = bt.BCConfig(init_from=EXPERT, updates=1, batch_size=64, lr=1e-9, hidden=(256, 256), widen=True,
-                      widen_noise=0.0, val_fraction=0.0)  # fmt: skip
+    cfg = bt.BCConfig(
+        init_from=EXPERT,
+        updates=1,
+        batch_size=64,
+        lr=1e-9,
+        hidden=(256, 256),
+        widen=True,
+        widen_noise=0.0,
+        val_fraction=0.0,
+    )
     qcfg, params, stats, critic, _, _ = bt.fit(cfg, d, log=None)
     qcfg0, actor0, _, critic0, _ = load_policy(EXPERT)
     assert qcfg.hidden == (256, 256) and qcfg0.hidden == (128, 128)

@@ -9,10 +9,35 @@ import pytest
 def test_expert_overrides_build_a_config():
     from train.expert import build_config, make_parser
 
-    argv = ["--preset", "cpu", "--num-envs", "16", "--horizon", "8", "--iterations", "3", "--seed", "2", "--no-critic",
-            "--physics", "mjx", "--gate-roll-max-deg", "30", "--w-crash", "0", "--margin", "paper",
-            "--set", "critic_epochs=2", "--set", "env.w_center=4", "--set", "env.gate_z=1.3,1.5",
-            "--set", "eval_full=false"]  # fmt: skip
+    argv = [
+        "--preset",
+        "cpu",
+        "--num-envs",
+        "16",
+        "--horizon",
+        "8",
+        "--iterations",
+        "3",
+        "--seed",
+        "2",
+        "--no-critic",
+        "--physics",
+        "mjx",
+        "--gate-roll-max-deg",
+        "30",
+        "--w-crash",
+        "0",
+        "--margin",
+        "paper",
+        "--set",
+        "critic_epochs=2",
+        "--set",
+        "env.w_center=4",
+        "--set",
+        "env.gate_z=1.3,1.5",
+        "--set",
+        "eval_full=false",
+    ]
     ns = make_parser().parse_args(argv)
     cfg = build_config(ns)
     assert (cfg.num_envs, cfg.horizon, cfg.iterations, cfg.seed, cfg.critic) == (16, 8, 3, 2, False)
@@ -30,9 +55,30 @@ def test_expert_stop_at_ends_the_call_with_a_checkpoint_and_resumes(tmp_path, ca
 
     from train.expert import main
 
-    argv = ["--preset", "qpg", "--num-envs", "8", "--horizon", "4", "--iterations", "5", "--eval-every", "0",
-            "--set", "hidden=16,16", "--set", "critic_epochs=1", "--set", "tensorboard=false",
-            "--set", "env.episode_steps=20", "--set", "env.goal_hold_steps=5", "--out", str(tmp_path / "r")]  # fmt: skip
+    argv = [
+        "--preset",
+        "qpg",
+        "--num-envs",
+        "8",
+        "--horizon",
+        "4",
+        "--iterations",
+        "5",
+        "--eval-every",
+        "0",
+        "--set",
+        "hidden=16,16",
+        "--set",
+        "critic_epochs=1",
+        "--set",
+        "tensorboard=false",
+        "--set",
+        "env.episode_steps=20",
+        "--set",
+        "env.goal_hold_steps=5",
+        "--out",
+        str(tmp_path / "r"),
+    ]
     main([*argv, "--stop-at", "2"])
     rows = (tmp_path / "r" / "metrics.csv").read_text().splitlines()
     assert len(rows) == 3 and json.loads((tmp_path / "r" / "config.json").read_text())["config"]["iterations"] == 5
@@ -57,8 +103,9 @@ def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
     from mjx_gap.rundir import load_config
     from train.expert import build_config, make_parser
 
-    cfg = build_config(make_parser().parse_args(["--preset", "gpu_continue", "--init-from", "pretrained/expert_first",
-                                                 "--seed", "10"]))  # fmt: skip
+    cfg = build_config(
+        make_parser().parse_args(["--preset", "gpu_continue", "--init-from", "pretrained/expert_first", "--seed", "10"])
+    )
     stored = load_config("pretrained/expert_first")  # its init_from names the folder's path when it was trained
     assert cfg == dataclasses.replace(stored, max_minutes=0.0, init_from="pretrained/expert_first")
     with pytest.raises(SystemExit, match="--init-from"):
@@ -93,8 +140,11 @@ def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):
     ap = argparse.ArgumentParser()
     ap.add_argument("--checkpoint")
     add_readout_flying_args(ap)
-    for flags, want in (([], {}), (["--refine-pixels"], {"refine_pixels": True}),
-                        (["--no-refine-pixels"], {"refine_pixels": False})):  # fmt: skip
+    for flags, want in (
+        ([], {}),
+        (["--refine-pixels"], {"refine_pixels": True}),
+        (["--no-refine-pixels"], {"refine_pixels": False}),
+    ):
         assert readout_overrides(ap, ap.parse_args(["--checkpoint", "pretrained/visual_pose", *flags])) == want
     with pytest.raises(SystemExit):
         main(["--checkpoint", "pretrained/expert_track", "--episodes", "1", "--no-refine-pixels"])
@@ -131,8 +181,20 @@ def test_evaluate_at_fixed_gate_rolls(tmp_path, capsys):
         main(["--checkpoint", "pretrained/expert", "--gate-roll-deg", "45", "--gate-roll-max-deg", "10"])
     assert "exclude each other" in capsys.readouterr().err
     out = tmp_path / "e.json"
-    main(["--checkpoint", "pretrained/expert", "--gate-roll-deg", "50", "--episodes", "4", "--physics", "jax",
-          "--json", str(out)])  # fmt: skip
+    main(
+        [
+            "--checkpoint",
+            "pretrained/expert",
+            "--gate-roll-deg",
+            "50",
+            "--episodes",
+            "4",
+            "--physics",
+            "jax",
+            "--json",
+            str(out),
+        ]
+    )
     ((name, res),) = json.loads(out.read_text())["results"].items()
     assert name == "train-roll±50" and res["episodes"] == 4
     bins = res["success_by_roll_deg"]
@@ -154,8 +216,23 @@ def test_evaluate_on_the_revised_plant(tmp_path):
     runs = {}
     for plant in ("nominal", "revised"):
         out = tmp_path / f"{plant}.json"
-        assert main(["--checkpoint", "pretrained/expert", "--episodes", "3", "--physics", "jax", "--plant", plant,
-                     "--json", str(out)]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "--checkpoint",
+                    "pretrained/expert",
+                    "--episodes",
+                    "3",
+                    "--physics",
+                    "jax",
+                    "--plant",
+                    plant,
+                    "--json",
+                    str(out),
+                ]
+            )
+            == 0
+        )
         runs[plant] = json.loads(out.read_text())
     assert runs["revised"]["params"] == dataclasses.asdict(PlantParams.revised())
     assert runs["nominal"]["params"] == dataclasses.asdict(PlantParams.nominal())
@@ -169,8 +246,19 @@ def test_evaluate_flies_the_expert_on_the_tracker(tmp_path):
     from train.evaluate import main
 
     out = tmp_path / "t.json"
-    main(["--checkpoint", "pretrained/expert_track", "--tracker", "--episodes", "2", "--physics", "jax",
-          "--json", str(out)])  # fmt: skip
+    main(
+        [
+            "--checkpoint",
+            "pretrained/expert_track",
+            "--tracker",
+            "--episodes",
+            "2",
+            "--physics",
+            "jax",
+            "--json",
+            str(out),
+        ]
+    )
     blob = json.loads(out.read_text())
     assert blob["tracker"] is True and blob["results"]["train"]["episodes"] == 2
 

@@ -120,8 +120,13 @@ def test_near_gate_roll_slack():
     """With a slack, near starts are rolled short of the gate by min(|gate roll|, slack), towards level."""
     slack = math.radians(15.0)
     for deg in (-50.0, -10.0, 30.0):
-        cfg = EnvConfig(physics="jax", start_near_gate=1.0, gate_roll_values=(math.radians(deg),),
-                        gate_yaw_max=0.0, near_gate_roll_slack=slack)  # fmt: skip
+        cfg = EnvConfig(
+            physics="jax",
+            start_near_gate=1.0,
+            gate_roll_values=(math.radians(deg),),
+            gate_yaw_max=0.0,
+            near_gate_roll_slack=slack,
+        )
         s = GapEnv(cfg).reset(jax.random.PRNGKey(0))
         drone_roll = float(qm.roll_pitch(s.quad.quat)[0])
         expect = math.radians(deg) - math.copysign(min(abs(math.radians(deg)), slack), deg)
@@ -131,8 +136,14 @@ def test_near_gate_roll_slack():
 def test_ballistic_near_starts_pass_a_steep_gate_with_thrust_cut():
     """A ballistic near start (thrust 0, upward velocity ½ g t_c) at a 60° gate, rolled like it, passes cleanly
     when the policy keeps the thrust at 0 and the rates at 0; the same start with hover thrust does not."""
-    cfg = EnvConfig(physics="jax", start_near_gate=1.0, near_gate_ballistic=1.0, gate_roll_values=(math.radians(60),),
-                    near_gate_distance=(0.4, 0.6), near_gate_speed=(2.0, 2.5))  # fmt: skip
+    cfg = EnvConfig(
+        physics="jax",
+        start_near_gate=1.0,
+        near_gate_ballistic=1.0,
+        gate_roll_values=(math.radians(60),),
+        near_gate_distance=(0.4, 0.6),
+        near_gate_speed=(2.0, 2.5),
+    )
     env = GapEnv(cfg)
     step = jax.jit(env.step)
     cut = jnp.array([-1.0, 0.0, 0.0, 0.0])
@@ -193,8 +204,12 @@ def test_reset_bounds():
     s = jax.jit(jax.vmap(GapEnv(cfg).reset))(jax.random.split(jax.random.PRNGKey(0), 512))
     z = np.asarray(s.gate.center[:, 2])
     assert z.min() >= 1.2 and z.max() <= 1.6
-    roll = np.asarray(jnp.arctan2(2 * s.gate.quat[:, 1] * s.gate.quat[:, 0] + 2 * s.gate.quat[:, 2] * s.gate.quat[:, 3],
-                                  1 - 2 * (s.gate.quat[:, 1] ** 2 + s.gate.quat[:, 2] ** 2)))  # fmt: skip
+    roll = np.asarray(
+        jnp.arctan2(
+            2 * s.gate.quat[:, 1] * s.gate.quat[:, 0] + 2 * s.gate.quat[:, 2] * s.gate.quat[:, 3],
+            1 - 2 * (s.gate.quat[:, 1] ** 2 + s.gate.quat[:, 2] ** 2),
+        )
+    )
     assert np.abs(roll).max() <= math.pi / 2 + 1e-5 and np.abs(roll).max() > 1.4
     rel = jax.vmap(lambda g, p: g.to_gate_frame(p))(s.gate, s.quad.pos)  # in the gate frame (yaw ⊕ roll)
     d = np.linalg.norm(np.asarray(s.quad.pos - s.gate.center)[:, :2], axis=1)
@@ -319,8 +334,13 @@ def test_success_bookkeeping_and_truncation():
     cfg = EnvConfig(physics="jax", episode_steps=120, goal_hold_steps=100)
     env = GapEnv(cfg)
     s = env.reset(jax.random.PRNGKey(0))
-    s = s.replace(gate=GATE, goal=GOAL, quad=quad([1.5, 0.0, 1.4], [0.0, 0.0, 0.0]), passed=jnp.array(True),
-                  clean_cross=jnp.array(True))  # fmt: skip
+    s = s.replace(
+        gate=GATE,
+        goal=GOAL,
+        quad=quad([1.5, 0.0, 1.4], [0.0, 0.0, 0.0]),
+        passed=jnp.array(True),
+        clean_cross=jnp.array(True),
+    )
     step = jax.jit(env.step)
     hover = jnp.asarray(cfg.params.hover_action)
     for _ in range(120):

@@ -64,8 +64,10 @@ def test_visual_actor_matches_step_by_step_with_its_gru_state_carried():
     assert sum(float(o["mask"].mean()) for o in recorded) > 0  # the gate is in view
     for obs in recorded:
         action, carry = apply(obs, carry)
-        got, ort_carry = sess.run(["action", "carry_out"], {"mask": obs["mask"].astype(np.float32),
-                                                            "lowdim": obs["lowdim"], "carry": ort_carry})  # fmt: skip
+        got, ort_carry = sess.run(
+            ["action", "carry_out"],
+            {"mask": obs["mask"].astype(np.float32), "lowdim": obs["lowdim"], "carry": ort_carry},
+        )
         np.testing.assert_allclose(got, np.asarray(action), atol=1e-5, rtol=0)
         np.testing.assert_allclose(ort_carry, np.asarray(carry), atol=1e-5, rtol=0)
     assert np.abs(ort_carry).max() > 1e-3  # the state moved
@@ -81,8 +83,10 @@ def test_cli_writes_the_model_and_refuses_bad_paths(tmp_path, capsys):
     model = onnx.load(str(out))
     assert [i.name for i in model.graph.input] == ["obs"] and [o.name for o in model.graph.output] == ["action"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["expert.onnx"]  # no temporary file left
-    for argv, why in ((["--checkpoint", str(tmp_path), "--out", str(tmp_path / "x.onnx")], "not a run directory"),
-                      (["--checkpoint", "pretrained/expert", "--out", str(tmp_path)], "is a directory")):  # fmt: skip
+    for argv, why in (
+        (["--checkpoint", str(tmp_path), "--out", str(tmp_path / "x.onnx")], "not a run directory"),
+        (["--checkpoint", "pretrained/expert", "--out", str(tmp_path)], "is a directory"),
+    ):
         with pytest.raises(SystemExit) as e:
             main(argv)
         assert e.value.code == 2 and why in capsys.readouterr().err

@@ -107,8 +107,24 @@ def test_trace_agrees_with_replay_and_the_expert_flies_a_level_gate():
 
 def test_cli_fly_expert_writes_json_for_the_revised_plant(tmp_path):
     out = tmp_path / "flights.json"
-    assert fe.main(["--fly-expert", "--plant", "revised", "--physics", "jax", "--roll-deg", "0", "--steps", "60",
-                    "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        fe.main(
+            [
+                "--fly-expert",
+                "--plant",
+                "revised",
+                "--physics",
+                "jax",
+                "--roll-deg",
+                "0",
+                "--steps",
+                "60",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     import json
 
     d = json.loads(out.read_text())

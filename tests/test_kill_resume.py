@@ -10,14 +10,39 @@ import jax
 import numpy as np
 import pytest
 
-ARGS = ["--preset", "qpg", "--num-envs", "8", "--horizon", "4", "--iterations", "12", "--eval-every", "0",
-        "--set", "hidden=16,16", "--set", "critic_epochs=1", "--set", "tensorboard=false", "--set", "checkpoint_every=1",
-        "--set", "env.episode_steps=20", "--set", "env.goal_hold_steps=5"]  # fmt: skip
+ARGS = [
+    "--preset",
+    "qpg",
+    "--num-envs",
+    "8",
+    "--horizon",
+    "4",
+    "--iterations",
+    "12",
+    "--eval-every",
+    "0",
+    "--set",
+    "hidden=16,16",
+    "--set",
+    "critic_epochs=1",
+    "--set",
+    "tensorboard=false",
+    "--set",
+    "checkpoint_every=1",
+    "--set",
+    "env.episode_steps=20",
+    "--set",
+    "env.goal_hold_steps=5",
+]
 
 
 def _train(out, **kw):
-    return subprocess.Popen([sys.executable, "-m", "train.expert", *ARGS, "--out", str(out)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, **kw)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "train.expert", *ARGS, "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        **kw,
+    )
 
 
 def _rows(out) -> int:

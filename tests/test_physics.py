@@ -30,8 +30,10 @@ def test_mjx_matches_pure_jax_over_1s(params):
     rng = np.random.default_rng(0)
     s0 = QuadState.at_rest(jnp.array([0.0, 0.0, 1.4]), jnp.array([1.0, 0.0, 0.0, 0.0]), params)
     hover = params.hover_action
-    actions = [jnp.asarray(hover + np.r_[0.1 * rng.uniform(-1, 1), 0.3 * rng.uniform(-1, 1, 3)], jnp.float32)
-               for _ in range(100)]  # fmt: skip
+    actions = [
+        jnp.asarray(hover + np.r_[0.1 * rng.uniform(-1, 1), 0.3 * rng.uniform(-1, 1, 3)], jnp.float32)
+        for _ in range(100)
+    ]
     tm = rollout(params, "mjx", actions, s0)
     tj = rollout(params, "jax", actions, s0)
     a_max = max(float(a[0] + 1) * 0.5 * params.thrust_max for a in actions) / params.mass + 9.81

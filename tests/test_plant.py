@@ -30,8 +30,14 @@ def test_inner_loop_matches_ode_and_step_response(p):
         rates.append(np.asarray(r))
         thrusts.append(float(t))
     a, b = rate_filter_matrices(p)
-    sol = solve_ivp(lambda _, x: a @ x + b[:, 0] * ref[0], (0, steps * dt), [0.0, 0.0],
-                    t_eval=dt * np.arange(1, steps + 1), rtol=1e-10, atol=1e-12)  # fmt: skip
+    sol = solve_ivp(
+        lambda _, x: a @ x + b[:, 0] * ref[0],
+        (0, steps * dt),
+        [0.0, 0.0],
+        t_eval=dt * np.arange(1, steps + 1),
+        rtol=1e-10,
+        atol=1e-12,
+    )
     np.testing.assert_allclose(np.array(rates)[:, 0], sol.y[1], atol=1e-5)
     np.testing.assert_allclose(rates[-1], p.k_rate * ref, rtol=1e-3)  # DC gain K
     th = np.array(thrusts)

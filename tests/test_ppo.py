@@ -36,8 +36,17 @@ def test_tanh_gaussian_logprob_against_change_of_variables():
 
 def test_ppo_loss_hand_worked():
     # ratio e^0.5 = 1.65 > 1.2 with positive advantage: clipped to 1.2
-    loss, (pg, vf) = ppo_loss(jnp.array([0.5]), jnp.array([0.0]), jnp.array([2.0]), jnp.array([1.0]), jnp.array([3.0]),
-                              0.2, 0.5, jnp.array(0.0), 0.0)  # fmt: skip
+    loss, (pg, vf) = ppo_loss(
+        jnp.array([0.5]),
+        jnp.array([0.0]),
+        jnp.array([2.0]),
+        jnp.array([1.0]),
+        jnp.array([3.0]),
+        0.2,
+        0.5,
+        jnp.array(0.0),
+        0.0,
+    )
     assert float(pg) == pytest.approx(-2.4) and float(vf) == pytest.approx(4.0)
     assert float(loss) == pytest.approx(-2.4 + 2.0)
 

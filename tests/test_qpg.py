@@ -41,8 +41,12 @@ def test_td_lambda_matches_plain_loop():
     got = np.asarray(td_lambda(jnp.asarray(r), jnp.asarray(d), jnp.asarray(v), 0.9, 0.8))
     np.testing.assert_allclose(got, td_lambda_reference(r, d, v, 0.9, 0.8), rtol=1e-4, atol=1e-5)
     # λ = 0 is one-step TD, λ = 1 the Monte-Carlo return to the segment end
-    np.testing.assert_allclose(np.asarray(td_lambda(jnp.asarray(r), jnp.asarray(d), jnp.asarray(v), 0.9, 0.0)),
-                               r + 0.9 * v, rtol=1e-5, atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(td_lambda(jnp.asarray(r), jnp.asarray(d), jnp.asarray(v), 0.9, 0.0)),
+        r + 0.9 * v,
+        rtol=1e-5,
+        atol=1e-6,
+    )
 
 
 def test_actor_objective_hand_worked():
@@ -101,9 +105,22 @@ def curriculum_run(tmp_path_factory):
     from mjx_gap.algos.qpg.train import PRESETS, train
 
     env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, iterations=4, eval_every=1, eval_envs=8,
-                              checkpoint_every=2, hidden=(32, 32), critic_epochs=1, roll_curriculum=True,
-                              roll_start_deg=0, roll_step_deg=30, roll_threshold=0.0)  # fmt: skip
+    cfg = dataclasses.replace(
+        PRESETS["cpu"],
+        env=env,
+        num_envs=8,
+        horizon=8,
+        iterations=4,
+        eval_every=1,
+        eval_envs=8,
+        checkpoint_every=2,
+        hidden=(32, 32),
+        critic_epochs=1,
+        roll_curriculum=True,
+        roll_start_deg=0,
+        roll_step_deg=30,
+        roll_threshold=0.0,
+    )
     root = tmp_path_factory.mktemp("qpg")
     return cfg, root, train(cfg, str(root / "a"), log=lambda *_: None)
 
@@ -167,8 +184,11 @@ def test_state_features_mask_the_action_channels_of_the_observation():
     s = env.reset(jax.random.PRNGKey(0))
     k = jax.random.PRNGKey(1)
     base = np.asarray(env.observe(s, k)["privileged"])
-    moved = np.asarray(env.observe(s.replace(prev_action=s.prev_action + 0.3,
-                                             quad=s.quad.replace(thrust=s.quad.thrust + 2.0)), k)["privileged"])  # fmt: skip
+    moved = np.asarray(
+        env.observe(s.replace(prev_action=s.prev_action + 0.3, quad=s.quad.replace(thrust=s.quad.thrust + 2.0)), k)[
+            "privileged"
+        ]
+    )
     changed = ~np.isclose(base, moved)
     assert STATE_FEATURES.shape == base.shape
     # the action channels are the accelerometer (its x, y are 0 without disturbances) and u_{k-1}
@@ -240,8 +260,13 @@ def test_roll_curriculum_widens_on_success_and_caps():
     from mjx_gap.config import QPGConfig
     from mjx_gap.env import EnvConfig
 
-    cfg = QPGConfig(env=EnvConfig(gate_roll_max=math.radians(25)), roll_curriculum=True, roll_start_deg=10,
-                    roll_step_deg=10, roll_threshold=0.6)  # fmt: skip
+    cfg = QPGConfig(
+        env=EnvConfig(gate_roll_max=math.radians(25)),
+        roll_curriculum=True,
+        roll_start_deg=10,
+        roll_step_deg=10,
+        roll_threshold=0.6,
+    )
     r0 = initial_roll(cfg)
     assert r0 == pytest.approx(math.radians(10))
     assert widen_roll(cfg, r0, 0.59) == r0
@@ -296,8 +321,12 @@ def test_curriculum_run_records_its_range_and_init_from_copies(curriculum_run):
     from mjx_gap.algos.qpg.train import init_from_run
 
     only = init_from_run(fresh, str(root / "a"), actor_only=True)
-    for got, want in ((only.actor_params, ap), (only.critic_params, fresh.critic_params),
-                      (only.target_params, fresh.target_params), (only.obs_stats, fresh.obs_stats)):  # fmt: skip
+    for got, want in (
+        (only.actor_params, ap),
+        (only.critic_params, fresh.critic_params),
+        (only.target_params, fresh.target_params),
+        (only.obs_stats, fresh.obs_stats),
+    ):
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(ValueError, match="init_critic=False"):
@@ -386,16 +415,20 @@ def test_train_state_types_are_a_fixed_point_of_the_iteration(actor):
     env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
     if actor == "visual":
         env = dataclasses.replace(env, visual=True, cameras="forward")
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=2, horizon=2, hidden=(8, 8), critic_epochs=1,
-                              actor=actor)  # fmt: skip
+    cfg = dataclasses.replace(
+        PRESETS["cpu"], env=env, num_envs=2, horizon=2, hidden=(8, 8), critic_epochs=1, actor=actor
+    )
     init, iteration = make_trainer(cfg)
     ts = jax.eval_shape(init, jax.random.PRNGKey(0))
     out, _ = jax.eval_shape(iteration, ts)
     leaves = jax.tree_util.tree_flatten_with_path(ts)[0]
     assert [jax.tree_util.keystr(p) for p, x in leaves if x.weak_type] == []
     assert jax.tree.structure(out) == jax.tree.structure(ts)
-    changed = [jax.tree_util.keystr(p) for (p, x), y in zip(leaves, jax.tree.leaves(out))
-               if (x.shape, x.dtype, x.weak_type) != (y.shape, y.dtype, y.weak_type)]  # fmt: skip
+    changed = [
+        jax.tree_util.keystr(p)
+        for (p, x), y in zip(leaves, jax.tree.leaves(out))
+        if (x.shape, x.dtype, x.weak_type) != (y.shape, y.dtype, y.weak_type)
+    ]
     assert changed == []
 
 

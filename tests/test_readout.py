@@ -54,8 +54,11 @@ def test_true_reading_rebuilds_the_privileged_observation(states):
     turn = qm.axis_angle_quat(jnp.array([0.0, 0.0, 1.0]), 0.7)
     q_turned = jax.vmap(qm.quat_mul, in_axes=(None, 0))(turn, s.quad.quat)
     g_turned = jax.vmap(qm.quat_mul, in_axes=(None, 0))(turn, s.gate.quat)
-    np.testing.assert_allclose(np.asarray(gate_relative_attitude(q_turned, g_turned)),
-                               np.asarray(gate_relative_attitude(s.quad.quat, s.gate.quat)), atol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(gate_relative_attitude(q_turned, g_turned)),
+        np.asarray(gate_relative_attitude(s.quad.quat, s.gate.quat)),
+        atol=1e-5,
+    )
     assert float(jnp.abs(jax.vmap(qm.yaw)(s.gate.quat)).max()) > 0.05  # the check above is not at yaw 0
 
 
@@ -104,10 +107,19 @@ def test_policy_carries_the_gru_as_the_fit_unrolls_it(states):
 
 
 def test_config_refuses_bad_values():
-    for bad, match in ((dict(read="velocity"), "read"), (dict(beta=1.5), "beta"), (dict(episodes=0), "episodes"),
-                       (dict(episodes=1), "nothing to fit"), (dict(lr=0.0), "lr"), (dict(physics="gpu"), "physics"),
-                       (dict(episodes=96, chunk=64), "multiple"), (dict(pose_std_deg=(1.0, 0.0)), "pose_std_deg"),
-                       (dict(refine_pixels=True), "refine_pixels"), (dict(read="pose", refine_pixels=True), "refine_pixels"), (dict(val_fraction=1.0), "val_fraction")):  # fmt: skip
+    for bad, match in (
+        (dict(read="velocity"), "read"),
+        (dict(beta=1.5), "beta"),
+        (dict(episodes=0), "episodes"),
+        (dict(episodes=1), "nothing to fit"),
+        (dict(lr=0.0), "lr"),
+        (dict(physics="gpu"), "physics"),
+        (dict(episodes=96, chunk=64), "multiple"),
+        (dict(pose_std_deg=(1.0, 0.0)), "pose_std_deg"),
+        (dict(refine_pixels=True), "refine_pixels"),
+        (dict(read="pose", refine_pixels=True), "refine_pixels"),
+        (dict(val_fraction=1.0), "val_fraction"),
+    ):
         with pytest.raises(ValueError, match=match):
             ReadoutConfig(**bad)
 
@@ -130,8 +142,11 @@ def test_run_resumes_exactly_after_a_round_and_evaluates(tmp_path, capsys):
     assert h_full["rounds"][0]["episodes_by_readout"] == 0 and 0 <= h_full["rounds"][1]["episodes_by_readout"] <= 6
     again = fit_readout(cfg, str(tmp_path / "full"), log=logs.append)
     assert json.dumps(again) == json.dumps(h_full) and "nothing to do" in logs[-1]
-    for a, b in zip(jax.tree.leaves(load_readout(str(tmp_path / "full"))[1]),
-                    jax.tree.leaves(load_readout(str(tmp_path / "split"))[1]), strict=True):  # fmt: skip
+    for a, b in zip(
+        jax.tree.leaves(load_readout(str(tmp_path / "full"))[1]),
+        jax.tree.leaves(load_readout(str(tmp_path / "split"))[1]),
+        strict=True,
+    ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     same = lambda h: json.dumps({k: v for k, v in h["rounds"][1].items() if k != "seconds"})  # noqa: E731 (NaN-safe)
     assert same(h_full) == same(h_split)
@@ -149,8 +164,10 @@ def test_run_resumes_exactly_after_a_round_and_evaluates(tmp_path, capsys):
     with pytest.raises(ValueError, match="another kind"):
         fit_readout(cfg, str(tmp_path / "other"))
     out = str(tmp_path / "ev.json")
-    assert evaluate_main(["--checkpoint", str(tmp_path / "full"), "--episodes", "2", "--physics", "jax",
-                          "--json", out]) == 0  # fmt: skip
+    assert (
+        evaluate_main(["--checkpoint", str(tmp_path / "full"), "--episodes", "2", "--physics", "jax", "--json", out])
+        == 0
+    )
     with open(out) as f:
         res = json.load(f)["results"]["train"]
     assert res["episodes"] == 2 and 0.0 <= res["success"] <= 1.0
@@ -174,8 +191,9 @@ def test_pose_reading_flies_the_expert_on_the_tracker_filter(tmp_path, states):
     back = reading_to_pose(pose_to_reading(pose, tc.roll_period) * jnp.array([1.0, 3.0, 3.0]), tc.roll_period)
     np.testing.assert_allclose(np.asarray(back), np.asarray(pose), atol=1e-5)
     want = jax.vmap(lambda p: estimate.pose_of(p, tc))(s.obs["privileged"])
-    np.testing.assert_allclose(np.asarray(reading_to_pose(targets(s, "pose", tc), tc.roll_period)), np.asarray(want),
-                               atol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(reading_to_pose(targets(s, "pose", tc), tc.roll_period)), np.asarray(want), atol=1e-5
+    )
     tcfg, actor, stats, _, _ = load_policy(TEACHER)
     teacher = make_policy(tcfg, actor, stats)
     net = ReadoutNet(3)
@@ -221,8 +239,13 @@ def test_pose_errors_are_the_hand_worked_ones(states):
     pose = np.asarray(reading_to_pose(jnp.asarray(true), tc.roll_period))
     sign = np.array([[1, 1, 1, 1], [1, -1, 1, -1]], np.float32)
     read = np.repeat(pose[:, None], 4, 1) + np.radians(np.stack([sign, 2 * np.ones_like(sign)], -1))
-    rec = dict(target=np.repeat(true[:, None], 4, 1), lowdim=np.repeat(np.asarray(s.obs["lowdim"])[:2, None], 4, 1),
-               alive=np.ones((2, 4), bool), ahead=np.ones((2, 4), bool), seen=np.ones((2, 4), bool))  # fmt: skip
+    rec = dict(
+        target=np.repeat(true[:, None], 4, 1),
+        lowdim=np.repeat(np.asarray(s.obs["lowdim"])[:2, None], 4, 1),
+        alive=np.ones((2, 4), bool),
+        ahead=np.ones((2, 4), bool),
+        seen=np.ones((2, 4), bool),
+    )
     rec["seen"][:, 3] = False
     err = _step_errors(np.asarray(pose_to_reading(jnp.asarray(read), tc.roll_period)), rec, "pose", tc)
     np.testing.assert_allclose([err["yaw_deg"], err["gate_roll_deg"]], [1.0, 2.0], atol=1e-3)

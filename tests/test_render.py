@@ -127,9 +127,22 @@ def reference_moments(mask, width=150):
             continue
         x, y = np.array(pts).T
         cx, cy = x.mean(), y.mean()
-        out += [len(pts) / (h * w), cx, cy, np.mean((x - cx) ** 2), np.mean((x - cx) * (y - cy)), np.mean((y - cy) ** 2),
-                x.min(), x.max(), y.min(), y.max(), float(view[:, 0].any()), float(view[:, -1].any()),
-                float(view[0].any()), float(view[-1].any())]  # fmt: skip
+        out += [
+            len(pts) / (h * w),
+            cx,
+            cy,
+            np.mean((x - cx) ** 2),
+            np.mean((x - cx) * (y - cy)),
+            np.mean((y - cy) ** 2),
+            x.min(),
+            x.max(),
+            y.min(),
+            y.max(),
+            float(view[:, 0].any()),
+            float(view[:, -1].any()),
+            float(view[0].any()),
+            float(view[-1].any()),
+        ]
     return np.array(out)
 
 
@@ -156,10 +169,12 @@ def test_mask_moments_match_loops_and_the_projected_opening():
                 continue
             lo, hi = (uv[c].min(0) - [75, 42]) / [75, 42], (uv[c].max(0) - [75, 42]) / [75, 42]
             tol = np.array([0.75 + 0.5, 0.75 + 0.5]) / [75, 42]  # half the line and half a pixel (pixel centres)
-            np.testing.assert_array_less([lo[0] - tol[0], hi[0] - tol[0], lo[1] - tol[1], hi[1] - tol[1]],
-                                         view[[6, 7, 8, 9]] + 1e-6)  # fmt: skip
-            np.testing.assert_array_less(view[[6, 7, 8, 9]] - 1e-6, [lo[0] + tol[0], hi[0] + tol[0], lo[1] + tol[1],
-                                                                     hi[1] + tol[1]])  # fmt: skip
+            np.testing.assert_array_less(
+                [lo[0] - tol[0], hi[0] - tol[0], lo[1] - tol[1], hi[1] - tol[1]], view[[6, 7, 8, 9]] + 1e-6
+            )
+            np.testing.assert_array_less(
+                view[[6, 7, 8, 9]] - 1e-6, [lo[0] + tol[0], hi[0] + tol[0], lo[1] + tol[1], hi[1] + tol[1]]
+            )
             assert lo[0] <= view[1] <= hi[0] and lo[1] <= view[2] <= hi[1]
             full += 1
     assert full >= 2 and cut >= 2 and empty >= 1  # every case exercised

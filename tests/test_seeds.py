@@ -39,9 +39,23 @@ def cfg():
     # no periodic evaluation (it would add a compilation); the evaluations and curriculum are train's, per run. The
     # roll curriculum is on (at 0°, the preset's level gates, until an evaluation widens it) so that the curriculum
     # test compiles no other trainer.
-    return dataclasses.replace(PRESETS["cpu"], env=env, num_envs=2, horizon=2, iterations=3, eval_every=0,
-                               checkpoint_every=1, hidden=(8, 8), critic_epochs=1, critic_minibatches=1,
-                               tensorboard=False, seed=5, roll_curriculum=True, roll_start_deg=0, roll_step_deg=30)  # fmt: skip
+    return dataclasses.replace(
+        PRESETS["cpu"],
+        env=env,
+        num_envs=2,
+        horizon=2,
+        iterations=3,
+        eval_every=0,
+        checkpoint_every=1,
+        hidden=(8, 8),
+        critic_epochs=1,
+        critic_minibatches=1,
+        tensorboard=False,
+        seed=5,
+        roll_curriculum=True,
+        roll_start_deg=0,
+        roll_step_deg=30,
+    )
 
 
 def test_seeds_in_one_program_match_single_runs_and_resume(tmp_path, cfg):
@@ -52,8 +66,10 @@ def test_seeds_in_one_program_match_single_runs_and_resume(tmp_path, cfg):
     assert load_config(str(tmp_path / "m" / "seed_5")) == dataclasses.replace(cfg, seed=5)
     for a, b in zip(jax.tree.leaves(runs[1].actor_params), jax.tree.leaves(single.actor_params)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
-    assert any(not np.allclose(a, b) for a, b in zip(jax.tree.leaves(runs[0].actor_params),
-                                                      jax.tree.leaves(runs[1].actor_params)))  # fmt: skip
+    assert any(
+        not np.allclose(a, b)
+        for a, b in zip(jax.tree.leaves(runs[0].actor_params), jax.tree.leaves(runs[1].actor_params))
+    )
     want = _rows(tmp_path / "s" / "metrics.csv")
     got = _rows(tmp_path / "m" / "seed_5" / "metrics.csv")
     assert [float(r["reward"]) for r in got] == pytest.approx([float(r["reward"]) for r in want], rel=1e-4)
@@ -94,8 +110,9 @@ def test_each_seed_keeps_its_own_curriculum(tmp_path, cfg, monkeypatch):
     cur = dataclasses.replace(cfg, eval_every=1, eval_envs=2)  # the fixture's trainer: evaluation is the host's
     runs = train_seeds(cur, str(tmp_path / "m"), [3, 5], log=lambda *_: None, stop_at=2)
     assert [math.degrees(float(r.gate_roll_max)) for r in runs] == pytest.approx([60.0, 0.0], abs=1e-4)
-    steps = {s: [float(r["next_roll_deg"]) for r in _rows(tmp_path / "m" / f"seed_{s}" / "curriculum.csv")]
-             for s in (3, 5)}  # fmt: skip
+    steps = {
+        s: [float(r["next_roll_deg"]) for r in _rows(tmp_path / "m" / f"seed_{s}" / "curriculum.csv")] for s in (3, 5)
+    }
     assert steps[3] == pytest.approx([30.0, 60.0]) and steps[5] == pytest.approx([0.0, 0.0])
     rows = _rows(tmp_path / "m" / "seed_3" / "metrics.csv")
     assert [float(r["gate_roll_max_deg"]) for r in rows] == pytest.approx([0.0, 30.0], abs=1e-4)  # trained on it

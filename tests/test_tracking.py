@@ -35,8 +35,13 @@ def test_tvlqr_gains_equal_a_plain_loop_and_a_hand_worked_scalar_step():
     a = rng.normal(size=(5, 3, 3)).astype(np.float32)
     b = rng.normal(size=(5, 3, 2)).astype(np.float32)
     q, r, pf = np.diag([1.0, 2.0, 0.5]), np.diag([0.3, 1.0]), np.eye(3) * 4.0
-    k = tk.tvlqr_gains(jnp.asarray(a), jnp.asarray(b), jnp.asarray(q, jnp.float32), jnp.asarray(r, jnp.float32),
-                       jnp.asarray(pf, jnp.float32))  # fmt: skip
+    k = tk.tvlqr_gains(
+        jnp.asarray(a),
+        jnp.asarray(b),
+        jnp.asarray(q, jnp.float32),
+        jnp.asarray(r, jnp.float32),
+        jnp.asarray(pf, jnp.float32),
+    )
     np.testing.assert_allclose(k, _riccati_loop(a, b, q, r, pf), rtol=2e-3, atol=2e-4)
     # one scalar step by hand: x' = 2x + u, q = 1, r = 1, P = 3: K = b P a / (r + b² P) = 6 / 4
     k1 = tk.tvlqr_gains(jnp.full((1, 1, 1), 2.0), jnp.ones((1, 1, 1)), jnp.eye(1), jnp.eye(1), jnp.full((1, 1), 3.0))
@@ -54,8 +59,9 @@ def test_hover_target_is_an_equilibrium_with_a_stabilising_gain():
     np.testing.assert_allclose(qm.yaw(x_h[6:10]), 0.7, atol=1e-5)
     np.testing.assert_allclose(qm.roll_pitch(x_h[6:10]), (0.0, 0.0), atol=1e-6)
     np.testing.assert_allclose(tk.control_step(P, _far_gate(), x_h, u_h), x_h, atol=2e-5)  # stays put
-    tr = tk.build(tk.TrackingConfig(), P, _far_gate(), QuadState.at_rest(goal, x_h[6:10], P), goal,
-                  jnp.tile(u_h, (4, 1)))  # fmt: skip
+    tr = tk.build(
+        tk.TrackingConfig(), P, _far_gate(), QuadState.at_rest(goal, x_h[6:10], P), goal, jnp.tile(u_h, (4, 1))
+    )
     f = lambda x, u: tk.control_step(P, _far_gate(), x, u)  # noqa: E731
     a, b = jax.jacfwd(f, 0)(x_h, u_h), jax.jacfwd(f, 1)(x_h, u_h)
     closed = np.asarray(a - b @ tr.gain_hover, float)
@@ -97,8 +103,9 @@ def test_fly_tracked_labels_every_running_step_and_flies_the_label_without_noise
     stack = lambda *t: jax.tree.map(lambda *x: jnp.stack(x), *t)  # noqa: E731
     gates, starts, goals = stack(*([(gate, start, goal)] * 2))
     us = jnp.asarray(fe.knots_to_actions(fe.hover_knots(P, 60, 5), 60, 5))
-    trs = jax.vmap(lambda g, s, go, u: tk.build(tk.TrackingConfig(), P, g, s, go, u))(gates, starts, goals,
-                                                                                      jnp.stack([us, us]))  # fmt: skip
+    trs = jax.vmap(lambda g, s, go, u: tk.build(tk.TrackingConfig(), P, g, s, go, u))(
+        gates, starts, goals, jnp.stack([us, us])
+    )
     out = dm.fly_tracked(cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), rollouts=2, sigma=0.0)
     assert out["obs"].shape == (4, 110, 29) and out["action"].shape == (4, 110, 4) and out["feasible"].all()
     v = out["valid"]
@@ -127,8 +134,9 @@ def test_dagger_tracked_writes_every_round_and_aggregates_labels(tmp_path):
     us = jnp.asarray(fe.knots_to_actions(fe.hover_knots(P, 60, 5), 60, 5))
     trs = jax.vmap(lambda g, s, go: tk.build(tk.TrackingConfig(), P, g, s, go, us))(gates, starts, goals)
     bcfg = bt.BCConfig(updates=4, batch_size=64, hidden=(16, 16))
-    out, hist = bt.dagger_tracked(bcfg, cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), str(tmp_path / "r"),
-                                  rounds=1, rollouts=2, log=None)  # fmt: skip
+    out, hist = bt.dagger_tracked(
+        bcfg, cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), str(tmp_path / "r"), rounds=1, rollouts=2, log=None
+    )
     assert [h["round"] for h in hist] == [0, 1]
     assert [h["flights"] for h in hist] == [4, 6]  # 2 plans x 2 teacher flights, then 2 x 1 clone flights
     for h in hist:
@@ -136,8 +144,20 @@ def test_dagger_tracked_writes_every_round_and_aggregates_labels(tmp_path):
     for sub in ("r/round0", "r/round1", "r"):
         assert (tmp_path / sub / "policy.msgpack").exists() and (tmp_path / sub / "config.json").exists()
     # dagger_from: round 0 also holds an existing clone's labelled flights (2 plans x 1), in a single fit
-    _, hist = bt.dagger_tracked(bcfg, cfg, trs, gates, starts, goals, jax.random.PRNGKey(0), str(tmp_path / "d"),
-                                rounds=0, rollouts=2, dagger_from=str(tmp_path / "r/round0"), log=None)  # fmt: skip
+    _, hist = bt.dagger_tracked(
+        bcfg,
+        cfg,
+        trs,
+        gates,
+        starts,
+        goals,
+        jax.random.PRNGKey(0),
+        str(tmp_path / "d"),
+        rounds=0,
+        rollouts=2,
+        dagger_from=str(tmp_path / "r/round0"),
+        log=None,
+    )
     assert [h["flights"] for h in hist] == [6]
 
 
@@ -261,8 +281,11 @@ def test_oversampled_repeats_the_steep_plans_after_the_library(tmp_path, capsys)
         dm.oversampled(gates, starts, goals, us, deg, 0)
     from train import bc
 
-    for bad in (["--track-oversample", "60", "2"], ["--track", "--track-oversample", "95", "2"],
-                ["--track", "--track-oversample", "60", "1.5"]):  # fmt: skip
+    for bad in (
+        ["--track-oversample", "60", "2"],
+        ["--track", "--track-oversample", "95", "2"],
+        ["--track", "--track-oversample", "60", "1.5"],
+    ):
         with pytest.raises(SystemExit):
             bc.main(["--demos", str(tmp_path / "d.npz"), "--out", str(tmp_path / "o"), *bad])
         assert "--track-oversample" in capsys.readouterr().err  # refused for the option, not the missing file
@@ -276,8 +299,15 @@ def test_library_from_policy_keeps_the_policys_successful_flights_as_plans():
     key = jax.random.PRNGKey(11)
     (g, s, go, u), rate = dm.library_from_policy(CFG, run, key, 8, steps, chunk=4)
     gates, starts, goals = fe.sample_problem_batch(CFG, key, 8)
-    rec = dm.record(CFG, dm.fly_policy(CFG, run, gates, starts, goals, steps)[3], gates, starts, goals,
-                    tail_policy=run, tail_steps=CFG.episode_steps - steps)  # fmt: skip
+    rec = dm.record(
+        CFG,
+        dm.fly_policy(CFG, run, gates, starts, goals, steps)[3],
+        gates,
+        starts,
+        goals,
+        tail_policy=run,
+        tail_steps=CFG.episode_steps - steps,
+    )
     kept = np.flatnonzero(rec["success"])
     assert 0 < kept.size < 8  # some flights kept, some dropped: both are checked
     assert rate == pytest.approx(kept.size / 8) and u.shape == (kept.size, steps, 4)
@@ -291,10 +321,12 @@ def test_library_from_policy_keeps_the_policys_successful_flights_as_plans():
 def test_train_bc_refuses_a_bad_seed_policy(tmp_path, capsys):
     from train import bc
 
-    for bad in (["--track-seed-policy", "pretrained/expert_track", "8"],  # without --track
-                ["--track", "--track-seed-policy", str(tmp_path), "8"],  # not a run directory
-                ["--track", "--track-seed-policy", "pretrained/expert_track", "0"],
-                ["--track", "--track-seed-policy", "pretrained/expert_track", "2.5"]):  # fmt: skip
+    for bad in (
+        ["--track-seed-policy", "pretrained/expert_track", "8"],  # without --track
+        ["--track", "--track-seed-policy", str(tmp_path), "8"],  # not a run directory
+        ["--track", "--track-seed-policy", "pretrained/expert_track", "0"],
+        ["--track", "--track-seed-policy", "pretrained/expert_track", "2.5"],
+    ):
         with pytest.raises(SystemExit):
             bc.main([*bad, "--init-from", "pretrained/expert_track", "--out", str(tmp_path / "o")])
         assert "--track-seed-policy" in capsys.readouterr().err

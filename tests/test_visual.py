@@ -19,8 +19,17 @@ from mjx_gap.rundir import save_policy_run
 
 def tiny_stage1():
     env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=30, goal_hold_steps=5)
-    return dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, iterations=2, eval_every=0,
-                               checkpoint_every=2, hidden=(16, 16), critic_epochs=1)  # fmt: skip
+    return dataclasses.replace(
+        PRESETS["cpu"],
+        env=env,
+        num_envs=4,
+        horizon=4,
+        iterations=2,
+        eval_every=0,
+        checkpoint_every=2,
+        hidden=(16, 16),
+        critic_epochs=1,
+    )
 
 
 def test_visual_needs_visual_env():
@@ -45,8 +54,16 @@ def warm_visual(tmp_path_factory):
     env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
     # the encoder's gradient batched over the horizon (the same gradient: test below; at the tests' XLA level 0 the
     # convolutions' backward pass inside the scan costs about 30 s an iteration)
-    vcfg = dataclasses.replace(s1, actor="visual", env=env, desync=False, critic_from=str(root / "s1"),
-                               train_critic=False, iterations=2, visual_encoder_grad="batched")  # fmt: skip
+    vcfg = dataclasses.replace(
+        s1,
+        actor="visual",
+        env=env,
+        desync=False,
+        critic_from=str(root / "s1"),
+        train_critic=False,
+        iterations=2,
+        visual_encoder_grad="batched",
+    )
     return root, vcfg, (cp1, tp1, stats1)
 
 

@@ -113,8 +113,10 @@ def test_bench_plot_writes_a_png_and_rejects_bad_input(tmp_path):
 
     from viz.bench_plot import main, plot
 
-    rows = [dict(what="surrogate", envs=n, value=1e6 * n, unit="ctrl steps/s", compile_s=0.1, peak_mb=1.0)
-            for n in (64, 256)]  # fmt: skip
+    rows = [
+        dict(what="surrogate", envs=n, value=1e6 * n, unit="ctrl steps/s", compile_s=0.1, peak_mb=1.0)
+        for n in (64, 256)
+    ]
     info = dict(device="cpu", backend="cpu", jax="x", python="3", date="2026-12-13", mujoco="3.17.0")
     path = tmp_path / "b.json"
     path.write_text(json.dumps(dict(info=info, rows=rows)))
@@ -131,10 +133,19 @@ def test_contact_response_makes_a_crash_look_like_one():
     level = np.array([1.0, 0.0, 0.0, 0.0])
     # the box's top edge clips the top bar (opening half height 0.125) while moving through at 2 m/s
     pos = np.array([c + [-0.4, 0.0, 0.1], c + [-0.02, 0.0, 0.1]])
-    traj = dict(pos=pos, quat=np.stack([level, level]), vel=np.array([[2.0, 0.0, 0.0]]),
-                mask=np.zeros((2, 84, 300), np.uint8), speed=np.array([0.0, 2.0]),
-                traversed=np.array([0, 0]), collided=np.array([0, 1]), success=np.array([0, 0]),
-                gate_center=c, gate_quat=level, goal=c + [1.5, 0, 0])  # fmt: skip
+    traj = dict(
+        pos=pos,
+        quat=np.stack([level, level]),
+        vel=np.array([[2.0, 0.0, 0.0]]),
+        mask=np.zeros((2, 84, 300), np.uint8),
+        speed=np.array([0.0, 2.0]),
+        traversed=np.array([0, 0]),
+        collided=np.array([0, 1]),
+        success=np.array([0, 0]),
+        gate_center=c,
+        gate_quat=level,
+        goal=c + [1.5, 0, 0],
+    )
     out = with_contact_response(traj, seconds=1.0)
     assert len(out["pos"]) == 2 + 100 and len(out["mask"]) == len(out["pos"]) == len(out["collided"])
     end = out["pos"][-1]

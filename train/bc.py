@@ -45,8 +45,12 @@ def main(argv=None):
     ap.add_argument("--plans", default=None, help="JSON of a nominal feasibility sweep (feasibility --out)")
     ap.add_argument("--starts", type=int, default=0, help="plan from this many starts (needs --plans)")
     ap.add_argument("--demos", nargs="+", default=None, help="fit these recorded demonstrations (.npz), too")
-    ap.add_argument("--dagger", default=None, metavar="RUN_DIR",
-                    help="--starts plan from states RUN_DIR's policy visits (a DAgger round) instead of resets")  # fmt: skip
+    ap.add_argument(
+        "--dagger",
+        default=None,
+        metavar="RUN_DIR",
+        help="--starts plan from states RUN_DIR's policy visits (a DAgger round) instead of resets",
+    )
     ap.add_argument("--demos-out", default=None, help="also write the new demonstrations here (.npz)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the starts and of the fit")
     ap.add_argument("--iters", type=int, default=300, help="Adam iterations per plan")
@@ -57,8 +61,12 @@ def main(argv=None):
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--batch-size", type=int, default=4096, help="demonstration steps per update of the fit")
     ap.add_argument("--keep-normaliser", action="store_true", help="keep --init-from's observation normaliser")
-    ap.add_argument("--w-yaw-rate", type=float, default=1.0,
-                    help="plans' yaw-rate penalty (0: as the feasibility tool, free to spin about z)")  # fmt: skip
+    ap.add_argument(
+        "--w-yaw-rate",
+        type=float,
+        default=1.0,
+        help="plans' yaw-rate penalty (0: as the feasibility tool, free to spin about z)",
+    )
     ap.add_argument(
         "--tail-policy",
         default=None,
@@ -70,39 +78,96 @@ def main(argv=None):
         action="store_true",
         help="record the --demos (collected from resets with this --seed) again, with the tail",
     )
-    ap.add_argument("--track", action="store_true",
-                    help="clone the plans' LQR teachers (DART flights, then DAgger rounds) instead of the plans")  # fmt: skip
-    ap.add_argument("--demos-seeds", type=int, nargs="+", default=None,
-                    help="with --track: the --seed each --demos file was collected with (one per file)")  # fmt: skip
+    ap.add_argument(
+        "--track",
+        action="store_true",
+        help="clone the plans' LQR teachers (DART flights, then DAgger rounds) instead of the plans",
+    )
+    ap.add_argument(
+        "--demos-seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="with --track: the --seed each --demos file was collected with (one per file)",
+    )
     ap.add_argument("--track-rounds", type=int, default=2, help="with --track: DAgger rounds after the DART round")
     ap.add_argument("--track-rollouts", type=int, default=8, help="with --track: noisy teacher flights per plan")
     ap.add_argument("--track-noise", type=float, default=0.1, help="with --track: action noise std of those flights")
-    ap.add_argument("--track-beta", type=float, default=0.0,
-                    help="with --track: in DAgger rounds, the teacher flies each step with this probability")  # fmt: skip
-    ap.add_argument("--track-radius", type=float, default=float("inf"),
-                    help="with --track: in DAgger rounds, label only states this close [m] to the plan or goal")  # fmt: skip
-    ap.add_argument("--track-dagger-from", default=None, metavar="RUN_DIR",
-                    help="with --track: round 0 also fits the teachers' labels of states this policy reaches "
-                         "(a DAgger round from an existing clone)")  # fmt: skip
-    ap.add_argument("--track-mirror", action="store_true",
-                    help="with --track: also teach every plan reflected through the gate's x-z plane (twice the teachers)")  # fmt: skip
-    ap.add_argument("--track-grow", type=int, nargs="+", default=(), metavar="N",
-                    help="with --track: fly the nearest plan's teacher from N new starts; successful flights become "
-                         "plans (several N: successive rounds, each from the library so far)")  # fmt: skip
-    ap.add_argument("--track-library", nargs="+", default=(), metavar="PATH",
-                    help="with --track: start from these plan libraries (--track-library-out files) as well")  # fmt: skip
-    ap.add_argument("--track-seed-policy", nargs=2, default=None, metavar=("RUN_DIR", "N"),
-                    help="with --track: RUN_DIR's privileged policy flies N new starts; its successful flights become "
-                         "plans (a library without a planner)")  # fmt: skip
-    ap.add_argument("--track-oversample", nargs=2, type=float, default=None, metavar=("DEG", "K"),
-                    help="with --track: plans whose gate |roll| >= DEG appear K times (K x their flights in the fit)")  # fmt: skip
-    ap.add_argument("--track-library-out", default=None, metavar="PATH",
-                    help="with --track: write the plan library (after mirroring and growth, before the fit) here")  # fmt: skip
-    ap.add_argument("--hidden", type=int, nargs="+", default=(),
-                    help="layer sizes of the clone (other than --init-from's: fresh actor and critic)")  # fmt: skip
-    ap.add_argument("--widen", action="store_true",
-                    help="with --hidden a whole multiple of --init-from's sizes: widen its networks to the same "
-                         "functions instead of starting afresh")  # fmt: skip
+    ap.add_argument(
+        "--track-beta",
+        type=float,
+        default=0.0,
+        help="with --track: in DAgger rounds, the teacher flies each step with this probability",
+    )
+    ap.add_argument(
+        "--track-radius",
+        type=float,
+        default=float("inf"),
+        help="with --track: in DAgger rounds, label only states this close [m] to the plan or goal",
+    )
+    ap.add_argument(
+        "--track-dagger-from",
+        default=None,
+        metavar="RUN_DIR",
+        help="with --track: round 0 also fits the teachers' labels of states this policy reaches "
+        "(a DAgger round from an existing clone)",
+    )
+    ap.add_argument(
+        "--track-mirror",
+        action="store_true",
+        help="with --track: also teach every plan reflected through the gate's x-z plane (twice the teachers)",
+    )
+    ap.add_argument(
+        "--track-grow",
+        type=int,
+        nargs="+",
+        default=(),
+        metavar="N",
+        help="with --track: fly the nearest plan's teacher from N new starts; successful flights become "
+        "plans (several N: successive rounds, each from the library so far)",
+    )
+    ap.add_argument(
+        "--track-library",
+        nargs="+",
+        default=(),
+        metavar="PATH",
+        help="with --track: start from these plan libraries (--track-library-out files) as well",
+    )
+    ap.add_argument(
+        "--track-seed-policy",
+        nargs=2,
+        default=None,
+        metavar=("RUN_DIR", "N"),
+        help="with --track: RUN_DIR's privileged policy flies N new starts; its successful flights become "
+        "plans (a library without a planner)",
+    )
+    ap.add_argument(
+        "--track-oversample",
+        nargs=2,
+        type=float,
+        default=None,
+        metavar=("DEG", "K"),
+        help="with --track: plans whose gate |roll| >= DEG appear K times (K x their flights in the fit)",
+    )
+    ap.add_argument(
+        "--track-library-out",
+        default=None,
+        metavar="PATH",
+        help="with --track: write the plan library (after mirroring and growth, before the fit) here",
+    )
+    ap.add_argument(
+        "--hidden",
+        type=int,
+        nargs="+",
+        default=(),
+        help="layer sizes of the clone (other than --init-from's: fresh actor and critic)",
+    )
+    ap.add_argument(
+        "--widen",
+        action="store_true",
+        help="with --hidden a whole multiple of --init-from's sizes: widen its networks to the same "
+        "functions instead of starting afresh",
+    )
     a = ap.parse_args(argv)
     if a.batch_size < 1:
         ap.error(f"--batch-size must be >= 1, not {a.batch_size}")
@@ -114,14 +179,23 @@ def main(argv=None):
         ap.error("--rerecord needs one --demos file, --tail-policy and no --starts")
     if (a.track_library or a.track_library_out) and not a.track:
         ap.error("--track-library and --track-library-out go with --track")
-    if a.track_seed_policy and not (a.track and a.track_seed_policy[1].isdigit() and int(a.track_seed_policy[1]) >= 1
-                                    and os.path.exists(os.path.join(a.track_seed_policy[0], "policy.msgpack"))):  # fmt: skip
-        ap.error(f"--track-seed-policy RUN_DIR N: needs --track, a run directory with policy.msgpack and a whole N >= 1, "
-                 f"not {a.track_seed_policy}")  # fmt: skip
+    if a.track_seed_policy and not (
+        a.track
+        and a.track_seed_policy[1].isdigit()
+        and int(a.track_seed_policy[1]) >= 1
+        and os.path.exists(os.path.join(a.track_seed_policy[0], "policy.msgpack"))
+    ):
+        ap.error(
+            f"--track-seed-policy RUN_DIR N: needs --track, a run directory with policy.msgpack and a whole N >= 1, "
+            f"not {a.track_seed_policy}"
+        )
     if a.track_oversample and not a.track:
         ap.error("--track-oversample goes with --track")
-    if a.track_oversample and not (0 <= a.track_oversample[0] <= 90 and a.track_oversample[1] >= 1
-                                   and a.track_oversample[1] == int(a.track_oversample[1])):  # fmt: skip
+    if a.track_oversample and not (
+        0 <= a.track_oversample[0] <= 90
+        and a.track_oversample[1] >= 1
+        and a.track_oversample[1] == int(a.track_oversample[1])
+    ):
         ap.error(f"--track-oversample DEG K: DEG in [0, 90] and K a whole number >= 1, not {a.track_oversample}")
     if a.demos is None and a.starts <= 0 and not a.track_library and not a.track_seed_policy:
         ap.error("give --starts N (with --plans or --dagger) and/or --demos FILE.npz ...")
@@ -169,26 +243,66 @@ def main(argv=None):
         t0 = time.time()
         print(f"recording {a.demos[0]} again with {tail} steps of {a.tail_policy} after each plan", flush=True)
         parts = [rerecord(env_cfg, parts[0], jax.random.PRNGKey(a.seed), a.tail_policy, tail, a.chunk)]
-        source.update(rerecorded=True, seed=a.seed, tail_policy=a.tail_policy, tail_steps=tail,
-                      physics=a.physics, seconds=round(time.time() - t0, 1))  # fmt: skip
+        source.update(
+            rerecorded=True,
+            seed=a.seed,
+            tail_policy=a.tail_policy,
+            tail_steps=tail,
+            physics=a.physics,
+            seconds=round(time.time() - t0, 1),
+        )
         if a.demos_out:
             _save_npz(a.demos_out, parts[0])
     if a.starts:
         t0 = time.time()
         origin = f"states flown by {a.dagger}" if a.dagger else "resets"
-        print(f"planning from {a.starts} {origin} ({a.steps} steps, {a.iters} iterations, chunks of {a.chunk}); "
-              f"replays with {a.physics} physics", flush=True)  # fmt: skip
+        print(
+            f"planning from {a.starts} {origin} ({a.steps} steps, {a.iters} iterations, chunks of {a.chunk}); "
+            f"replays with {a.physics} physics",
+            flush=True,
+        )
         key = jax.random.PRNGKey(a.seed)
         if a.dagger:
-            new = collect_dagger(env_cfg, key, a.starts, a.dagger, a.steps, 5, a.iters, chunk=a.chunk,
-                                 tail_policy=a.tail_policy, tail_steps=tail, w_yaw_rate=a.w_yaw_rate)  # fmt: skip
+            new = collect_dagger(
+                env_cfg,
+                key,
+                a.starts,
+                a.dagger,
+                a.steps,
+                5,
+                a.iters,
+                chunk=a.chunk,
+                tail_policy=a.tail_policy,
+                tail_steps=tail,
+                w_yaw_rate=a.w_yaw_rate,
+            )
         else:
             with open(a.plans) as f:
-                new = collect(env_cfg, key, a.starts, json.load(f)["results"], a.steps, 5, a.iters, chunk=a.chunk,
-                              tail_policy=a.tail_policy, tail_steps=tail, w_yaw_rate=a.w_yaw_rate)  # fmt: skip
-        source.update(plans=a.plans, dagger=a.dagger, w_yaw_rate=a.w_yaw_rate, starts=a.starts, seed=a.seed,
-                      iters=a.iters, steps=a.steps, physics=a.physics, seconds=round(time.time() - t0, 1),
-                      new_feasible=int(new["feasible"].sum()))  # fmt: skip
+                new = collect(
+                    env_cfg,
+                    key,
+                    a.starts,
+                    json.load(f)["results"],
+                    a.steps,
+                    5,
+                    a.iters,
+                    chunk=a.chunk,
+                    tail_policy=a.tail_policy,
+                    tail_steps=tail,
+                    w_yaw_rate=a.w_yaw_rate,
+                )
+        source.update(
+            plans=a.plans,
+            dagger=a.dagger,
+            w_yaw_rate=a.w_yaw_rate,
+            starts=a.starts,
+            seed=a.seed,
+            iters=a.iters,
+            steps=a.steps,
+            physics=a.physics,
+            seconds=round(time.time() - t0, 1),
+            new_feasible=int(new["feasible"].sum()),
+        )
         print(f"{int(new['feasible'].sum())}/{a.starts} new plans pass cleanly ({time.time() - t0:.0f} s)")
         if a.demos_out:
             _save_npz(a.demos_out, new)
@@ -199,14 +313,34 @@ def main(argv=None):
     demos = merge(parts)
     feas = demos["feasible"]
     rolls = np.abs(demos["gate_roll_deg"])
-    by_bin = {f"{lo}-{lo + 15}": float(feas[(rolls >= lo) & (rolls < lo + 15)].mean()) if ((rolls >= lo) & (rolls < lo + 15)).any() else None
-              for lo in range(0, 90, 15)}  # fmt: skip
-    summary = dict(source, plans_total=int(feas.size), feasible=int(feas.sum()), feasible_by_roll=by_bin,
-                   clean=int(demos["clean"].sum()), collision=int(demos["collision"].sum()))  # fmt: skip
-    print(f"{int(feas.sum())}/{feas.size} plans pass cleanly; by |gate roll|: "
-          + ", ".join(f"{k}°: {v:.2f}" for k, v in by_bin.items() if v is not None))  # fmt: skip
-    cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
-                   hidden=tuple(a.hidden), widen=a.widen, seed=a.seed, batch_size=a.batch_size)  # fmt: skip
+    by_bin = {
+        f"{lo}-{lo + 15}": float(feas[(rolls >= lo) & (rolls < lo + 15)].mean())
+        if ((rolls >= lo) & (rolls < lo + 15)).any()
+        else None
+        for lo in range(0, 90, 15)
+    }
+    summary = dict(
+        source,
+        plans_total=int(feas.size),
+        feasible=int(feas.sum()),
+        feasible_by_roll=by_bin,
+        clean=int(demos["clean"].sum()),
+        collision=int(demos["collision"].sum()),
+    )
+    print(
+        f"{int(feas.sum())}/{feas.size} plans pass cleanly; by |gate roll|: "
+        + ", ".join(f"{k}°: {v:.2f}" for k, v in by_bin.items() if v is not None)
+    )
+    cfg = BCConfig(
+        init_from=a.init_from,
+        updates=a.updates,
+        lr=a.lr,
+        refit_normaliser=not a.keep_normaliser,
+        hidden=tuple(a.hidden),
+        widen=a.widen,
+        seed=a.seed,
+        batch_size=a.batch_size,
+    )
     out = fit(cfg, demos)
     save_run(a.out, cfg, *out, summary=summary)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")
@@ -253,8 +387,11 @@ def _track(a, env_cfg, parts, seeds, source):
         (pg, ps, pgo, pu), rate = library_from_policy(env_cfg, run, key, m, a.steps, chunk=a.chunk)
         problems.append((pg, ps, pgo, dict(action=pu)))
         source.update(seed_policy=run, seed_policy_starts=m, seed_policy_success=rate)
-        print(f"--track-seed-policy: {run} flew {m} new starts, {rate:.3f} of them successfully: {pgo.shape[0]} "
-              f"plans ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+        print(
+            f"--track-seed-policy: {run} flew {m} new starts, {rate:.3f} of them successfully: {pgo.shape[0]} "
+            f"plans ({time.time() - t0:.0f} s)",
+            flush=True,
+        )
     if problems:
         gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), *problems)
     if not problems or goals.shape[0] == 0:
@@ -263,10 +400,14 @@ def _track(a, env_cfg, parts, seeds, source):
     for i, m in enumerate(a.track_grow):  # each round grows the library built so far
         lib = (gates, starts, goals, sub["action"][:, : a.steps])
         (ng, ns, ngo, nu), rate = grow_library(tcfg, env_cfg, lib, jax.random.PRNGKey(a.seed + 2 + i), m, chunk=a.chunk)
-        print(f"--track-grow: {goals.shape[0]} plans flew {m} new starts, {rate:.3f} of them successfully: "
-              f"{ngo.shape[0]} new plans ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
-        gates, starts, goals, sub = jax.tree.map(lambda *x: np.concatenate(x), (*lib[:3], dict(action=lib[3])),
-                                                 (ng, ns, ngo, dict(action=nu)))  # fmt: skip
+        print(
+            f"--track-grow: {goals.shape[0]} plans flew {m} new starts, {rate:.3f} of them successfully: "
+            f"{ngo.shape[0]} new plans ({time.time() - t0:.0f} s)",
+            flush=True,
+        )
+        gates, starts, goals, sub = jax.tree.map(
+            lambda *x: np.concatenate(x), (*lib[:3], dict(action=lib[3])), (ng, ns, ngo, dict(action=nu))
+        )
         rates.append(rate)
     if a.track_grow:
         source.update(grow=a.track_grow, grow_success=rates)
@@ -287,16 +428,47 @@ def _track(a, env_cfg, parts, seeds, source):
         )
     teachers = trackers_of(tcfg, env_cfg, sub, gates, starts, goals, a.steps)
     print(f"--track: {goals.shape[0]} LQR teachers ({time.time() - t0:.0f} s)", flush=True)
-    cfg = BCConfig(init_from=a.init_from, updates=a.updates, lr=a.lr, refit_normaliser=not a.keep_normaliser,
-                   hidden=tuple(a.hidden), widen=a.widen, seed=a.seed, batch_size=a.batch_size)  # fmt: skip
-    _, history = dagger_tracked(cfg, env_cfg, teachers, gates, starts, goals, jax.random.PRNGKey(a.seed + 1), a.out,
-                                a.track_rounds, a.track_rollouts, a.track_noise, beta=a.track_beta,
-                                radius=a.track_radius, chunk=a.chunk, dagger_from=a.track_dagger_from)  # fmt: skip
-    summary = dict(source, teachers=int(goals.shape[0]), tracking=dataclasses.asdict(tcfg), rounds=a.track_rounds,
-                   rollouts=a.track_rollouts, noise=a.track_noise, beta=a.track_beta, mirror=a.track_mirror,
-                   radius=a.track_radius if a.track_radius < float("inf") else None, history=history,
-                   dagger_from=a.track_dagger_from,
-                   seconds=round(time.time() - t0, 1))  # fmt: skip
+    cfg = BCConfig(
+        init_from=a.init_from,
+        updates=a.updates,
+        lr=a.lr,
+        refit_normaliser=not a.keep_normaliser,
+        hidden=tuple(a.hidden),
+        widen=a.widen,
+        seed=a.seed,
+        batch_size=a.batch_size,
+    )
+    _, history = dagger_tracked(
+        cfg,
+        env_cfg,
+        teachers,
+        gates,
+        starts,
+        goals,
+        jax.random.PRNGKey(a.seed + 1),
+        a.out,
+        a.track_rounds,
+        a.track_rollouts,
+        a.track_noise,
+        beta=a.track_beta,
+        radius=a.track_radius,
+        chunk=a.chunk,
+        dagger_from=a.track_dagger_from,
+    )
+    summary = dict(
+        source,
+        teachers=int(goals.shape[0]),
+        tracking=dataclasses.asdict(tcfg),
+        rounds=a.track_rounds,
+        rollouts=a.track_rollouts,
+        noise=a.track_noise,
+        beta=a.track_beta,
+        mirror=a.track_mirror,
+        radius=a.track_radius if a.track_radius < float("inf") else None,
+        history=history,
+        dagger_from=a.track_dagger_from,
+        seconds=round(time.time() - t0, 1),
+    )
     with open(os.path.join(a.out, "track.json"), "w") as f:
         json.dump(summary, f, indent=2)
     print(f"wrote {a.out} (evaluate: python -m train.evaluate --checkpoint {a.out})")

@@ -64,14 +64,18 @@ def main(argv=None):
     suites = {"train": full}  # SPEC's full reset distribution
     if cfg.env.gate_roll_max < math.radians(90.0) - 1e-6:  # also the roll range it was trained on
         suites[f"train_roll{math.degrees(cfg.env.gate_roll_max):g}"] = limit_gate_roll(full, cfg.env.gate_roll_max)
-    ev = {name: evaluate(e, policy, jax.random.PRNGKey(0), a.episodes, batch=min(a.episodes, 100))
-          for name, e in suites.items()}  # fmt: skip
+    ev = {
+        name: evaluate(e, policy, jax.random.PRNGKey(0), a.episodes, batch=min(a.episodes, 100))
+        for name, e in suites.items()
+    }
     files["evaluation"] = os.path.join(a.out, "eval_cpu.json")
     with open(files["evaluation"], "w") as f:
         json.dump(ev, f, indent=2)
     for name, r in ev.items():
-        print(f"      {name:<14} success {r['success']:.3f}  clean {r['clean']:.3f}  collision {r['collision']:.3f}  "
-              f"traversed {r['traversed']:.3f}  stalled {r['stalled']:.3f}")  # fmt: skip
+        print(
+            f"      {name:<14} success {r['success']:.3f}  clean {r['clean']:.3f}  collision {r['collision']:.3f}  "
+            f"traversed {r['traversed']:.3f}  stalled {r['stalled']:.3f}"
+        )
 
     print("[3/4] curves")
     if os.path.exists(os.path.join(run, "eval.csv")):

@@ -29,11 +29,21 @@ def _is_ppo_run(run_dir: str) -> bool:
 
 def add_readout_flying_args(ap: argparse.ArgumentParser):
     """The options that change how a readout run (train.readout, read pose) flies, not its weights."""
-    ap.add_argument("--pose-std-deg", type=float, nargs=2, default=None, metavar=("PSI", "PHI"),
-                    help="a readout run (read pose) flown with these pose noises for its filter instead of its own")  # fmt: skip
-    ap.add_argument("--refine-pixels", action=argparse.BooleanOptionalAction, default=None,
-                    help="a readout run (read pose) whose tracker refines (or, with --no-refine-pixels, does not "
-                         "refine) the read pose on the mask's pixels, whatever its config says")  # fmt: skip
+    ap.add_argument(
+        "--pose-std-deg",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("PSI", "PHI"),
+        help="a readout run (read pose) flown with these pose noises for its filter instead of its own",
+    )
+    ap.add_argument(
+        "--refine-pixels",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="a readout run (read pose) whose tracker refines (or, with --no-refine-pixels, does not "
+        "refine) the read pose on the mask's pixels, whatever its config says",
+    )
 
 
 def readout_overrides(ap: argparse.ArgumentParser, a) -> dict:
@@ -64,16 +74,32 @@ def main(argv=None):
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--physics", default="mjx", choices=("mjx", "jax"), help="reported numbers use mjx")
-    ap.add_argument("--plant", default=None, choices=("nominal", "revised"),
-                    help="SPEC §4.1 parameter set to fly (default: the one the checkpoint trained on)")  # fmt: skip
+    ap.add_argument(
+        "--plant",
+        default=None,
+        choices=("nominal", "revised"),
+        help="SPEC §4.1 parameter set to fly (default: the one the checkpoint trained on)",
+    )
     ap.add_argument("--batch", type=int, default=1000, help="episodes per jitted batch")
     ap.add_argument("--json", default=None)
-    ap.add_argument("--gate-roll-max-deg", type=float, default=None,
-                    help="diagnosis only: gate roll range ±deg instead of SPEC's (the output says so)")  # fmt: skip
-    ap.add_argument("--gate-roll-deg", type=float, nargs="+", default=None,
-                    help="diagnosis only: the gate roll is exactly ±each of these [deg], as in the real suite")  # fmt: skip
-    ap.add_argument("--tracker", action="store_true",
-                    help="fly the (privileged) expert on mjx_gap.estimate's reading of the masks and low-dim values")  # fmt: skip
+    ap.add_argument(
+        "--gate-roll-max-deg",
+        type=float,
+        default=None,
+        help="diagnosis only: gate roll range ±deg instead of SPEC's (the output says so)",
+    )
+    ap.add_argument(
+        "--gate-roll-deg",
+        type=float,
+        nargs="+",
+        default=None,
+        help="diagnosis only: the gate roll is exactly ±each of these [deg], as in the real suite",
+    )
+    ap.add_argument(
+        "--tracker",
+        action="store_true",
+        help="fly the (privileged) expert on mjx_gap.estimate's reading of the masks and low-dim values",
+    )
     add_readout_flying_args(ap)
     a = ap.parse_args(argv)
     if a.gate_roll_max_deg is not None and a.gate_roll_deg:
@@ -133,12 +159,16 @@ def main(argv=None):
             env_cfg, flown, jax.random.PRNGKey(a.seed), a.episodes, batch=min(a.batch, a.episodes), progress=prog
         )
         results[name] = res
-        print(f"{name:<10} success {res['success']:.3f}  clean {res['clean']:.3f}  collision {res['collision']:.3f}  "
-              f"traversed {res['traversed']:.3f}  speed mean {res['mean_speed']:.2f} max {res['max_speed']:.2f} m/s  "
-              f"time to pass {res['time_to_pass_s']:.2f} s  ({res['episodes']} episodes, physics={a.physics})")  # fmt: skip
-        print(f"           stalled in front {res['stalled']:.3f}  flew around {res['missed']:.3f}  floor {res['floor']:.3f}  out of bounds "
-              f"{res['out_of_bounds']:.3f}  median end distance to goal {res['median_d_goal_end']:.2f} m  mean return "
-              f"{res['mean_return']:.0f}")  # fmt: skip
+        print(
+            f"{name:<10} success {res['success']:.3f}  clean {res['clean']:.3f}  collision {res['collision']:.3f}  "
+            f"traversed {res['traversed']:.3f}  speed mean {res['mean_speed']:.2f} max {res['max_speed']:.2f} m/s  "
+            f"time to pass {res['time_to_pass_s']:.2f} s  ({res['episodes']} episodes, physics={a.physics})"
+        )
+        print(
+            f"           stalled in front {res['stalled']:.3f}  flew around {res['missed']:.3f}  floor {res['floor']:.3f}  out of bounds "
+            f"{res['out_of_bounds']:.3f}  median end distance to goal {res['median_d_goal_end']:.2f} m  mean return "
+            f"{res['mean_return']:.0f}"
+        )
         print(
             "           success by |gate roll| [deg]: "
             + "  ".join(f"{k}: {v:.2f}" for k, v in res["success_by_roll_deg"].items())
@@ -155,8 +185,16 @@ def main(argv=None):
             "           under-roll at the gate [deg] (gate roll − drone roll at the crossing or the end, median): "
             + "  ".join(f"{k}: {v:+.0f}" for k, v in res["under_roll_by_roll_deg"].items())
         )
-    out = dict(checkpoint=a.checkpoint, suite=a.suite, seed=a.seed, physics=a.physics, tracker=a.tracker,
-               plant=a.plant or "checkpoint's", params=dataclasses.asdict(env_base.params), results=results)  # fmt: skip
+    out = dict(
+        checkpoint=a.checkpoint,
+        suite=a.suite,
+        seed=a.seed,
+        physics=a.physics,
+        tracker=a.tracker,
+        plant=a.plant or "checkpoint's",
+        params=dataclasses.asdict(env_base.params),
+        results=results,
+    )
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=2)

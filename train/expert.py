@@ -29,9 +29,23 @@ from mjx_gap.policy import make_policy
 
 def build_config(a) -> QPGConfig:
     cfg = PRESETS[a.preset]
-    over = {k: getattr(a, k) for k in ("num_envs", "horizon", "iterations", "seed", "eval_every", "max_minutes",
-                                        "log_std_init", "reward_scale", "eval_envs", "init_from", "roll_start_deg")
-            if getattr(a, k) is not None}  # fmt: skip
+    over = {
+        k: getattr(a, k)
+        for k in (
+            "num_envs",
+            "horizon",
+            "iterations",
+            "seed",
+            "eval_every",
+            "max_minutes",
+            "log_std_init",
+            "reward_scale",
+            "eval_envs",
+            "init_from",
+            "roll_start_deg",
+        )
+        if getattr(a, k) is not None
+    }
     if a.preset == "gpu_continue" and not a.init_from:
         raise SystemExit("--preset gpu_continue fine-tunes a trained run: pass --init-from RUN_DIR")
     if a.init_from and not os.path.exists(os.path.join(a.init_from, "policy.msgpack")):
@@ -122,16 +136,23 @@ def make_parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-every", type=int)
     ap.add_argument("--eval-envs", type=int)
     ap.add_argument("--max-minutes", type=float)
-    ap.add_argument("--stop-at", type=int, metavar="N",
-                    help="end this call after iteration N with a checkpoint (the learning rates still decay over "
-                         "--iterations); the same command resumes")  # fmt: skip
+    ap.add_argument(
+        "--stop-at",
+        type=int,
+        metavar="N",
+        help="end this call after iteration N with a checkpoint (the learning rates still decay over "
+        "--iterations); the same command resumes",
+    )
     ap.add_argument("--log-std-init", type=float)
     ap.add_argument("--reward-scale", type=float)
     ap.add_argument("--physics", choices=("mjx", "jax"))
     ap.add_argument("--gate-roll-max-deg", type=float, help="training curriculum: gate roll range ±deg")
     ap.add_argument("--roll-start-deg", type=float, help="roll curriculum: the first range ±deg")
-    ap.add_argument("--init-from", metavar="RUN_DIR",
-                    help="fine-tune: start actor, critic, target critic and normaliser from this run (fresh optimisers)")  # fmt: skip
+    ap.add_argument(
+        "--init-from",
+        metavar="RUN_DIR",
+        help="fine-tune: start actor, critic, target critic and normaliser from this run (fresh optimisers)",
+    )
     ap.add_argument("--w-crash", type=float, help="penalty of floor / out-of-bounds / non-finite terminations")
     ap.add_argument("--w-collision", type=float, help="one-time collision penalty")
     ap.add_argument("--margin", choices=("speed", "paper"), help="clearance-margin form (SPEC §6)")
@@ -149,8 +170,13 @@ def make_parser() -> argparse.ArgumentParser:
         "fine-tuning the previous one (OUT/phase<k>); the result, the last phase's best periodic "
         "evaluation, is copied to OUT",
     )
-    ap.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
-                    help="train one run per seed in one program (vmapped), each in OUT/seed_<SEED>")  # fmt: skip
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        metavar="SEED",
+        help="train one run per seed in one program (vmapped), each in OUT/seed_<SEED>",
+    )
     ap.add_argument("--no-critic", action="store_true", help="BPTT baseline (no bootstrap)")
     ap.add_argument("--no-value-grad", action="store_true", help="QPG without the value gradient")
     ap.add_argument("--no-resume", action="store_true")
@@ -177,15 +203,30 @@ def main(argv=None):
     if a.algo == "ppo":
         from mjx_gap.algos.ppo.train import PPOConfig, train_ppo
 
-        pcfg = PPOConfig(env=cfg.env, num_envs=cfg.num_envs, horizon=cfg.horizon, iterations=cfg.iterations,
-                         seed=cfg.seed, hidden=cfg.hidden)  # fmt: skip
+        pcfg = PPOConfig(
+            env=cfg.env,
+            num_envs=cfg.num_envs,
+            horizon=cfg.horizon,
+            iterations=cfg.iterations,
+            seed=cfg.seed,
+            hidden=cfg.hidden,
+        )
         print(f"stage 1 (PPO) physics={cfg.env.physics} envs={pcfg.num_envs} h={pcfg.horizon} -> {out}")
-        train_ppo(pcfg, out, eval_every=cfg.eval_every, eval_envs=cfg.eval_envs, max_minutes=cfg.max_minutes,
-                  checkpoint_every=cfg.checkpoint_every, resume=not a.no_resume)  # fmt: skip
+        train_ppo(
+            pcfg,
+            out,
+            eval_every=cfg.eval_every,
+            eval_envs=cfg.eval_envs,
+            max_minutes=cfg.max_minutes,
+            checkpoint_every=cfg.checkpoint_every,
+            resume=not a.no_resume,
+        )
         print(f"metrics: {out}/metrics.csv  eval: {out}/eval.csv")
         return 0
-    print(f"stage 1 ({'QPG' if cfg.critic else 'BPTT'}{'' if cfg.value_grad else ', no value grad'}) "
-          f"physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {out}")  # fmt: skip
+    print(
+        f"stage 1 ({'QPG' if cfg.critic else 'BPTT'}{'' if cfg.value_grad else ', no value grad'}) "
+        f"physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {out}"
+    )
     if phases:
         from mjx_gap.algos.qpg.train import train_phases
 

@@ -37,14 +37,29 @@ def main(argv=None):
         ap.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(d, name))
     for name in ("beta", "lr", "noise", "val_fraction", "max_minutes"):
         ap.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(d, name))
-    ap.add_argument("--pose-std-deg", type=float, nargs=2, default=d.pose_std_deg, metavar=("PSI", "PHI"),
-                    help="with --read pose: fuse the read pose with the prediction, these its errors [deg] (0 0: as read)")  # fmt: skip
+    ap.add_argument(
+        "--pose-std-deg",
+        type=float,
+        nargs=2,
+        default=d.pose_std_deg,
+        metavar=("PSI", "PHI"),
+        help="with --read pose: fuse the read pose with the prediction, these its errors [deg] (0 0: as read)",
+    )
     ap.add_argument("--no-lr-decay", dest="lr_decay", action="store_false", help="keep the learning rate constant")
-    ap.add_argument("--before-crossing-only", dest="fit_after_crossing", action="store_false",
-                    help="fit only the steps before the crossing")  # fmt: skip
+    ap.add_argument(
+        "--before-crossing-only",
+        dest="fit_after_crossing",
+        action="store_false",
+        help="fit only the steps before the crossing",
+    )
     ap.add_argument("--physics", default=d.physics, choices=("jax", "mjx"), help="physics of the recorded flights")
-    ap.add_argument("--stop-after", type=int, default=None, metavar="R",
-                    help="stop once R rounds are written; the same command without it resumes")  # fmt: skip
+    ap.add_argument(
+        "--stop-after",
+        type=int,
+        default=None,
+        metavar="R",
+        help="stop once R rounds are written; the same command without it resumes",
+    )
     a = ap.parse_args(argv)
     if not os.path.exists(os.path.join(a.teacher, "config.json")):
         ap.error(f"--teacher {a.teacher}: no config.json there (not a stage-1 run directory)")
@@ -59,9 +74,12 @@ def main(argv=None):
         ap.error(str(e))
     from mjx_gap.algos.readout.train import fit_readout
 
-    print(f"readout of {cfg.read} ({READ_SIZES[cfg.read]} values) for {cfg.teacher}: {cfg.rounds} round(s) x "
-          f"{cfg.episodes} episodes of {cfg.steps} steps, {cfg.updates} updates each ({cfg.physics} physics) -> "
-          f"{a.out}", flush=True)  # fmt: skip
+    print(
+        f"readout of {cfg.read} ({READ_SIZES[cfg.read]} values) for {cfg.teacher}: {cfg.rounds} round(s) x "
+        f"{cfg.episodes} episodes of {cfg.steps} steps, {cfg.updates} updates each ({cfg.physics} physics) -> "
+        f"{a.out}",
+        flush=True,
+    )
     try:
         fit_readout(cfg, a.out, log=lambda s: print(s, flush=True), stop_after=a.stop_after)
     except ValueError as e:  # a directory holding another run or other settings

@@ -26,8 +26,21 @@ from train.expert import apply_sets
 
 # Training fields a stage-2 run inherits from the stage-1 run it starts from (the recipe the critic was trained
 # with); everything else is QPGConfig's default or set on the command line.
-INHERITED = ("hidden", "layer_norm", "reward_scale", "gamma", "lam", "critic_epochs", "critic_minibatches",
-             "target_alpha", "log_std_init", "horizon", "num_envs", "value_grad_warmup", "value_grad_ramp")  # fmt: skip
+INHERITED = (
+    "hidden",
+    "layer_norm",
+    "reward_scale",
+    "gamma",
+    "lam",
+    "critic_epochs",
+    "critic_minibatches",
+    "target_alpha",
+    "log_std_init",
+    "horizon",
+    "num_envs",
+    "value_grad_warmup",
+    "value_grad_ramp",
+)
 
 
 def build_config(a) -> QPGConfig:
@@ -61,8 +74,11 @@ def build_config(a) -> QPGConfig:
 def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--critic-from", default=None, help="stage-1 run directory to warm-start the critic from")
-    ap.add_argument("--cold-start", action="store_true",
-                    help="critic from scratch (ablation); with --critic-from, only the stage-1 environment and recipe are taken")  # fmt: skip
+    ap.add_argument(
+        "--cold-start",
+        action="store_true",
+        help="critic from scratch (ablation); with --critic-from, only the stage-1 environment and recipe are taken",
+    )
     ap.add_argument("--frozen-critic", action="store_true", help="keep the warm-started critic fixed (ablation)")
     ap.add_argument("--single-camera", action="store_true", help="one 84x150 forward view (ablation)")
     ap.add_argument("--bptt", action="store_true", help="full-episode BPTT without a critic (ablation)")
@@ -93,8 +109,10 @@ def main(argv=None):
         ap.error(str(e))
     if cfg.init_from and not os.path.exists(os.path.join(cfg.init_from, "policy.msgpack")):
         ap.error(f"init_from={cfg.init_from}: no policy.msgpack there (not a run directory)")
-    print(f"stage 2 (visual, {'warm' if cfg.critic_from else 'cold'} critic{', frozen' if not cfg.train_critic else ''}, "
-          f"cameras={cfg.env.cameras}) physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {a.out}")  # fmt: skip
+    print(
+        f"stage 2 (visual, {'warm' if cfg.critic_from else 'cold'} critic{', frozen' if not cfg.train_critic else ''}, "
+        f"cameras={cfg.env.cameras}) physics={cfg.env.physics} envs={cfg.num_envs} h={cfg.horizon} -> {a.out}"
+    )
     train(cfg, a.out, resume=not a.no_resume)
     print(f"checkpoint: {a.out}/policy.msgpack  metrics: {a.out}/metrics.csv  eval: {a.out}/eval.csv")
     return 0

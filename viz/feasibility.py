@@ -42,8 +42,12 @@ def plot(
         raise ValueError(f"{results_path} has no plan for roll(s) {missing}; it has {sorted(by_roll)}")
     env_cfg = full_distribution(EnvConfig(physics=physics))
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
-    panels = [("roll_error_deg", "roll error at the gate normal [deg]"), ("height", "height above gate centre [m]"),
-              ("speed", "speed [m/s]"), ("thrust", "thrust command u0")]  # fmt: skip
+    panels = [
+        ("roll_error_deg", "roll error at the gate normal [deg]"),
+        ("height", "height above gate centre [m]"),
+        ("speed", "speed [m/s]"),
+        ("thrust", "thrust command u0"),
+    ]
     for i, roll_deg in enumerate(rolls_deg):
         color = f"C{i}"
         r = by_roll[float(roll_deg)]
@@ -54,8 +58,12 @@ def plot(
             t = fe.trace(math.radians(roll_deg), env_cfg, **kw)
             end = int(np.argmax(t["done"])) if t["done"].any() else len(t["done"]) - 1
             x = t["p_gate"][: end + 1, 0]
-            series = dict(roll_error_deg=t["roll_error_deg"], height=t["z"] - fe.GATE_Z, speed=t["speed"],
-                          thrust=t["action"][:, 0])  # fmt: skip
+            series = dict(
+                roll_error_deg=t["roll_error_deg"],
+                height=t["z"] - fe.GATE_Z,
+                speed=t["speed"],
+                thrust=t["action"][:, 0],
+            )
             for ax, (key, title) in zip(axes.flat, panels):
                 y = series[key][: end + 1]
                 ax.plot(x, y, style, color=color, label=f"{roll_deg:g}°: {name}")

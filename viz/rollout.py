@@ -47,14 +47,25 @@ def rollout(env_cfg, policy, key, steps=None):
             a, hc = pol.step(s.obs, hc)
             nxt = env.step(s, a)
             mask = render_masks(nxt.quad.pos, nxt.quad.quat, nxt.gate, env_cfg.rig).astype(jnp.uint8)
-            out = dict(pos=nxt.quad.pos, quat=nxt.quad.quat, vel=nxt.quad.vel, mask=mask, speed=nxt.metrics["speed"],
-                       traversed=nxt.metrics["traversed"], collided=nxt.metrics["collision"],
-                       success=nxt.metrics["success"], done=nxt.done)  # fmt: skip
+            out = dict(
+                pos=nxt.quad.pos,
+                quat=nxt.quad.quat,
+                vel=nxt.quad.vel,
+                mask=mask,
+                speed=nxt.metrics["speed"],
+                traversed=nxt.metrics["traversed"],
+                collided=nxt.metrics["collision"],
+                success=nxt.metrics["success"],
+                done=nxt.done,
+            )
             return (nxt, hc), out
 
         _, traj = jax.lax.scan(body, (s0, jnp.zeros(pol.carry_dim)), None, length=steps)
-        first = dict(pos=s0.quad.pos, quat=s0.quad.quat,
-                     mask=render_masks(s0.quad.pos, s0.quad.quat, s0.gate, env_cfg.rig).astype(jnp.uint8))  # fmt: skip
+        first = dict(
+            pos=s0.quad.pos,
+            quat=s0.quad.quat,
+            mask=render_masks(s0.quad.pos, s0.quad.quat, s0.gate, env_cfg.rig).astype(jnp.uint8),
+        )
         return traj, first, s0.gate.center, s0.gate.quat, s0.goal
 
     traj, first, gc, gq, goal = jax.device_get(run(key))
@@ -136,8 +147,9 @@ def render_frames(traj, shape="rectangle", width=640, height=360, every=2, dt=0.
             renderer.update_scene(d, camera=cam)
             rgb = renderer.render()
             mask = traj["mask"][k] * 255
-            mask_img = Image.fromarray(mask.astype(np.uint8)).resize((width, int(width * mask.shape[0] / mask.shape[1])),
-                                                                    Image.NEAREST)  # fmt: skip
+            mask_img = Image.fromarray(mask.astype(np.uint8)).resize(
+                (width, int(width * mask.shape[0] / mask.shape[1])), Image.NEAREST
+            )
             # H.264 codes 16-pixel macroblocks: black strips right and below keep the frame as drawn, never resized
             canvas = Image.new("RGB", (-(-width // 16) * 16, -(-(height + mask_img.height) // 16) * 16))
             canvas.paste(Image.fromarray(rgb), (0, 0))
@@ -189,11 +201,17 @@ def main(argv=None):
     ap.add_argument("--physics", default="mjx", choices=("mjx", "jax"))
     ap.add_argument("--still", default=None, help="also save one frame (near the crossing) as PNG here")
     ap.add_argument("--gate-roll-max-deg", type=float, default=None, help="limit the gate roll to ±deg (not SPEC's)")
-    ap.add_argument("--contact-response", action="store_true",
-                    help="after a collision, continue 1 s in MuJoCo with contacts pushing (viewing only)")  # fmt: skip
-    ap.add_argument("--roll-from-config", action="store_true",
-                    help="limit the gate roll to the range the checkpoint was trained on (for a roll-curriculum run: "
-                         "the widest range its curriculum evaluation passed)")  # fmt: skip
+    ap.add_argument(
+        "--contact-response",
+        action="store_true",
+        help="after a collision, continue 1 s in MuJoCo with contacts pushing (viewing only)",
+    )
+    ap.add_argument(
+        "--roll-from-config",
+        action="store_true",
+        help="limit the gate roll to the range the checkpoint was trained on (for a roll-curriculum run: "
+        "the widest range its curriculum evaluation passed)",
+    )
     from train.evaluate import add_readout_flying_args, readout_overrides
 
     add_readout_flying_args(ap)
@@ -240,8 +258,11 @@ def main(argv=None):
         traj = with_contact_response(traj, env_cfg.gate_shape)
     frames = render_frames(traj, env_cfg.gate_shape)
     write_video(frames, a.out)
-    outcome = "success" if traj["success"].any() else ("collision" if traj["collided"].any() else
-                                                       ("traversed" if traj["traversed"].any() else "no pass"))  # fmt: skip
+    outcome = (
+        "success"
+        if traj["success"].any()
+        else ("collision" if traj["collided"].any() else ("traversed" if traj["traversed"].any() else "no pass"))
+    )
     print(f"wrote {a.out}: {len(frames)} frames, {len(traj['pos']) - 1} control steps, outcome: {outcome}")
     if a.still:
         from PIL import Image

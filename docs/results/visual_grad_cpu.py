@@ -24,8 +24,13 @@ ap.add_argument("--horizon", type=int, default=16)
 args = ap.parse_args()
 
 base = PRESETS["cpu"]
-cfg = dataclasses.replace(base, env=dataclasses.replace(base.env, visual=True, cameras="two"), actor="visual",
-                          num_envs=args.envs, horizon=args.horizon)  # fmt: skip
+cfg = dataclasses.replace(
+    base,
+    env=dataclasses.replace(base.env, visual=True, cameras="two"),
+    actor="visual",
+    num_envs=args.envs,
+    horizon=args.horizon,
+)
 parts = trainer_parts(cfg)
 batched = trainer_parts(dataclasses.replace(cfg, visual_encoder_grad="batched"))["actor_gradient"]
 ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
@@ -71,5 +76,7 @@ for name, f in rows:
     results.append(jax.block_until_ready(f(ts.actor_params, ts, eps)))
     print(f"| {name} | {first:.1f} | {time.perf_counter() - t:.2f} |")
 rel = jax.tree.map(lambda a, b: float(jnp.abs(a - b).max() / (jnp.abs(a).max() + 1e-30)), results[1], results[4])
-print(f"batched against scan: largest difference of a parameter array's gradient, relative to its largest entry: "
-      f"{max(jax.tree.leaves(rel)):.1e}")  # fmt: skip
+print(
+    f"batched against scan: largest difference of a parameter array's gradient, relative to its largest entry: "
+    f"{max(jax.tree.leaves(rel)):.1e}"
+)

@@ -45,8 +45,14 @@ def compare(rollouts=8, seconds=1.0, seed=0, params=PlantParams()):
     dq = np.abs(np.asarray(qm.quat_mul(m.quat, qm.quat_conj(j.quat))[..., 1:])).max(-1) * 2  # ≈ angle [rad]
     a_max = float(((acts[..., 0] + 1) * 0.5 * params.thrust_max).max()) / params.mass + 9.81
     bound = 0.5 * a_max * 1e-3 * seconds
-    return dict(max_pos_m=float(dp.max()), max_vel_mps=float(dv.max()), max_att_rad=float(dq.max()),
-                pos_bound_m=bound, rollouts=rollouts, seconds=seconds)  # fmt: skip
+    return dict(
+        max_pos_m=float(dp.max()),
+        max_vel_mps=float(dv.max()),
+        max_att_rad=float(dq.max()),
+        pos_bound_m=bound,
+        rollouts=rollouts,
+        seconds=seconds,
+    )
 
 
 def main(argv=None):

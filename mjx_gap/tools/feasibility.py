@@ -56,8 +56,9 @@ def nominal_problem(roll: float, env_cfg: EnvConfig):
     """(gate, start QuadState, goal (3,)) of the nominal start for a gate rolled by ``roll`` [rad]."""
     center = jnp.array([0.0, 0.0, GATE_Z])
     gate = Gate.rectangle(center, roll, 0.0)
-    start = QuadState.at_rest(center + jnp.array([-START_DISTANCE, 0.0, 0.0]), jnp.array([1.0, 0.0, 0.0, 0.0]),
-                              env_cfg.params)  # fmt: skip
+    start = QuadState.at_rest(
+        center + jnp.array([-START_DISTANCE, 0.0, 0.0]), jnp.array([1.0, 0.0, 0.0, 0.0]), env_cfg.params
+    )
     goal = center + jnp.array([env_cfg.goal_offset, 0.0, 0.0])
     return gate, start, goal
 
@@ -127,8 +128,9 @@ def cost(
     c_speed = 1e3 * jnp.sum(jax.nn.relu(jnp.linalg.norm(vel, axis=-1) - max_speed) ** 2) if max_speed > 0 else 0.0
     c_yaw = w_yaw_rate * jnp.sum(a[:, 3] ** 2)
     total = c_frame + c_axis + c_roll + c_goal + c_floor + c_smooth + c_speed + c_yaw
-    aux = dict(frame=c_frame, axis=c_axis, roll=c_roll, goal=c_goal, floor=c_floor, min_sep=jnp.min(sep),
-               d_goal_end=d_goal[-1])  # fmt: skip
+    aux = dict(
+        frame=c_frame, axis=c_axis, roll=c_roll, goal=c_goal, floor=c_floor, min_sep=jnp.min(sep), d_goal_end=d_goal[-1]
+    )
     return total, aux
 
 
@@ -139,8 +141,9 @@ def _cost_grad(z, w_frame, *, params, start, gate, goal, steps, knot, hold_from,
     )
 
 
-def optimise(z0, params, start, gate, goal, steps=150, knot=5, iters=600, lr=0.03, hold_from=100, log=None,
-             max_speed=0.0):  # fmt: skip
+def optimise(
+    z0, params, start, gate, goal, steps=150, knot=5, iters=600, lr=0.03, hold_from=100, log=None, max_speed=0.0
+):
     """Adam on the knots, the frame penalty's weight growing geometrically from 1 % of ``W_FRAME`` to all of it
     (a continuation: early on the plan may graze the frame while it finds the opening and the roll). Returns
     (final knots, or the last finite ones if the cost ever turned non-finite; history of (iteration, cost, aux))."""
@@ -170,8 +173,21 @@ def optimise(z0, params, start, gate, goal, steps=150, knot=5, iters=600, lr=0.0
     return (z if np.isfinite(float(c)) else last), hist
 
 
-def optimise_batch(z0, params, starts, gates, goals, steps=200, knot=5, iters=300, lr=0.03, hold_from=150, log=None,
-                   max_speed=0.0, w_yaw_rate=0.0):  # fmt: skip
+def optimise_batch(
+    z0,
+    params,
+    starts,
+    gates,
+    goals,
+    steps=200,
+    knot=5,
+    iters=300,
+    lr=0.03,
+    hold_from=150,
+    log=None,
+    max_speed=0.0,
+    w_yaw_rate=0.0,
+):
     """``optimise`` for a batch of problems at once (leading axis B of ``z0`` (B, K, 4) and of the stacked ``starts``,
     ``gates`` and ``goals``), vmapped: the same Adam and continuation per plan. A plan whose cost or gradient turns
     non-finite is frozen from then on (the knots of that step, whose cost is not finite, are kept and flagged).
@@ -209,8 +225,14 @@ def optimise_batch(z0, params, starts, gates, goals, steps=200, knot=5, iters=30
 
 def _start_state(env: GapEnv, gate, start, goal):
     s0 = env.reset(jax.random.PRNGKey(0))
-    s0 = s0.replace(quad=start, gate=gate, goal=goal, passed=jnp.array(False), clean_cross=jnp.array(False),
-                    prev_action=jnp.asarray(env.config.params.hover_action))  # fmt: skip
+    s0 = s0.replace(
+        quad=start,
+        gate=gate,
+        goal=goal,
+        passed=jnp.array(False),
+        clean_cross=jnp.array(False),
+        prev_action=jnp.asarray(env.config.params.hover_action),
+    )
     return s0.replace(obs=env.observe(s0, s0.key))
 
 
@@ -237,14 +259,20 @@ def _replay_runner(env_cfg: EnvConfig):
 def _outcome(final, pos, speed, goal) -> dict:
     m = jax.device_get(final.metrics)
     return dict(
-        success=bool(m["success"]), clean=bool(m["clean"]), traversed=bool(m["traversed"]),
-        collision=bool(m["collision"]), floor=bool(m["crashed_floor"]), out_of_bounds=bool(m["out_of_bounds"]),
-        missed=bool(m["missed"]), steps=int(final.step),
+        success=bool(m["success"]),
+        clean=bool(m["clean"]),
+        traversed=bool(m["traversed"]),
+        collision=bool(m["collision"]),
+        floor=bool(m["crashed_floor"]),
+        out_of_bounds=bool(m["out_of_bounds"]),
+        missed=bool(m["missed"]),
+        steps=int(final.step),
         roll_error_at_gate_deg=float(np.degrees(m["roll_error_at_gate"])),
-        pass_step=int(m["pass_step"]), max_speed=float(np.max(speed)),
+        pass_step=int(m["pass_step"]),
+        max_speed=float(np.max(speed)),
         d_goal_end=float(np.linalg.norm(np.asarray(final.quad.pos) - np.asarray(goal))),
         min_altitude=float(np.min(np.asarray(pos)[:, 2])),
-    )  # fmt: skip
+    )
 
 
 def replay(actions, roll: float, env_cfg: EnvConfig):
@@ -270,8 +298,14 @@ def _flight_outcome(t: dict, roll: float, env_cfg: EnvConfig) -> dict:
     return _outcome(t["final"], t["pos"], t["speed"], nominal_problem(roll, env_cfg)[2])
 
 
-def trace(roll: float, env_cfg: EnvConfig, actions=None, run_dir: str | None = None, steps: int = 150,
-          with_state: bool = False) -> dict:  # fmt: skip
+def trace(
+    roll: float,
+    env_cfg: EnvConfig,
+    actions=None,
+    run_dir: str | None = None,
+    steps: int = 150,
+    with_state: bool = False,
+) -> dict:
     """Per-step record (numpy arrays over the control steps) of a plan's open-loop replay (``actions`` (S, 4)) or of
     a checkpoint's closed-loop flight (``run_dir``) from the nominal start, frozen after termination: gate-frame
     position ``p_gate`` (S, 3), roll error about the gate normal ``roll_error_deg`` (gate minus drone), altitude
@@ -298,8 +332,15 @@ def trace(roll: float, env_cfg: EnvConfig, actions=None, run_dir: str | None = N
         s, h = carry
         a, h = act(s, h, a_plan)
         nxt = _frozen_step(env, s, a)
-        rec = dict(p_gate=gate.to_gate_frame(nxt.quad.pos), roll_error_deg=jnp.degrees(roll_error(gate, nxt.quad.quat)),
-                   z=nxt.quad.pos[2], speed=nxt.metrics["speed"], action=a, done=nxt.done, pos=nxt.quad.pos)  # fmt: skip
+        rec = dict(
+            p_gate=gate.to_gate_frame(nxt.quad.pos),
+            roll_error_deg=jnp.degrees(roll_error(gate, nxt.quad.quat)),
+            z=nxt.quad.pos[2],
+            speed=nxt.metrics["speed"],
+            action=a,
+            done=nxt.done,
+            pos=nxt.quad.pos,
+        )
         return (nxt, h), rec
 
     (final, _), rec = jax.jit(lambda s, x: jax.lax.scan(body, (s, h0), x))(s0, xs)
@@ -328,8 +369,18 @@ def crossed_cleanly(clean, collision, floor, out_of_bounds, d_goal_end):
     return np.asarray(clean) & ~(np.asarray(collision) | floor | out_of_bounds) & (np.asarray(d_goal_end) < 0.3)
 
 
-def solve(rolls_deg, env_cfg: EnvConfig, steps=150, knot=5, iters=300, lr=0.03, inits=("chain", "hover"),
-          expert=None, log=print, max_speed=0.0):  # fmt: skip
+def solve(
+    rolls_deg,
+    env_cfg: EnvConfig,
+    steps=150,
+    knot=5,
+    iters=300,
+    lr=0.03,
+    inits=("chain", "hover"),
+    expert=None,
+    log=print,
+    max_speed=0.0,
+):
     """For every roll (ascending), optimise from each init and keep the best plan; "chain" starts from the best plan
     of the previous roll in the list (a homotopy in the gate roll), "hover" from ``hover_knots``, "expert" from the
     expert's closed-loop actions. ``max_speed`` > 0 adds a penalty on speeds above it [m/s] and requires the replay
@@ -358,18 +409,38 @@ def solve(rolls_deg, env_cfg: EnvConfig, steps=150, knot=5, iters=300, lr=0.03, 
             c, aux = cost(z, params, start, gate, goal, steps, knot, steps - 50, max_speed=max_speed)
             out = replay(knots_to_actions(z, steps, knot), roll, env_cfg)
             ok = passed_cleanly(out, max_speed)
-            tries.append(dict(init=init, z=z, cost=float(c), feasible=ok, before=before, after=out,
-                              min_separation_m=float(aux["min_sep"]), seconds=time.time() - t0, history=hist))  # fmt: skip
+            tries.append(
+                dict(
+                    init=init,
+                    z=z,
+                    cost=float(c),
+                    feasible=ok,
+                    before=before,
+                    after=out,
+                    min_separation_m=float(aux["min_sep"]),
+                    seconds=time.time() - t0,
+                    history=hist,
+                )
+            )
         best = min(tries, key=lambda t: (not t["feasible"], t["cost"]))
         flown = _flight_outcome(flight, roll, env_cfg) if flight is not None else None
         prev = best["z"]
         o = best["after"]
-        log(f"{roll_deg:5.0f} {best['init']:>6} | {'yes' if best['feasible'] else 'no':>8} {o['clean']!s:>5} "
+        log(
+            f"{roll_deg:5.0f} {best['init']:>6} | {'yes' if best['feasible'] else 'no':>8} {o['clean']!s:>5} "
             f"{o['collision']!s:>5} {o['roll_error_at_gate_deg']:8.1f} {o['max_speed']:5.2f} {o['min_altitude']:5.2f} "
-            f"{o['d_goal_end']:6.2f} | {best['min_separation_m']:7.3f} {sum(t['seconds'] for t in tries):5.0f}")  # fmt: skip
-        results.append(dict(roll_deg=roll_deg, best_init=best["init"], feasible=best["feasible"], expert_flight=flown,
-                            actions=np.asarray(knots_to_actions(best["z"], steps, knot)).round(5).tolist(),
-                            tries=[{k: v for k, v in t.items() if k != "z"} for t in tries]))  # fmt: skip
+            f"{o['d_goal_end']:6.2f} | {best['min_separation_m']:7.3f} {sum(t['seconds'] for t in tries):5.0f}"
+        )
+        results.append(
+            dict(
+                roll_deg=roll_deg,
+                best_init=best["init"],
+                feasible=best["feasible"],
+                expert_flight=flown,
+                actions=np.asarray(knots_to_actions(best["z"], steps, knot)).round(5).tolist(),
+                tries=[{k: v for k, v in t.items() if k != "z"} for t in tries],
+            )
+        )
     return results
 
 
@@ -397,8 +468,11 @@ def main(argv=None):
     ap.add_argument(
         "--tries", type=int, default=3, help="--starts: nominal plans tried per start (nearest |roll| first)"
     )
-    ap.add_argument("--fly-expert", action="store_true",
-                    help="no optimisation: fly --expert closed-loop from each nominal start and report the outcomes")  # fmt: skip
+    ap.add_argument(
+        "--fly-expert",
+        action="store_true",
+        help="no optimisation: fly --expert closed-loop from each nominal start and report the outcomes",
+    )
     a = ap.parse_args(argv)
     if a.steps is None:
         a.steps = 200 if a.starts else 150
@@ -421,15 +495,26 @@ def main(argv=None):
         f"replayed with {a.physics} physics, {a.plant} plant"
         + (f", speed <= {a.max_speed} m/s" if a.max_speed > 0 else "")
     )
-    print(f"{'roll':>5} {'init':>6} | {'feasible':>8} {'clean':>5} {'coll.':>5} {'roll err':>8} {'v max':>5} "
-          f"{'z min':>5} {'d_goal':>6} | {'min sep':>7} {'s':>5}")  # fmt: skip
-    results = solve(a.roll_deg, env_cfg, a.steps, a.knot, a.iters, a.lr, tuple(a.init), a.expert,
-                    max_speed=a.max_speed)  # fmt: skip
+    print(
+        f"{'roll':>5} {'init':>6} | {'feasible':>8} {'clean':>5} {'coll.':>5} {'roll err':>8} {'v max':>5} "
+        f"{'z min':>5} {'d_goal':>6} | {'min sep':>7} {'s':>5}"
+    )
+    results = solve(a.roll_deg, env_cfg, a.steps, a.knot, a.iters, a.lr, tuple(a.init), a.expert, max_speed=a.max_speed)
     if a.out:
         tmp = a.out + ".tmp"
         with open(tmp, "w") as f:
-            meta = dict(physics=a.physics, plant=a.plant, max_speed=a.max_speed, iters=a.iters, steps=a.steps,
-                        knot=a.knot, lr=a.lr, inits=a.init, start_distance_m=START_DISTANCE, gate_z_m=GATE_Z)  # fmt: skip
+            meta = dict(
+                physics=a.physics,
+                plant=a.plant,
+                max_speed=a.max_speed,
+                iters=a.iters,
+                steps=a.steps,
+                knot=a.knot,
+                lr=a.lr,
+                inits=a.init,
+                start_distance_m=START_DISTANCE,
+                gate_z_m=GATE_Z,
+            )
             json.dump(dict(meta, results=results), f)
         os.replace(tmp, a.out)
         print(f"wrote {a.out}")
@@ -454,8 +539,9 @@ MIRROR = np.array([1.0, -1.0, 1.0, -1.0])
 """Reflecting the task through the gate's x-z plane (gate roll φ -> −φ) flips the roll- and yaw-rate commands."""
 
 
-def solve_starts(env_cfg: EnvConfig, key, n: int, nominal_results, steps=200, knot=5, iters=300, lr=0.03, log=print,
-                 tries: int = 3):  # fmt: skip
+def solve_starts(
+    env_cfg: EnvConfig, key, n: int, nominal_results, steps=200, knot=5, iters=300, lr=0.03, log=print, tries: int = 3
+):
     """Plans from n starts of SPEC's distribution, each started from the nominal plan (``solve``'s results) of the
     nearest |roll| (mirrored for a negative roll, padded with its last action to ``steps``) and replayed from its own
     start; if that plan is infeasible, from the next nearest, up to ``tries`` plans. Returns one dict per start: gate
@@ -473,17 +559,38 @@ def solve_starts(env_cfg: EnvConfig, key, n: int, nominal_results, steps=200, kn
             attempts += 1
             a0 = plans[near] * (MIRROR if roll < 0 else 1.0)
             a0 = np.concatenate([a0, np.repeat(a0[-1:], max(0, steps - len(a0)), 0)])[:steps]
-            z, _ = optimise(actions_to_knots(jnp.asarray(a0), knot), env_cfg.params, start, gate, goal, steps, knot,
-                            iters, lr, steps - 50)  # fmt: skip
+            z, _ = optimise(
+                actions_to_knots(jnp.asarray(a0), knot),
+                env_cfg.params,
+                start,
+                gate,
+                goal,
+                steps,
+                knot,
+                iters,
+                lr,
+                steps - 50,
+            )
             o = replay_problem(knots_to_actions(z, steps, knot), gate, start, goal, env_cfg)
             if passed_cleanly(o):
                 break
         dist = float(-gate.to_gate_frame(start.pos)[0])
-        row = dict(start=i, gate_roll_deg=roll, gate_yaw_deg=yaw, start_distance_m=dist, init_roll_deg=near,
-                   attempts=attempts, feasible=passed_cleanly(o), seconds=time.time() - t0, after=o)  # fmt: skip
+        row = dict(
+            start=i,
+            gate_roll_deg=roll,
+            gate_yaw_deg=yaw,
+            start_distance_m=dist,
+            init_roll_deg=near,
+            attempts=attempts,
+            feasible=passed_cleanly(o),
+            seconds=time.time() - t0,
+            after=o,
+        )
         out.append(row)
-        log(f"{i:4d} {roll:+6.1f} {yaw:+6.1f} {dist:5.2f} | {'yes' if row['feasible'] else 'no':>8} {o['clean']!s:>5} "
-            f"{o['collision']!s:>5} {o['max_speed']:5.2f} {o['d_goal_end']:6.2f} {attempts:3d} {row['seconds']:5.0f}")  # fmt: skip
+        log(
+            f"{i:4d} {roll:+6.1f} {yaw:+6.1f} {dist:5.2f} | {'yes' if row['feasible'] else 'no':>8} {o['clean']!s:>5} "
+            f"{o['collision']!s:>5} {o['max_speed']:5.2f} {o['d_goal_end']:6.2f} {attempts:3d} {row['seconds']:5.0f}"
+        )
     return out
 
 
@@ -496,8 +603,10 @@ def _fly_table(a, env_cfg: EnvConfig) -> int:
     for roll_deg in sorted(a.roll_deg):
         o = fly(a.expert, math.radians(roll_deg), env_cfg, a.steps)
         rows.append(dict(roll_deg=roll_deg, **o))
-        print(f"{roll_deg:5.0f} | {o['clean']!s:>5} {o['collision']!s:>5} {o['missed']!s:>6} "
-              f"{o['roll_error_at_gate_deg']:8.1f} {o['max_speed']:5.2f} {o['min_altitude']:5.2f} {o['d_goal_end']:6.2f}")  # fmt: skip
+        print(
+            f"{roll_deg:5.0f} | {o['clean']!s:>5} {o['collision']!s:>5} {o['missed']!s:>6} "
+            f"{o['roll_error_at_gate_deg']:8.1f} {o['max_speed']:5.2f} {o['min_altitude']:5.2f} {o['d_goal_end']:6.2f}"
+        )
     if a.out:
         tmp = a.out + ".tmp"
         with open(tmp, "w") as f:
@@ -511,12 +620,17 @@ def _fly_table(a, env_cfg: EnvConfig) -> int:
 def _starts_table(a, env_cfg: EnvConfig) -> int:
     with open(a.plans) as f:
         nominal = json.load(f)["results"]
-    print(f"plans from {a.starts} starts of SPEC's distribution (seed {a.seed}), {a.steps} steps, {a.iters} iterations, "
-          f"started from {a.plans}, replayed with {a.physics} physics, {a.plant} plant")  # fmt: skip
-    print(f"{'start':>5} {'roll':>6} {'yaw':>6} {'dist':>5} | {'feasible':>8} {'clean':>5} {'coll.':>5} {'v max':>5} "
-          f"{'d_goal':>6} {'try':>3} {'s':>5}")  # fmt: skip
-    rows = solve_starts(env_cfg, jax.random.PRNGKey(a.seed), a.starts, nominal, a.steps, a.knot, a.iters, a.lr,
-                        tries=a.tries)  # fmt: skip
+    print(
+        f"plans from {a.starts} starts of SPEC's distribution (seed {a.seed}), {a.steps} steps, {a.iters} iterations, "
+        f"started from {a.plans}, replayed with {a.physics} physics, {a.plant} plant"
+    )
+    print(
+        f"{'start':>5} {'roll':>6} {'yaw':>6} {'dist':>5} | {'feasible':>8} {'clean':>5} {'coll.':>5} {'v max':>5} "
+        f"{'d_goal':>6} {'try':>3} {'s':>5}"
+    )
+    rows = solve_starts(
+        env_cfg, jax.random.PRNGKey(a.seed), a.starts, nominal, a.steps, a.knot, a.iters, a.lr, tries=a.tries
+    )
     ok = np.array([r["feasible"] for r in rows])
     roll = np.abs([r["gate_roll_deg"] for r in rows])
     print(f"feasible: {ok.sum()}/{len(ok)} = {ok.mean():.3f}")
@@ -527,8 +641,17 @@ def _starts_table(a, env_cfg: EnvConfig) -> int:
     if a.out:
         tmp = a.out + ".tmp"
         with open(tmp, "w") as f:
-            meta = dict(physics=a.physics, plant=a.plant, seed=a.seed, starts=a.starts, steps=a.steps, iters=a.iters,
-                        tries=a.tries, plans=a.plans, feasible=float(ok.mean()))  # fmt: skip
+            meta = dict(
+                physics=a.physics,
+                plant=a.plant,
+                seed=a.seed,
+                starts=a.starts,
+                steps=a.steps,
+                iters=a.iters,
+                tries=a.tries,
+                plans=a.plans,
+                feasible=float(ok.mean()),
+            )
             json.dump(dict(meta, results=rows), f, indent=1)
         os.replace(tmp, a.out)
         print(f"wrote {a.out}")

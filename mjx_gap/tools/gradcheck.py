@@ -96,12 +96,24 @@ def critic_check(cfg, policy, target_params, stats, state, key, mc_steps: int, e
     p, m = np.asarray(predicted, np.float64), np.asarray(mc, np.float64)
     ok = np.isfinite(p) & np.isfinite(m) & ~np.asarray(state.done)  # worlds still flying after the warm-up
     corr = float(np.corrcoef(p[ok], m[ok])[0, 1]) if ok.sum() > 2 and p[ok].std() > 0 and m[ok].std() > 0 else 0.0
-    return dict(states=int(ok.sum()), correlation=corr, predicted_rms=float(np.sqrt(np.mean(p[ok] ** 2))),
-                mc_rms=float(np.sqrt(np.mean(m[ok] ** 2))))  # fmt: skip
+    return dict(
+        states=int(ok.sum()),
+        correlation=corr,
+        predicted_rms=float(np.sqrt(np.mean(p[ok] ** 2))),
+        mc_rms=float(np.sqrt(np.mean(m[ok] ** 2))),
+    )
 
 
-def diagnose(ckpt: str, envs: int = 256, warmup: int = 100, states: int = 64, mc_steps: int = 100, seed: int = 0,
-             obs_gradient: bool | None = None, grad_model: str | None = None):  # fmt: skip
+def diagnose(
+    ckpt: str,
+    envs: int = 256,
+    warmup: int = 100,
+    states: int = 64,
+    mc_steps: int = 100,
+    seed: int = 0,
+    obs_gradient: bool | None = None,
+    grad_model: str | None = None,
+):
     """Both checks on a checkpoint; returns a dict (see the module docstring). ``obs_gradient`` and ``grad_model``
     override the checkpoint's (the actor's gradient through the closed loop, through the full model), to tell which
     of QPG's approximations separates its predicted change from the realised one."""
@@ -119,12 +131,24 @@ def diagnose(ckpt: str, envs: int = 256, warmup: int = 100, states: int = 64, mc
     state = VecEnv(env, envs).reset(k_reset)
     state = jax.jit(lambda s: _fly(env, policy, s, warmup))(state)
     init = jax.jit(trainer_parts(cfg)["init"])(k_reset)
-    ts = init.replace(actor_params=actor_params, critic_params=critic_params, target_params=target_params,
-                      obs_stats=stats, env_state=state, iteration=jnp.int32(10**6))  # fmt: skip
+    ts = init.replace(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_params=target_params,
+        obs_stats=stats,
+        env_state=state,
+        iteration=jnp.int32(10**6),
+    )
     sub = jax.tree.map(lambda x: x[:states], state)
-    return dict(checkpoint=ckpt, envs=envs, warmup_steps=warmup, obs_gradient=cfg.obs_gradient,
-                grad_model=env_cfg.grad_model, actor=actor_check(cfg, ts, k_actor),
-                critic=critic_check(cfg, policy, target_params, stats, sub, k_dir, mc_steps))  # fmt: skip
+    return dict(
+        checkpoint=ckpt,
+        envs=envs,
+        warmup_steps=warmup,
+        obs_gradient=cfg.obs_gradient,
+        grad_model=env_cfg.grad_model,
+        actor=actor_check(cfg, ts, k_actor),
+        critic=critic_check(cfg, policy, target_params, stats, sub, k_dir, mc_steps),
+    )
 
 
 def main(argv=None):
@@ -159,13 +183,19 @@ def main(argv=None):
     except (FileNotFoundError, ValueError) as e:
         ap.error(str(e))
     act, cr = res["actor"], res["critic"]
-    print(f"actor (obs_gradient={res['obs_gradient']}, grad_model={res['grad_model']}): objective "
-          f"{act['objective']:.4f}, |g| {act['grad_norm']:.4g}")  # fmt: skip
+    print(
+        f"actor (obs_gradient={res['obs_gradient']}, grad_model={res['grad_model']}): objective "
+        f"{act['objective']:.4f}, |g| {act['grad_norm']:.4g}"
+    )
     for r in act["steps"]:
-        print(f"  alpha {r['alpha']:.0e}: predicted {r['predicted']:+.4g} realised {r['realised']:+.4g} "
-              f"ratio {r['ratio']:+.3f}")  # fmt: skip
-    print(f"critic: corr(grad V . d, Monte-Carlo dG/dd) = {cr['correlation']:+.3f} over {cr['states']} states "
-          f"(rms {cr['predicted_rms']:.3g} vs {cr['mc_rms']:.3g})")  # fmt: skip
+        print(
+            f"  alpha {r['alpha']:.0e}: predicted {r['predicted']:+.4g} realised {r['realised']:+.4g} "
+            f"ratio {r['ratio']:+.3f}"
+        )
+    print(
+        f"critic: corr(grad V . d, Monte-Carlo dG/dd) = {cr['correlation']:+.3f} over {cr['states']} states "
+        f"(rms {cr['predicted_rms']:.3g} vs {cr['mc_rms']:.3g})"
+    )
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=2)

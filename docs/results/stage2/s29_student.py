@@ -45,8 +45,10 @@ def pack(run: str, packed: str, actor_only: bool = False):
     teacher = _teacher(run)
     _, _, t_stats, t_critic, t_target = load_policy(teacher)
     if not actor_only and not (_same(stats, t_stats) and _same(critic, t_critic) and _same(target, t_target)):
-        sys.exit(f"{run}: critic, target critic or normaliser differ from the teacher's; not packable (pack-actor "
-                 "keeps the actor alone)")  # fmt: skip
+        sys.exit(
+            f"{run}: critic, target critic or normaliser differ from the teacher's; not packable (pack-actor "
+            "keeps the actor alone)"
+        )
     os.makedirs(packed, exist_ok=True)
     with open(os.path.join(packed, "actor.msgpack"), "wb") as f:
         f.write(flax.serialization.to_bytes(jax.device_get(actor)))

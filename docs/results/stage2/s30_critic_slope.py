@@ -77,5 +77,7 @@ for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
         print(f"| {abs(hi):g}-{abs(lo):g} | 0 | | | | |")
         continue
     p10, p50, p90 = np.percentile(dv[sel], (10, 50, 90))
-    print(f"| {abs(hi):g}-{abs(lo):g} | {int(sel.sum())} | {np.median(vn[sel]):.2f} | {np.median(v[sel]):.0f} | "
-          f"{p10:.1f} / {p50:.1f} / {p90:.1f} | {np.mean(dv[sel] < 0):.3f} |")  # fmt: skip
+    print(
+        f"| {abs(hi):g}-{abs(lo):g} | {int(sel.sum())} | {np.median(vn[sel]):.2f} | {np.median(v[sel]):.0f} | "
+        f"{p10:.1f} / {p50:.1f} / {p90:.1f} | {np.mean(dv[sel] < 0):.3f} |"
+    )

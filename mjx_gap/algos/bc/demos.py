@@ -101,8 +101,16 @@ def _recorder(env_cfg: EnvConfig, apply=None, tail: int = 0):
     return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None)))
 
 
-def record(env_cfg: EnvConfig, actions, gates, starts, goals, prev_actions=None, tail_policy: str | None = None,
-           tail_steps: int = 0) -> dict:  # fmt: skip
+def record(
+    env_cfg: EnvConfig,
+    actions,
+    gates,
+    starts,
+    goals,
+    prev_actions=None,
+    tail_policy: str | None = None,
+    tail_steps: int = 0,
+) -> dict:
     """Replay actions (B, S, 4) open loop in ``GapEnv(env_cfg)`` from each problem, frozen after termination
     (``prev_actions`` (B, 4): u_{k-1} at the start, hover by default), then, with ``tail_policy`` (a privileged run
     directory), fly that policy closed loop for ``tail_steps`` more steps (T = S + tail_steps in all; with
@@ -127,13 +135,18 @@ def record(env_cfg: EnvConfig, actions, gates, starts, goals, prev_actions=None,
     final, plan_end, (obs, valid, acts, speed) = run(actions, gates, starts, goals, jnp.asarray(prev_actions), params)
     m = jax.device_get(final.metrics)
     out = dict(
-        obs=np.asarray(obs, np.float32), action=np.asarray(acts), valid=np.asarray(valid),
-        clean=np.asarray(m["clean"]), collision=np.asarray(m["collision"]), floor=np.asarray(m["crashed_floor"]),
-        out_of_bounds=np.asarray(m["out_of_bounds"]), success=np.asarray(m["success"]),
+        obs=np.asarray(obs, np.float32),
+        action=np.asarray(acts),
+        valid=np.asarray(valid),
+        clean=np.asarray(m["clean"]),
+        collision=np.asarray(m["collision"]),
+        floor=np.asarray(m["crashed_floor"]),
+        out_of_bounds=np.asarray(m["out_of_bounds"]),
+        success=np.asarray(m["success"]),
         max_speed=np.asarray(speed).max(1),
         d_goal_end=np.linalg.norm(np.asarray(plan_end) - np.asarray(goals), axis=-1),
         d_goal_final=np.linalg.norm(np.asarray(final.quad.pos) - np.asarray(goals), axis=-1),
-    )  # fmt: skip
+    )
     out["feasible"] = crossed_cleanly(*(out[k] for k in ("clean", "collision", "floor", "out_of_bounds", "d_goal_end")))
     if tail_steps:
         out["feasible"] &= out["d_goal_final"] < 0.3
@@ -159,8 +172,9 @@ def rerecord(env_cfg: EnvConfig, demos: dict, key, tail_policy: str, tail_steps:
     for lo in range(0, n, chunk):
         sl = slice(lo, min(n, lo + chunk))
         take = lambda t, sl=sl: jax.tree.map(lambda x: x[sl], t)  # noqa: E731
-        parts.append(record(env_cfg, demos["action"][sl], take(gates), take(starts), goals[sl], None, tail_policy,
-                            tail_steps))  # fmt: skip
+        parts.append(
+            record(env_cfg, demos["action"][sl], take(gates), take(starts), goals[sl], None, tail_policy, tail_steps)
+        )
     out = merge(parts)
     out["gate_roll_deg"] = gate_rolls_deg(gates)
     out["optimised"] = demos.get("optimised", np.ones(n, bool))
@@ -178,15 +192,31 @@ def problems_of(env_cfg: EnvConfig, demos: dict, key):
     first = jax.vmap(lambda g, st, go: _start_state(env, g, st, go).obs["privileged"])(gates, starts, goals)
     err = float(np.abs(np.asarray(first) - np.asarray(demos["obs"][:, 0], np.float32)).max())
     if err > 0.05:
-        raise ValueError(f"the starts drawn from this key do not match the demonstrations (first observations differ "
-                         f"by up to {err:.3g}): pass the seed and environment they were collected with")  # fmt: skip
+        raise ValueError(
+            f"the starts drawn from this key do not match the demonstrations (first observations differ "
+            f"by up to {err:.3g}): pass the seed and environment they were collected with"
+        )
     return gates, starts, goals
 
 
-def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=None, steps: int = 200,
-                    knot: int = 5, iters: int = 300, lr: float = 0.03, chunk: int = 1024, log=print,
-                    label: str = "demos", tail_policy: str | None = None, tail_steps: int = 0,
-                    w_yaw_rate: float = W_YAW_RATE) -> dict:  # fmt: skip
+def plan_and_record(
+    env_cfg: EnvConfig,
+    a0,
+    gates,
+    starts,
+    goals,
+    prev_actions=None,
+    steps: int = 200,
+    knot: int = 5,
+    iters: int = 300,
+    lr: float = 0.03,
+    chunk: int = 1024,
+    log=print,
+    label: str = "demos",
+    tail_policy: str | None = None,
+    tail_steps: int = 0,
+    w_yaw_rate: float = W_YAW_RATE,
+) -> dict:
     """Optimise plans from initial actions a0 (B, steps, 4) for stacked problems, ``chunk`` at a time, then
     ``record`` them (from u_{k-1} = ``prev_actions`` (B, 4), hover by default; with ``record``'s optional tail).
     Returns ``record``'s dict, concatenated over chunks, plus ``optimised`` (B,): the plan's cost stayed finite."""
@@ -200,11 +230,25 @@ def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=N
 
         def progress(i, c, aux, sl=sl, t0=t0):
             if log and i > 0:
-                log(f"  {label} {sl.start}-{sl.stop}: iteration {i}/{iters}, median cost {float(jnp.median(c)):.3g}, "
-                    f"min separation < 0 in {int(jnp.sum(aux['min_sep'] < 0))}, {time.time() - t0:.0f} s")  # fmt: skip
+                log(
+                    f"  {label} {sl.start}-{sl.stop}: iteration {i}/{iters}, median cost {float(jnp.median(c)):.3g}, "
+                    f"min separation < 0 in {int(jnp.sum(aux['min_sep'] < 0))}, {time.time() - t0:.0f} s"
+                )
 
-        z, ok = optimise_batch(z0, env_cfg.params, take(starts), take(gates), goals[sl], steps, knot, iters, lr,
-                               steps - 50, log=progress, w_yaw_rate=w_yaw_rate)  # fmt: skip
+        z, ok = optimise_batch(
+            z0,
+            env_cfg.params,
+            take(starts),
+            take(gates),
+            goals[sl],
+            steps,
+            knot,
+            iters,
+            lr,
+            steps - 50,
+            log=progress,
+            w_yaw_rate=w_yaw_rate,
+        )
         plan = jax.vmap(lambda zz: knots_to_actions(zz, steps, knot))(z)
         prev = None if prev_actions is None else prev_actions[sl]
         rec = record(env_cfg, plan, take(gates), take(starts), goals[sl], prev, tail_policy, tail_steps)
@@ -215,9 +259,21 @@ def plan_and_record(env_cfg: EnvConfig, a0, gates, starts, goals, prev_actions=N
     return merge(parts)
 
 
-def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, knot: int = 5, iters: int = 300,
-            lr: float = 0.03, chunk: int = 256, log=print, tail_policy: str | None = None,
-            tail_steps: int = 0, w_yaw_rate: float = W_YAW_RATE) -> dict:  # fmt: skip
+def collect(
+    env_cfg: EnvConfig,
+    key,
+    n: int,
+    sweep_results,
+    steps: int = 200,
+    knot: int = 5,
+    iters: int = 300,
+    lr: float = 0.03,
+    chunk: int = 256,
+    log=print,
+    tail_policy: str | None = None,
+    tail_steps: int = 0,
+    w_yaw_rate: float = W_YAW_RATE,
+) -> dict:
     """Plan from n starts of ``env_cfg``'s reset distribution (in chunks of ``chunk`` optimised at once), replay and
     record them (``record``'s dict, concatenated over chunks, plus ``gate_roll_deg`` (n,) and ``optimised`` (n,):
     the plan's cost stayed finite)."""
@@ -227,8 +283,24 @@ def collect(env_cfg: EnvConfig, key, n: int, sweep_results, steps: int = 200, kn
     gates, starts, goals = sample_problem_batch(env_cfg, key, n)
     rolls = gate_rolls_deg(gates)
     a0 = initial_actions(rolls, plan_rolls, plan_actions, steps)
-    out = plan_and_record(env_cfg, a0, gates, starts, goals, None, steps, knot, iters, lr, chunk, log, "demos",
-                          tail_policy, tail_steps, w_yaw_rate)  # fmt: skip
+    out = plan_and_record(
+        env_cfg,
+        a0,
+        gates,
+        starts,
+        goals,
+        None,
+        steps,
+        knot,
+        iters,
+        lr,
+        chunk,
+        log,
+        "demos",
+        tail_policy,
+        tail_steps,
+        w_yaw_rate,
+    )
     out["gate_roll_deg"] = rolls
     return out
 
@@ -252,10 +324,22 @@ def fly_policy(env_cfg: EnvConfig, run_dir: str, gates, starts, goals, steps: in
     return _flyer(env_cfg, pol.apply, steps)(pol.params, gates, starts, goals)
 
 
-def collect_dagger(env_cfg: EnvConfig, key, n: int, run_dir: str, steps: int = 200, knot: int = 5, iters: int = 300,
-                   lr: float = 0.03, max_offset: int = 100, chunk: int = 1024, log=print,
-                   tail_policy: str | None = None, tail_steps: int = 0,
-                   w_yaw_rate: float = W_YAW_RATE) -> dict:  # fmt: skip
+def collect_dagger(
+    env_cfg: EnvConfig,
+    key,
+    n: int,
+    run_dir: str,
+    steps: int = 200,
+    knot: int = 5,
+    iters: int = 300,
+    lr: float = 0.03,
+    max_offset: int = 100,
+    chunk: int = 1024,
+    log=print,
+    tail_policy: str | None = None,
+    tail_steps: int = 0,
+    w_yaw_rate: float = W_YAW_RATE,
+) -> dict:
     """One DAgger round with the planner as the teacher: fly the policy of ``run_dir`` from n starts of
     ``env_cfg``'s reset distribution, stop each flight at a random step in [0, ``max_offset``] (one still running),
     and plan from the state it reached, starting from the policy's own next ``steps`` actions. Returns ``collect``'s
@@ -275,8 +359,24 @@ def collect_dagger(env_cfg: EnvConfig, key, n: int, run_dir: str, steps: int = 2
     starts_k = jax.tree.map(pick, quads)
     prev_k = pick(prev)
     a0 = np.stack([np.asarray(acts)[i, o : o + steps] for i, o in enumerate(off)])
-    out = plan_and_record(env_cfg, a0, gates, starts_k, goals, prev_k, steps, knot, iters, lr, chunk, log,
-                          "dagger demos", tail_policy, tail_steps, w_yaw_rate)  # fmt: skip
+    out = plan_and_record(
+        env_cfg,
+        a0,
+        gates,
+        starts_k,
+        goals,
+        prev_k,
+        steps,
+        knot,
+        iters,
+        lr,
+        chunk,
+        log,
+        "dagger demos",
+        tail_policy,
+        tail_steps,
+        w_yaw_rate,
+    )
     out["gate_roll_deg"] = gate_rolls_deg(gates)
     out["offset"] = off
     return out
@@ -312,8 +412,13 @@ def mirrored(gates, starts, goals, actions):
     fq = jnp.array([1.0, -1.0, 1.0, -1.0])
     fw = jnp.array([-1.0, 1.0, -1.0])
     gates = gates.replace(center=gates.center * f, quat=gates.quat * fq)
-    starts = starts.replace(pos=starts.pos * f, vel=starts.vel * f, quat=starts.quat * fq,
-                            rate_dot=starts.rate_dot * fw, rate=starts.rate * fw)  # fmt: skip
+    starts = starts.replace(
+        pos=starts.pos * f,
+        vel=starts.vel * f,
+        quat=starts.quat * fq,
+        rate_dot=starts.rate_dot * fw,
+        rate=starts.rate * fw,
+    )
     return gates, starts, goals * f, jnp.asarray(actions) * MIRROR
 
 
@@ -367,9 +472,20 @@ def _tracked_flyer(env_cfg: EnvConfig, apply=None):
     return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None, None, None, None)))
 
 
-def fly_tracked(env_cfg: EnvConfig, trackers, gates, starts, goals, key, rollouts: int = 1, sigma: float = 0.0,
-                policy: str | None = None, beta: float = 0.0, radius: float = float("inf"),
-                chunk: int = 1024) -> dict:  # fmt: skip
+def fly_tracked(
+    env_cfg: EnvConfig,
+    trackers,
+    gates,
+    starts,
+    goals,
+    key,
+    rollouts: int = 1,
+    sigma: float = 0.0,
+    policy: str | None = None,
+    beta: float = 0.0,
+    radius: float = float("inf"),
+    chunk: int = 1024,
+) -> dict:
     """Whole episodes from each plan's start, labelled by its LQR teacher (DART / DAgger with a feedback expert).
 
     Each of the B plans is flown ``rollouts`` times for ``env_cfg.episode_steps`` steps, frozen after termination. At
@@ -396,12 +512,29 @@ def fly_tracked(env_cfg: EnvConfig, trackers, gates, starts, goals, key, rollout
     parts = []
     for lo in range(0, n, chunk):
         take = lambda t, lo=lo: jax.tree.map(lambda x: x[lo : lo + chunk], t)  # noqa: E731
-        m, (obs, valid, label) = run(keys[lo : lo + chunk], take(trackers), take(gates), take(starts),
-                                     goals[lo : lo + chunk], sigma, beta, radius, params)  # fmt: skip
+        m, (obs, valid, label) = run(
+            keys[lo : lo + chunk],
+            take(trackers),
+            take(gates),
+            take(starts),
+            goals[lo : lo + chunk],
+            sigma,
+            beta,
+            radius,
+            params,
+        )
         m = jax.device_get(m)
-        parts.append(dict(obs=np.asarray(obs, np.float32), action=np.asarray(label), valid=np.asarray(valid),
-                          clean=np.asarray(m["clean"]), collision=np.asarray(m["collision"]),
-                          success=np.asarray(m["success"]), gate_roll_deg=gate_rolls_deg(take(gates))))  # fmt: skip
+        parts.append(
+            dict(
+                obs=np.asarray(obs, np.float32),
+                action=np.asarray(label),
+                valid=np.asarray(valid),
+                clean=np.asarray(m["clean"]),
+                collision=np.asarray(m["collision"]),
+                success=np.asarray(m["success"]),
+                gate_roll_deg=gate_rolls_deg(take(gates)),
+            )
+        )
     out = merge(parts)
     out["feasible"] = np.ones(n, bool)
     return out
@@ -424,8 +557,11 @@ def moved_start(gate_from, start_from, gate_to):
     gate if the two gates differ only in height and yaw."""
     da = qm.yaw(gate_to.quat) - qm.yaw(gate_from.quat)
     rz = qm.quat_to_rot(qm.euler_quat(0.0, 0.0, da))
-    return start_from.replace(pos=rz @ (start_from.pos - gate_from.center) + gate_to.center, vel=rz @ start_from.vel,
-                              quat=qm.quat_mul(qm.euler_quat(0.0, 0.0, da), start_from.quat))  # fmt: skip
+    return start_from.replace(
+        pos=rz @ (start_from.pos - gate_from.center) + gate_to.center,
+        vel=rz @ start_from.vel,
+        quat=qm.quat_mul(qm.euler_quat(0.0, 0.0, da), start_from.quat),
+    )
 
 
 def grow_library(tcfg, env_cfg: EnvConfig, library, key, n: int, roll_scale_deg: float = 15.0, chunk: int = 1024):
@@ -503,8 +639,10 @@ def save_library(path: str, library) -> None:
     n = arrays["goal"].shape[0]
     bad = [k for k, v in arrays.items() if k != "version" and v.shape[:1] != (n,)]
     if bad or arrays["action"].ndim != 3 or arrays["action"].shape[2] != 4:
-        raise ValueError(f"a library is (gates, starts, goals, actions (L, S, 4)) stacked over L = {n} plans; "
-                         f"these do not match: {bad or ['action ' + str(arrays['action'].shape)]}")  # fmt: skip
+        raise ValueError(
+            f"a library is (gates, starts, goals, actions (L, S, 4)) stacked over L = {n} plans; "
+            f"these do not match: {bad or ['action ' + str(arrays['action'].shape)]}"
+        )
     save_npz(path, arrays)
 
 
@@ -536,7 +674,9 @@ def load_library(path: str, env_cfg: EnvConfig):
             raise ValueError(f"{path}: the library lacks {', '.join(prefix + k for k in missing)}")
         wrong = [k for k, v in fields.items() if d[prefix + k].shape[1:] != np.shape(v)[1:]]
         if wrong:
-            raise ValueError(f"{path}: {', '.join(prefix + k for k in wrong)} of another shape than this environment's "
-                             f"(another gate shape?)")  # fmt: skip
+            raise ValueError(
+                f"{path}: {', '.join(prefix + k for k in wrong)} of another shape than this environment's "
+                f"(another gate shape?)"
+            )
         out.append(serialization.from_state_dict(template, {k: jnp.asarray(d[prefix + k]) for k in fields}))
     return out[0], out[1], d["goal"], d["action"].astype(np.float32)

@@ -53,8 +53,14 @@ class TrackingConfig:
             raise ValueError("tracking weights must be >= 0, w_action > 0 and hover_iters >= 1")
 
     def q_diag(self):
-        blocks = ((self.w_pos, 3), (self.w_vel, 3), (self.w_quat, 4), (self.w_rate_dot, 3), (self.w_rate, 3),
-                  (self.w_thrust, 1))  # fmt: skip
+        blocks = (
+            (self.w_pos, 3),
+            (self.w_vel, 3),
+            (self.w_quat, 4),
+            (self.w_rate_dot, 3),
+            (self.w_rate, 3),
+            (self.w_thrust, 1),
+        )
         return jnp.concatenate([jnp.full((k,), w, jnp.float32) for w, k in blocks])
 
 
@@ -113,8 +119,9 @@ def build(cfg: TrackingConfig, params: PlantParams, gate, start: QuadState, goal
     q, r = jnp.diag(cfg.q_diag()), cfg.w_action * jnp.eye(4)
     x_h, u_h = hover_target(params, goal, control_step(params, gate, xs[-1], us[-1])[6:10])
     a_h, b_h = jax.jacfwd(f, 0)(x_h, u_h), jax.jacfwd(f, 1)(x_h, u_h)
-    p_h, k_h = jax.lax.fori_loop(0, cfg.hover_iters, lambda _, pk: _riccati_step(q, r, pk[0], (a_h, b_h)),
-                                 (q, jnp.zeros((4, STATE_DIM))))  # fmt: skip
+    p_h, k_h = jax.lax.fori_loop(
+        0, cfg.hover_iters, lambda _, pk: _riccati_step(q, r, pk[0], (a_h, b_h)), (q, jnp.zeros((4, STATE_DIM)))
+    )
     a = jax.vmap(jax.jacfwd(f, 0))(xs, us)
     b = jax.vmap(jax.jacfwd(f, 1))(xs, us)
     gains = tvlqr_gains(a, b, q, r, p_h)

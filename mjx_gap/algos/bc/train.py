@@ -131,8 +131,10 @@ def fit(cfg: BCConfig, demos: dict, log=print):
     params, state, key = actor_params, opt.init(actor_params), jax.random.PRNGKey(cfg.seed)
     history, every = [], max(1, cfg.updates // 10)
     if log:
-        log(f"behaviour cloning: {int(tr_obs.shape[0])} training steps from {len(plans) - len(held)} plans, "
-            f"{int(va_obs.shape[0])} validation steps from {len(held)} plans; {cfg.updates} updates")  # fmt: skip
+        log(
+            f"behaviour cloning: {int(tr_obs.shape[0])} training steps from {len(plans) - len(held)} plans, "
+            f"{int(va_obs.shape[0])} validation steps from {len(held)} plans; {cfg.updates} updates"
+        )
     t1 = None  # the clock starts after the first update, which compiles
     for i in range(cfg.updates):
         key, k = jax.random.split(key)
@@ -159,10 +161,25 @@ def save_run(out_dir: str, cfg: BCConfig, qcfg, actor_params, stats, critic, tar
     atomic_write(os.path.join(out_dir, "bc.json"), json.dumps(bc, indent=2).encode())
 
 
-def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, out_dir: str, rounds: int = 2,
-                   rollouts: int = 8, sigma: float = 0.1, dagger_sigma: float = 0.05, beta: float = 0.0,
-                   radius: float = float("inf"), chunk: int = 1024, dagger_from: str | None = None,
-                   log=print):  # fmt: skip
+def dagger_tracked(
+    cfg: BCConfig,
+    env_cfg,
+    teachers,
+    gates,
+    starts,
+    goals,
+    key,
+    out_dir: str,
+    rounds: int = 2,
+    rollouts: int = 8,
+    sigma: float = 0.1,
+    dagger_sigma: float = 0.05,
+    beta: float = 0.0,
+    radius: float = float("inf"),
+    chunk: int = 1024,
+    dagger_from: str | None = None,
+    log=print,
+):
     """Behaviour cloning with the plans' LQR teachers (``tracking``; stacked (B,) with their problems).
 
     Round 0 (DART): every teacher flies ``rollouts`` whole episodes with action noise ``sigma``, labelling each state
@@ -184,15 +201,33 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
     data = [dm.fly_tracked(env_cfg, teachers, gates, starts, goals, keys[0], rollouts, sigma, chunk=chunk)]
     history = []
     if log:
-        log(f"DART: {data[0]['obs'].shape[0]} teacher flights (noise {sigma}), teacher success "
-            f"{data[0]['success'].mean():.3f}")  # fmt: skip
+        log(
+            f"DART: {data[0]['obs'].shape[0]} teacher flights (noise {sigma}), teacher success "
+            f"{data[0]['success'].mean():.3f}"
+        )
     if dagger_from is not None:
         k_from = jax.random.fold_in(key, 1)  # apart from the rounds' keys, so rounds=0 runs stay as they were
-        data.append(dm.fly_tracked(env_cfg, teachers, gates, starts, goals, k_from, max(1, rollouts // 2), dagger_sigma,
-                                   policy=dagger_from, beta=beta, radius=radius, chunk=chunk))  # fmt: skip
+        data.append(
+            dm.fly_tracked(
+                env_cfg,
+                teachers,
+                gates,
+                starts,
+                goals,
+                k_from,
+                max(1, rollouts // 2),
+                dagger_sigma,
+                policy=dagger_from,
+                beta=beta,
+                radius=radius,
+                chunk=chunk,
+            )
+        )
         if log:
-            log(f"DAgger flights of {dagger_from}: {data[-1]['obs'].shape[0]}, labelled steps "
-                f"{data[-1]['valid'].mean():.3f}, its success {data[-1]['success'].mean():.3f}")  # fmt: skip
+            log(
+                f"DAgger flights of {dagger_from}: {data[-1]['obs'].shape[0]}, labelled steps "
+                f"{data[-1]['valid'].mean():.3f}, its success {data[-1]['success'].mean():.3f}"
+            )
     for r in range(rounds + 1):
         demos = dm.merge(data)
         rcfg = dataclasses.replace(cfg, seed=cfg.seed + r)
@@ -200,16 +235,38 @@ def dagger_tracked(cfg: BCConfig, env_cfg, teachers, gates, starts, goals, key, 
         run = os.path.join(out_dir, f"round{r}")
         save_run(run, rcfg, *out, summary=dict(round=r, flights=int(demos["obs"].shape[0])))
         own = dm.fly_tracked(env_cfg, teachers, gates, starts, goals, keys[2 * r + 1], 1, 0.0, policy=run, chunk=chunk)
-        row = dict(round=r, flights=int(demos["obs"].shape[0]), train_loss=out[-1][-1]["train_loss"],
-                   val_loss=out[-1][-1]["val_loss"], success=float(own["success"].mean()),
-                   clean=float(own["clean"].mean()), collision=float(own["collision"].mean()))  # fmt: skip
+        row = dict(
+            round=r,
+            flights=int(demos["obs"].shape[0]),
+            train_loss=out[-1][-1]["train_loss"],
+            val_loss=out[-1][-1]["val_loss"],
+            success=float(own["success"].mean()),
+            clean=float(own["clean"].mean()),
+            collision=float(own["collision"].mean()),
+        )
         history.append(row)
         if log:
-            log(f"round {r}: {row['flights']} flights, fit {row['train_loss']:.4f} / {row['val_loss']:.4f}; the clone "
+            log(
+                f"round {r}: {row['flights']} flights, fit {row['train_loss']:.4f} / {row['val_loss']:.4f}; the clone "
                 f"from the plans' starts: success {row['success']:.3f}, clean {row['clean']:.3f}, collision "
-                f"{row['collision']:.3f}")  # fmt: skip
+                f"{row['collision']:.3f}"
+            )
         if r < rounds:
-            data.append(dm.fly_tracked(env_cfg, teachers, gates, starts, goals, keys[2 * r + 2], max(1, rollouts // 2),
-                                       dagger_sigma, policy=run, beta=beta, radius=radius, chunk=chunk))  # fmt: skip
+            data.append(
+                dm.fly_tracked(
+                    env_cfg,
+                    teachers,
+                    gates,
+                    starts,
+                    goals,
+                    keys[2 * r + 2],
+                    max(1, rollouts // 2),
+                    dagger_sigma,
+                    policy=run,
+                    beta=beta,
+                    radius=radius,
+                    chunk=chunk,
+                )
+            )
     save_run(out_dir, rcfg, *out, summary=dict(rounds=rounds, history=history))
     return out, history

@@ -98,9 +98,18 @@ def make_ppo(cfg: PPOConfig):
             nxt, stepped = venv.step(env_state, jnp.tanh(x))
             v = critic.apply(st.critic_params, norm(obs))
             nv = jnp.where(stepped.terminated, 0.0, critic.apply(st.critic_params, norm(stepped.obs["privileged"])))
-            out = dict(obs=obs, x=x, logp=tanh_gaussian_logprob(x, mu, log_std), r=stepped.reward * cfg.reward_scale,
-                       v=v, nv=nv, done=stepped.done, raw=stepped.reward,
-                       success=stepped.metrics["success"] & stepped.done, ended=stepped.done)  # fmt: skip
+            out = dict(
+                obs=obs,
+                x=x,
+                logp=tanh_gaussian_logprob(x, mu, log_std),
+                r=stepped.reward * cfg.reward_scale,
+                v=v,
+                nv=nv,
+                done=stepped.done,
+                raw=stepped.reward,
+                success=stepped.metrics["success"] & stepped.done,
+                ended=stepped.done,
+            )
             return nxt, out
 
         env_state, traj = jax.lax.scan(body, st.env_state, jax.random.split(k_roll, h))
@@ -114,8 +123,17 @@ def make_ppo(cfg: PPOConfig):
             logp = tanh_gaussian_logprob(mb["x"], mu, log_std)
             a = (mb["adv"] - mb["adv"].mean()) / (mb["adv"].std() + 1e-8)
             ent = jnp.sum(log_std)
-            return ppo_loss(logp, mb["logp"], a, critic.apply(params[1], norm(mb["obs"])), mb["ret"], cfg.clip,
-                            cfg.vf_coef, ent, cfg.ent_coef)  # fmt: skip
+            return ppo_loss(
+                logp,
+                mb["logp"],
+                a,
+                critic.apply(params[1], norm(mb["obs"])),
+                mb["ret"],
+                cfg.clip,
+                cfg.vf_coef,
+                ent,
+                cfg.ent_coef,
+            )
 
         def epoch(carry, k):
             params, o = carry
@@ -133,8 +151,12 @@ def make_ppo(cfg: PPOConfig):
         params = (st.actor_params, st.critic_params)
         (params, o), losses = jax.lax.scan(epoch, (params, st.opt), jax.random.split(k_mb, cfg.epochs))
         n_done = jnp.maximum(traj["ended"].sum(), 1)
-        metrics = dict(loss=losses[-1], reward=traj["raw"].mean(), train_success=traj["success"].sum() / n_done,
-                       episodes=traj["ended"].sum())  # fmt: skip
+        metrics = dict(
+            loss=losses[-1],
+            reward=traj["raw"].mean(),
+            train_success=traj["success"].sum() / n_done,
+            episodes=traj["ended"].sum(),
+        )
         new = PPOState(params[0], params[1], o, st.obs_stats.update(traj["obs"]), env_state, key, st.iteration + 1)
         return new, metrics
 
@@ -160,9 +182,12 @@ def load_ppo_policy(run_dir: str):
         raise ValueError(f'{run_dir!r} is not a PPO run (config.json has no "algo": "ppo")')
     cfg = ppo_config_from_dict(meta["config"])
     dummy = jnp.zeros((PRIVILEGED_DIM,))
-    template = dict(actor_params=_actor(cfg).init(jax.random.PRNGKey(0), dummy),
-                    critic_params=Critic(cfg.hidden).init(jax.random.PRNGKey(0), dummy),
-                    obs_stats=RunningStats.create(PRIVILEGED_DIM), iteration=jnp.zeros((), jnp.int32))  # fmt: skip
+    template = dict(
+        actor_params=_actor(cfg).init(jax.random.PRNGKey(0), dummy),
+        critic_params=Critic(cfg.hidden).init(jax.random.PRNGKey(0), dummy),
+        obs_stats=RunningStats.create(PRIVILEGED_DIM),
+        iteration=jnp.zeros((), jnp.int32),
+    )
     path, ckpt = os.path.join(run_dir, "policy.msgpack"), os.path.join(run_dir, "checkpoint.msgpack")
     if os.path.exists(path):
         with open(path, "rb") as f:
@@ -183,8 +208,17 @@ def ppo_config_from_dict(d: dict) -> PPOConfig:
     return PPOConfig(env=env_config_from_dict(d.pop("env")), **d)
 
 
-def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: int = 256, max_minutes: float = 0.0,
-              checkpoint_every: int = 100, resume: bool = True, stop_at: int = 0, log=print) -> PPOState:  # fmt: skip
+def train_ppo(
+    cfg: PPOConfig,
+    out_dir: str,
+    eval_every: int = 100,
+    eval_envs: int = 256,
+    max_minutes: float = 0.0,
+    checkpoint_every: int = 100,
+    resume: bool = True,
+    stop_at: int = 0,
+    log=print,
+) -> PPOState:
     """Host loop: metrics.csv and eval.csv in the same format as QPG's (for viz.curves), progress lines,
     config.json and checkpoint.msgpack (the whole PPOState: re-running with the same ``out_dir`` resumes
     exactly; a different config is refused). ``stop_at``: stop (and checkpoint) after that iteration."""
@@ -220,8 +254,12 @@ def train_ppo(cfg: PPOConfig, out_dir: str, eval_every: int = 100, eval_envs: in
     def save():
         host = jax.device_get(st)
         atomic_write(ckpt, flax.serialization.to_bytes(host))
-        policy = dict(actor_params=host.actor_params, critic_params=host.critic_params, obs_stats=host.obs_stats,
-                      iteration=host.iteration)  # fmt: skip
+        policy = dict(
+            actor_params=host.actor_params,
+            critic_params=host.critic_params,
+            obs_stats=host.obs_stats,
+            iteration=host.iteration,
+        )
         atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(policy))
         meta = {"algo": "ppo", "config": config_to_dict(cfg), "train_seconds": train_s}
         atomic_write(cfg_path, json.dumps(meta, indent=2).encode())

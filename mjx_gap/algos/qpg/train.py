@@ -81,7 +81,7 @@ _CPU = QPGConfig(
     hidden=(128, 128),
     critic_epochs=4,
     log_std_init=-2.0,
-)  # fmt: skip
+)
 
 # GPU preset of the first task: the cpu recipe at 1,024 envs with MJX physics, the automatic roll curriculum from 0°
 # and the hover weight 40 (a drone that must hold the goal against the approach's momentum needs the larger weight).
@@ -174,8 +174,10 @@ def lr_schedules(cfg: QPGConfig):
     critic_epochs x critic_minibatches per iteration for the critic."""
     actor_updates = cfg.iterations
     critic_updates = cfg.iterations * cfg.critic_epochs * cfg.critic_minibatches
-    return (optax.linear_schedule(cfg.actor_lr, 0.0, actor_updates),
-            optax.linear_schedule(cfg.critic_lr, 0.0, critic_updates))  # fmt: skip
+    return (
+        optax.linear_schedule(cfg.actor_lr, 0.0, actor_updates),
+        optax.linear_schedule(cfg.critic_lr, 0.0, critic_updates),
+    )
 
 
 def _optimizers(cfg: QPGConfig):
@@ -238,8 +240,19 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         env_state = venv.reset(ke, desync=cfg.desync, gate_roll_max=roll if cfg.roll_curriculum else None)
         stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
         carry = jnp.zeros((e, actor.carry_dim))
-        return TrainState(ap, cp, cp, actor_opt.init(ap), critic_opt.init(cp), stats, env_state, carry, key,
-                          jnp.zeros((), jnp.int32), roll)  # fmt: skip
+        return TrainState(
+            ap,
+            cp,
+            cp,
+            actor_opt.init(ap),
+            critic_opt.init(cp),
+            stats,
+            env_state,
+            carry,
+            key,
+            jnp.zeros((), jnp.int32),
+            roll,
+        )
 
     def rollout_loss(actor_params, ts: TrainState, eps, offsets=None):
         """``offsets`` (h, E, features), zeros, for visual_encoder_grad="batched": the GRU reads the encoder's
@@ -273,10 +286,17 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             if not cfg.critic:
                 v_next = jnp.zeros_like(v_next)
             m = stepped.metrics
-            out = dict(obs=obs, r=stepped.reward * cfg.reward_scale, done=stepped.done, v=v_next,
-                       terminated=stepped.terminated, success=m["success"] & stepped.done,
-                       collision=m["collision"] & stepped.done, traversed=m["traversed"] & stepped.done,
-                       raw_reward=stepped.reward)  # fmt: skip
+            out = dict(
+                obs=obs,
+                r=stepped.reward * cfg.reward_scale,
+                done=stepped.done,
+                v=v_next,
+                terminated=stepped.terminated,
+                success=m["success"] & stepped.done,
+                collision=m["collision"] & stepped.done,
+                traversed=m["traversed"] & stepped.done,
+                raw_reward=stepped.reward,
+            )
             if off_k is not None:
                 out["mask"] = obs_all["mask"]
             return (nxt, hc), out
@@ -346,15 +366,32 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         stats = ts.obs_stats.update(traj["obs"])
         n_done = jnp.maximum(traj["done"].sum(), 1)
         metrics = dict(
-            actor_loss=loss, critic_loss=closs, value_mean=vmean, grad_norm=optax.tree_utils.tree_norm(grads),
-            reward=traj["raw_reward"].mean(), episodes=traj["done"].sum(),
-            train_success=traj["success"].sum() / n_done, train_collision=traj["collision"].sum() / n_done,
-            train_traversed=traj["traversed"].sum() / n_done, log_std=ap["params"]["log_std"].mean(),
-        )  # fmt: skip
+            actor_loss=loss,
+            critic_loss=closs,
+            value_mean=vmean,
+            grad_norm=optax.tree_utils.tree_norm(grads),
+            reward=traj["raw_reward"].mean(),
+            episodes=traj["done"].sum(),
+            train_success=traj["success"].sum() / n_done,
+            train_collision=traj["collision"].sum() / n_done,
+            train_traversed=traj["traversed"].sum() / n_done,
+            log_std=ap["params"]["log_std"].mean(),
+        )
         if not cfg.train_critic:
             stats = ts.obs_stats  # a frozen critic keeps its normaliser too
-        new = TrainState(ap, cp, tp, aopt, copt, stats, jax.lax.stop_gradient(env_final), carry_final, key,
-                         ts.iteration + 1, ts.gate_roll_max)  # fmt: skip
+        new = TrainState(
+            ap,
+            cp,
+            tp,
+            aopt,
+            copt,
+            stats,
+            jax.lax.stop_gradient(env_final),
+            carry_final,
+            key,
+            ts.iteration + 1,
+            ts.gate_roll_max,
+        )
         return new, metrics
 
     return dict(
@@ -418,8 +455,13 @@ def save_checkpoint(out_dir: str, cfg: QPGConfig, ts: TrainState, extra: dict | 
     os.makedirs(out_dir, exist_ok=True)
     ts = jax.device_get(ts)
     atomic_write(os.path.join(out_dir, "checkpoint.msgpack"), flax.serialization.to_bytes(ts))
-    policy = dict(actor_params=ts.actor_params, critic_params=ts.critic_params, target_params=ts.target_params,
-                  obs_stats=ts.obs_stats, iteration=ts.iteration)  # fmt: skip
+    policy = dict(
+        actor_params=ts.actor_params,
+        critic_params=ts.critic_params,
+        target_params=ts.target_params,
+        obs_stats=ts.obs_stats,
+        iteration=ts.iteration,
+    )
     atomic_write(os.path.join(out_dir, "policy.msgpack"), flax.serialization.to_bytes(policy))
     meta = dict(config=config_to_dict(cfg), **(extra or {}))
     atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
@@ -489,8 +531,9 @@ def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=
     return result
 
 
-def train_seeds(cfg: QPGConfig, out_dir: str, seeds, resume: bool = True, log=print,
-                stop_at: int | None = None) -> list[TrainState]:  # fmt: skip
+def train_seeds(
+    cfg: QPGConfig, out_dir: str, seeds, resume: bool = True, log=print, stop_at: int | None = None
+) -> list[TrainState]:
     """Train one run per seed in a single program (the iteration vmapped over a leading seed axis of the state).
 
     Run k is the complete run directory ``out_dir/seed_<seeds[k]>`` (its config has ``seed=seeds[k]``; checkpoint,
@@ -545,8 +588,10 @@ def _start_run(cfg: QPGConfig, out_dir: str, init, resume: bool, log) -> tuple[T
         return ts, elapsed
     if cfg.init_from:
         ts = init_from_run(ts, cfg.init_from, actor_only=not cfg.init_critic)
-        log(f"{'actor' if not cfg.init_critic else 'actor, critic, target critic and normaliser'} initialised from "
-            f"{cfg.init_from}")  # fmt: skip
+        log(
+            f"{'actor' if not cfg.init_critic else 'actor, critic, target critic and normaliser'} initialised from "
+            f"{cfg.init_from}"
+        )
     if cfg.critic_from and not (cfg.init_from and cfg.init_critic):
         ts = warm_start_critic(ts, cfg.critic_from)
         log(f"critic, target critic and normaliser warm-started from {cfg.critic_from}")
@@ -594,8 +639,9 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                 if it > start_it:  # the first iteration of each process (a resumed one too) includes compilation
                     train_seconds[k] += now - t_last
                 mk = {key: float(v if n == 1 else v[k]) for key, v in m.items()}
-                row = dict(iteration=it + 1, minutes=train_seconds[k] / 60, gate_roll_max_deg=math.degrees(rolls[k]),
-                           **mk)  # fmt: skip
+                row = dict(
+                    iteration=it + 1, minutes=train_seconds[k] / 60, gate_roll_max_deg=math.degrees(rolls[k]), **mk
+                )
                 if writers[k] is None:  # a resumed run keeps the columns of its metrics.csv
                     writers[k] = csv_writer(files[k], os.path.join(out_dirs[k], "metrics.csv"), row)
                 writers[k].writerow(row)
@@ -605,21 +651,34 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
             if (it + 1) % max(1, min(10, cfg.eval_every or 10)) == 0 or it == start_it:
                 eta = _fmt_time(rate * (cfg.iterations - it - 1))
                 if n == 1:
-                    log(f"[{it + 1}/{cfg.iterations}] reward {mk['reward']:+.2f} actor {mk['actor_loss']:+.3f} "
+                    log(
+                        f"[{it + 1}/{cfg.iterations}] reward {mk['reward']:+.2f} actor {mk['actor_loss']:+.3f} "
                         f"critic {mk['critic_loss']:.3f} |g| {mk['grad_norm']:.2f} succ(train) {mk['train_success']:.2f} "
-                        f"coll {mk['train_collision']:.2f} logσ {mk['log_std']:.2f}  {rate:.2f}s/it ETA {eta}")  # fmt: skip
+                        f"coll {mk['train_collision']:.2f} logσ {mk['log_std']:.2f}  {rate:.2f}s/it ETA {eta}"
+                    )
                 else:
                     per = functools.partial(_per_seed, m)
-                    log(f"[{it + 1}/{cfg.iterations}] seeds {'/'.join(map(str, seeds))}: reward {per('reward')} "
-                        f"succ(train) {per('train_success')} coll {per('train_collision')}  {rate:.2f}s/it ETA {eta}")  # fmt: skip
+                    log(
+                        f"[{it + 1}/{cfg.iterations}] seeds {'/'.join(map(str, seeds))}: reward {per('reward')} "
+                        f"succ(train) {per('train_success')} coll {per('train_collision')}  {rate:.2f}s/it ETA {eta}"
+                    )
             last = it + 1 == cfg.iterations
             over = (cfg.max_minutes > 0 and (now - t_start) / 60 > cfg.max_minutes) or (
                 stop_at is not None and it + 1 >= stop_at
             )
             if cfg.eval_every and ((it + 1) % cfg.eval_every == 0 or last or over):
                 for k in range(n):
-                    new_roll = _evaluate_run(cfgs[k], out_dirs[k], run_ts(k), it, rolls[k], train_seconds[k],
-                                             tbs[k], log, f"seed {seeds[k]} " if n > 1 else "")  # fmt: skip
+                    new_roll = _evaluate_run(
+                        cfgs[k],
+                        out_dirs[k],
+                        run_ts(k),
+                        it,
+                        rolls[k],
+                        train_seconds[k],
+                        tbs[k],
+                        log,
+                        f"seed {seeds[k]} " if n > 1 else "",
+                    )
                     if new_roll != rolls[k]:
                         rolls[k] = new_roll
                         roll = jnp.asarray(new_roll, jnp.float32)
@@ -642,8 +701,9 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
     return [run_ts(k) for k in range(n)]
 
 
-def _evaluate_run(cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: float, train_seconds: float, tb, log,
-                  prefix: str = "") -> float:  # fmt: skip
+def _evaluate_run(
+    cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: float, train_seconds: float, tb, log, prefix: str = ""
+) -> float:
     """The periodic evaluation of one run after iteration ``it`` (0-based): the curriculum's stage (when on) and SPEC's
     full distribution; writes curriculum.csv / eval.csv. Returns the next training roll range [rad]."""
     policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
@@ -659,25 +719,46 @@ def _evaluate_run(cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: f
         with open(os.path.join(out_dir, "curriculum.csv"), "a", newline="") as cf:
             cw = csv.writer(cf)
             if cf.tell() == 0:
-                cw.writerow(["iteration", "minutes", "roll_deg", "success", "clean", "collision", "stalled",
-                             "next_roll_deg"])  # fmt: skip
-            cw.writerow([it + 1, train_seconds / 60, math.degrees(roll), sev["success"], sev["clean"],
-                         sev["collision"], sev["stalled"], math.degrees(new_roll)])  # fmt: skip
+                cw.writerow(
+                    ["iteration", "minutes", "roll_deg", "success", "clean", "collision", "stalled", "next_roll_deg"]
+                )
+            cw.writerow(
+                [
+                    it + 1,
+                    train_seconds / 60,
+                    math.degrees(roll),
+                    sev["success"],
+                    sev["clean"],
+                    sev["collision"],
+                    sev["stalled"],
+                    math.degrees(new_roll),
+                ]
+            )
     # always on the full reset distribution, whatever curriculum trains
     key = jax.random.PRNGKey(10_000 + it)
-    ev = evaluate(full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, key, cfg.eval_envs,
-                  batch=cfg.eval_envs)  # fmt: skip
+    ev = evaluate(
+        full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, key, cfg.eval_envs, batch=cfg.eval_envs
+    )
     erow = dict(
         iteration=it + 1, minutes=train_seconds / 60, **{k: v for k, v in ev.items() if not isinstance(v, dict)}
     )
     path = os.path.join(out_dir, "eval.csv")
     if ev["success"] > best_success(path):  # the policy of the best periodic evaluation so far, in <out>/best
-        save_policy_run(os.path.join(out_dir, "best"), cfg, ts.actor_params, ts.obs_stats, ts.critic_params,
-                        ts.target_params, dict(iteration=it + 1, eval_success=ev["success"]))  # fmt: skip
+        save_policy_run(
+            os.path.join(out_dir, "best"),
+            cfg,
+            ts.actor_params,
+            ts.obs_stats,
+            ts.critic_params,
+            ts.target_params,
+            dict(iteration=it + 1, eval_success=ev["success"]),
+        )
     append_csv_row(path, erow)
     tb_scalars(tb, "eval", erow, it + 1, flush=True)
-    log(f"  {prefix}eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
+    log(
+        f"  {prefix}eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
         f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
         f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m return {ev['mean_return']:.0f} "
-        f"({cfg.eval_envs} episodes)")  # fmt: skip
+        f"({cfg.eval_envs} episodes)"
+    )
     return new_roll

@@ -122,8 +122,10 @@ class ReadoutConfig:
         ):
             raise ValueError(f"pose_std_deg={self.pose_std_deg}: two standard deviations, both positive or both 0")
         if self.refine_pixels and (self.read != "pose" or min(self.pose_std_deg) <= 0):
-            raise ValueError("refine_pixels weighs the read pose against the pixels: it needs read='pose' and a "
-                             f"positive pose_std_deg (got read={self.read!r}, pose_std_deg={self.pose_std_deg})")  # fmt: skip
+            raise ValueError(
+                "refine_pixels weighs the read pose against the pixels: it needs read='pose' and a "
+                f"positive pose_std_deg (got read={self.read!r}, pose_std_deg={self.pose_std_deg})"
+            )
         if self.read not in READ_SIZES:
             raise ValueError(f"read={self.read!r}: expected one of {tuple(READ_SIZES)}")
         if self.physics not in ("jax", "mjx"):
@@ -137,8 +139,9 @@ class ReadoutConfig:
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"beta={self.beta} must lie in [0, 1]")
         if not self.lr > 0 or not self.noise >= 0 or not self.max_minutes >= 0:
-            raise ValueError(f"lr={self.lr} must be positive, noise={self.noise} and max_minutes={self.max_minutes} "
-                             "not negative")  # fmt: skip
+            raise ValueError(
+                f"lr={self.lr} must be positive, noise={self.noise} and max_minutes={self.max_minutes} not negative"
+            )
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(f"val_fraction={self.val_fraction} must lie in (0, 1)")
         if self.episodes > self.chunk and self.episodes % self.chunk:
@@ -164,8 +167,9 @@ class ReadoutNet(nn.Module):
         f = MaskEncoder(self.features)(mask)  # (B, T, features): the CNN once over all B·T masks
         x = jnp.concatenate([f, lowdim], -1)
         h0 = jnp.zeros(x.shape[:1] + (HIDDEN,)) if h0 is None else h0
-        scan = nn.scan(lambda c, h, xt: c(h, xt), variable_broadcast="params", split_rngs={"params": False},
-                       in_axes=1, out_axes=1)  # fmt: skip
+        scan = nn.scan(
+            lambda c, h, xt: c(h, xt), variable_broadcast="params", split_rngs={"params": False}, in_axes=1, out_axes=1
+        )
         h_last, h = scan(nn.GRUCell(HIDDEN), h0, x)
         return nn.Dense(self.outputs)(h), h_last
 
@@ -217,8 +221,9 @@ def reading_to_privileged(reading, obs: dict, read: str):
 
 
 @functools.lru_cache(maxsize=16)
-def _readout_apply(net: ReadoutNet, read: str, teacher_apply, tracker: estimate.TrackerConfig | None,
-                   refine: bool = False):  # fmt: skip
+def _readout_apply(
+    net: ReadoutNet, read: str, teacher_apply, tracker: estimate.TrackerConfig | None, refine: bool = False
+):
     def apply(params, obs, carry):
         net_params, mean, spread, teacher_params = params
         est, h = net.apply(net_params, obs["mask"][None, None], obs["lowdim"][None, None], carry[None, :HIDDEN])
@@ -260,8 +265,11 @@ def readout_policy(
     if refine and (read != "pose" or min(tracker.pose_std) <= 0):
         raise ValueError('refine needs read="pose" and a tracker with a positive pose_std')
     carry = HIDDEN + (estimate.STATE_SIZE if read == "pose" else 0)
-    return Policy(_readout_apply(net, read, teacher.apply, tracker if read == "pose" else None, refine),
-                  (net_params, mean, spread, teacher.params), carry)  # fmt: skip
+    return Policy(
+        _readout_apply(net, read, teacher.apply, tracker if read == "pose" else None, refine),
+        (net_params, mean, spread, teacher.params),
+        carry,
+    )
 
 
 def visual_env(teacher_cfg: QPGConfig) -> EnvConfig:
@@ -284,8 +292,18 @@ def _normaliser(teacher_stats, read: str, state_values=None):
     return mean, spread
 
 
-def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, steps: int, noise: float, student: bool,
-           tracker: estimate.TrackerConfig | None = None, refine: bool = False):  # fmt: skip
+def _flyer(
+    env: GapEnv,
+    teacher: Policy,
+    net: ReadoutNet,
+    read: str,
+    m: int,
+    steps: int,
+    noise: float,
+    student: bool,
+    tracker: estimate.TrackerConfig | None = None,
+    refine: bool = False,
+):
     """jit(key, net_params, mean, spread, fraction) -> records of m episodes (m, steps, …): packed masks (uint8),
     lowdim, target, alive, ahead (every corner ahead of the drone: before the crossing), with a ``tracker``
     (read="pose") seen (the mask shows the gate: ``estimate.lit_enough``), and by_readout (m,). With
@@ -306,8 +324,13 @@ def _flyer(env: GapEnv, teacher: Policy, net: ReadoutNet, read: str, m: int, ste
                 act = jnp.where(mine[:, None], own, act)
             act = jnp.clip(act + noise * jax.random.normal(k, act.shape), -1.0, 1.0)
             corners = s.obs["privileged"][:, CORNERS].reshape(m, 4, 3)
-            rec = dict(mask=jnp.packbits(s.obs["mask"], axis=-1), lowdim=s.obs["lowdim"], target=targets(s, read, tracker),
-                       alive=~s.done, ahead=corners[:, :, 0].min(-1) > 0.05)  # fmt: skip
+            rec = dict(
+                mask=jnp.packbits(s.obs["mask"], axis=-1),
+                lowdim=s.obs["lowdim"],
+                target=targets(s, read, tracker),
+                alive=~s.done,
+                ahead=corners[:, :, 0].min(-1) > 0.05,
+            )
             if tracker is not None:  # read="pose": the steps whose mask shows the gate (the only ones read)
                 rec["seen"] = jax.vmap(lambda mk: estimate.lit_enough(mk, tracker))(s.obs["mask"])
             return (step_frozen(env, s, act), h), rec
@@ -365,8 +388,11 @@ def _step_errors(pred, rec: dict, read: str, tracker: estimate.TrackerConfig | N
         # the part of the yaw error held over an episode (a filter cannot average it away): |its mean| per episode
         n_seen = np.maximum(alive.sum(1), 1)
         held = np.abs((d_yaw * alive).sum(1) / n_seen)[alive.any(1)]
-        out.update(yaw_deg=med(np.abs(d_yaw)[alive]), gate_roll_deg=med(np.degrees(np.abs(d_roll))[alive]),
-                   yaw_held_deg=med(held))  # fmt: skip
+        out.update(
+            yaw_deg=med(np.abs(d_yaw)[alive]),
+            gate_roll_deg=med(np.degrees(np.abs(d_roll))[alive]),
+            yaw_held_deg=med(held),
+        )
     if read == "state":
         alive = rec["alive"]
         vel = np.linalg.norm(pred[..., 12:15] - rec["target"][..., 12:15], axis=-1) * 100
@@ -417,8 +443,10 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
         p = params if use_student else init_params(net, width)
         mn = mean if use_student else jnp.zeros(READ_SIZES[cfg.read])
         sp = spread if use_student else jnp.ones(READ_SIZES[cfg.read])
-        chunks = [jax.device_get(flyers[use_student](jax.random.fold_in(_round_key(cfg, r), c), p, mn, sp, fraction))
-                  for c in range(max(1, cfg.episodes // m))]  # fmt: skip
+        chunks = [
+            jax.device_get(flyers[use_student](jax.random.fold_in(_round_key(cfg, r), c), p, mn, sp, fraction))
+            for c in range(max(1, cfg.episodes // m))
+        ]
         return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}, fraction
 
     last = cfg.rounds if stop_after is None else min(cfg.rounds, stop_after)
@@ -427,8 +455,10 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
         return history
     data, val = [], []
     if done:
-        log(f"resuming {out_dir} after round {done - 1}: flying rounds 0-{done - 1} again under their keys (round 0 "
-            "exactly; later rounds with the saved readout, so new flights)")  # fmt: skip
+        log(
+            f"resuming {out_dir} after round {done - 1}: flying rounds 0-{done - 1} again under their keys (round 0 "
+            "exactly; later rounds with the saved readout, so new flights)"
+        )
     for r in range(done):
         rec, _ = fly_round(r)
         val.append({k: v[: n_held_out(cfg)] for k, v in rec.items()})
@@ -439,8 +469,10 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
         val.append({k: v[: n_held_out(cfg)] for k, v in rec.items()})
         data.append({k: v[n_held_out(cfg) :] for k, v in rec.items()})
         mine = int(rec["by_readout"].sum())
-        log(f"round {r}: {cfg.episodes} episodes x {cfg.steps} steps flown, {mine} of them by the readout policy "
-            f"(probability {fraction:.2f}; {time.time() - t0:.0f} s)")  # fmt: skip
+        log(
+            f"round {r}: {cfg.episodes} episodes x {cfg.steps} steps flown, {mine} of them by the readout policy "
+            f"(probability {fraction:.2f}; {time.time() - t0:.0f} s)"
+        )
         if mean is None:  # round 0 fixes the normalisation for the run
             fit_steps = data[0]["alive"]
             values = {"state": data[0]["target"][fit_steps][:, 12:], "pose": data[0]["target"][fit_steps]}
@@ -450,18 +482,26 @@ def fit_readout(cfg: ReadoutConfig, out_dir: str, log=print, stop_after: int | N
             params = init_params(net, width, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000))
         params, fit = _fit(cfg, net, params, mean, spread, data, val, width, log, tracker)
         _check_finite(params, f"the readout after round {r}'s fit")
-        entry = dict(round=r, fraction_flown_by_readout=fraction, episodes=cfg.episodes, episodes_by_readout=mine,
-                     **fit)  # fmt: skip
+        entry = dict(
+            round=r, fraction_flown_by_readout=fraction, episodes=cfg.episodes, episodes_by_readout=mine, **fit
+        )
         if cfg.eval_episodes:
             from mjx_gap.evaluation import suite_configs
 
             pol = readout_policy(teacher, net, params, mean, spread, cfg.read, tracker, cfg.refine_pixels)
-            res = evaluate(suite_configs(env_cfg, "train")[0][1], pol, jax.random.PRNGKey(7), cfg.eval_episodes,
-                           batch=min(256, cfg.eval_episodes))  # fmt: skip
+            res = evaluate(
+                suite_configs(env_cfg, "train")[0][1],
+                pol,
+                jax.random.PRNGKey(7),
+                cfg.eval_episodes,
+                batch=min(256, cfg.eval_episodes),
+            )
             entry.update({f"eval_{k}": float(res[k]) for k in ("success", "clean", "collision", "floor")})
-            log(f"round {r}: alone on {cfg.eval_episodes} train-suite episodes ({cfg.physics}): success "
+            log(
+                f"round {r}: alone on {cfg.eval_episodes} train-suite episodes ({cfg.physics}): success "
                 f"{res['success']:.3f}, clean traversal {res['clean']:.3f}, collision {res['collision']:.3f}, floor "
-                f"{res['floor']:.3f}")  # fmt: skip
+                f"{res['floor']:.3f}"
+            )
         entry["seconds"] = time.time() - t0
         history["rounds"].append(entry)
         save_readout(out_dir, cfg, tcfg, params, mean, spread, history)
@@ -482,8 +522,11 @@ def mask_width(env_cfg: EnvConfig) -> int:
 
 
 def init_params(net: ReadoutNet, width: int, key=None):
-    return net.init(key if key is not None else jax.random.PRNGKey(0), jnp.zeros((1, 1, 84, width), jnp.uint8),
-                    jnp.zeros((1, 1, 12)))  # fmt: skip
+    return net.init(
+        key if key is not None else jax.random.PRNGKey(0),
+        jnp.zeros((1, 1, 84, width), jnp.uint8),
+        jnp.zeros((1, 1, 12)),
+    )
 
 
 def _gib(arrays: dict) -> float:
@@ -500,8 +543,18 @@ def _fits_device(arrays: dict, fraction: float = 0.5, device=None) -> bool:
     return _gib(arrays) * 2**30 <= fraction * free
 
 
-def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, val: list, width: int, log,
-         tracker: estimate.TrackerConfig | None = None):  # fmt: skip
+def _fit(
+    cfg: ReadoutConfig,
+    net: ReadoutNet,
+    params,
+    mean,
+    spread,
+    data: list,
+    val: list,
+    width: int,
+    log,
+    tracker: estimate.TrackerConfig | None = None,
+):
     """Adam over every round's fitting episodes; the held-out errors before and after. Returns (params, report)."""
     keys = ("mask", "lowdim", "target", "alive", "ahead") + (("seen",) if cfg.read == "pose" else ())
     fitted = {k: np.concatenate([d[k] for d in data]) for k in keys}
@@ -536,8 +589,12 @@ def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, 
     predict = jax.jit(lambda p, mk, low: net.apply(p, _unpack(mk, width), low)[0] * spread + mean)
 
     def held_out(p, rec=held):
-        pred = np.concatenate([np.asarray(predict(p, rec["mask"][i : i + 8], rec["lowdim"][i : i + 8]))
-                               for i in range(0, len(rec["alive"]), 8)])  # fmt: skip
+        pred = np.concatenate(
+            [
+                np.asarray(predict(p, rec["mask"][i : i + 8], rec["lowdim"][i : i + 8]))
+                for i in range(0, len(rec["alive"]), 8)
+            ]
+        )
         return _step_errors(pred, rec, cfg.read, tracker)
 
     before = held_out(params)
@@ -553,11 +610,14 @@ def _fit(cfg: ReadoutConfig, net: ReadoutNet, params, mean, spread, data: list, 
         if done % every == 0 or done == cfg.updates:
             recent = float(np.mean(np.asarray(jax.device_get(losses[-every:]))))
             if not math.isfinite(recent):
-                raise FloatingPointError(f"the readout's fit loss is {recent} at update {done}; nothing of this "
-                                         "round was written")  # fmt: skip
+                raise FloatingPointError(
+                    f"the readout's fit loss is {recent} at update {done}; nothing of this round was written"
+                )
             el = time.time() - t0
-            log(f"  update {done}/{cfg.updates}: loss {recent:.4f} (last {every}), {el:.0f} s, ETA "
-                f"{el / done * (cfg.updates - done):.0f} s")  # fmt: skip
+            log(
+                f"  update {done}/{cfg.updates}: loss {recent:.4f} (last {every}), {el:.0f} s, ETA "
+                f"{el / done * (cfg.updates - done):.0f} s"
+            )
         if cfg.max_minutes and time.time() - t0 > 60 * cfg.max_minutes:
             log(f"  fit stopped after {done} updates (max_minutes {cfg.max_minutes})")
             break
@@ -583,8 +643,11 @@ def save_readout(out_dir: str, cfg: ReadoutConfig, teacher_cfg: QPGConfig, param
     atomic_write(os.path.join(out_dir, "readout.msgpack"), blob)
     atomic_write(os.path.join(out_dir, "readout.json"), json.dumps(history, indent=2).encode())
     env_cfg = visual_env(teacher_cfg)
-    meta = dict(algo="readout", readout=dataclasses.asdict(cfg),
-                config=config_to_dict(dataclasses.replace(teacher_cfg, env=env_cfg)))  # fmt: skip
+    meta = dict(
+        algo="readout",
+        readout=dataclasses.asdict(cfg),
+        config=config_to_dict(dataclasses.replace(teacher_cfg, env=env_cfg)),
+    )
     atomic_write(os.path.join(out_dir, "config.json"), json.dumps(meta, indent=2).encode())
 
 
@@ -612,8 +675,10 @@ def _saved_run(out_dir: str, cfg: ReadoutConfig):
     new = dataclasses.asdict(cfg)
     diff = [k for k in new if k not in _RESUME_FREE and old.get(k) != new[k]]
     if diff:
-        raise ValueError(f"{out_dir!r} holds a readout run with other settings ({', '.join(diff)}); resume it with "
-                         "the same ones or choose another directory")  # fmt: skip
+        raise ValueError(
+            f"{out_dir!r} holds a readout run with other settings ({', '.join(diff)}); resume it with "
+            "the same ones or choose another directory"
+        )
     _, params, mean, spread, history = load_readout(out_dir)
     return dict(params=params, mean=mean, spread=spread, history=history)
 
@@ -627,8 +692,9 @@ def load_readout(run_dir: str):
     cfg = ReadoutConfig(**meta["readout"])
     net = ReadoutNet(READ_SIZES[cfg.read])
     width = 150 if meta["config"]["env"].get("cameras") == "forward" else 300
-    template = dict(params=init_params(net, width), mean=jnp.zeros(READ_SIZES[cfg.read]),
-                    spread=jnp.zeros(READ_SIZES[cfg.read]))  # fmt: skip
+    template = dict(
+        params=init_params(net, width), mean=jnp.zeros(READ_SIZES[cfg.read]), spread=jnp.zeros(READ_SIZES[cfg.read])
+    )
     path = os.path.join(run_dir, "readout.msgpack")
     if not os.path.exists(path):
         raise FileNotFoundError(f"no readout.msgpack in {run_dir!r}")
@@ -656,6 +722,14 @@ def load_readout_policy(run_dir: str, **overrides):
         raise FileNotFoundError(f"readout run {run_dir!r} names the expert {cfg.teacher!r}, which is not there")
     tcfg, actor, stats, _, _ = load_policy(cfg.teacher)
     env_cfg = visual_env(tcfg)
-    policy = readout_policy(make_policy(tcfg, actor, stats), ReadoutNet(READ_SIZES[cfg.read]), params, mean, spread,
-                            cfg.read, _tracker(env_cfg, cfg), cfg.refine_pixels)  # fmt: skip
+    policy = readout_policy(
+        make_policy(tcfg, actor, stats),
+        ReadoutNet(READ_SIZES[cfg.read]),
+        params,
+        mean,
+        spread,
+        cfg.read,
+        _tracker(env_cfg, cfg),
+        cfg.refine_pixels,
+    )
     return dataclasses.replace(tcfg, env=env_cfg), policy

@@ -139,8 +139,11 @@ def main():
         d = jax.tree.map(lambda x: x / gnorm, g)
     dot = lambda u, v: float(sum(jnp.sum(x * y) for x, y in zip(jax.tree.leaves(u), jax.tree.leaves(v))))  # noqa: E731
     slope, slope_r = dot(g, d), dot(grad_r(ts0.actor_params, ts0, eps0), d)
-    print(f"direction {a.direction}: the gradient's slope of the loss along it {-slope:+.4g} per unit step "
-          f"(reward part {-slope_r:+.4g}, terminal-value part {slope_r - slope:+.4g})", flush=True)  # fmt: skip
+    print(
+        f"direction {a.direction}: the gradient's slope of the loss along it {-slope:+.4g} per unit step "
+        f"(reward part {-slope_r:+.4g}, terminal-value part {slope_r - slope:+.4g})",
+        flush=True,
+    )
     env = full_distribution(cfg.env)
 
     rows = []
@@ -149,21 +152,47 @@ def main():
         same = np.asarray(losses(p, ts0, eps0))
         fresh = np.mean([np.asarray(losses(p, t, k)) for t, k in batches[1:]], 0) if a.fresh else same * np.nan
         ev = evaluate(env, make_policy(cfg, p, ts0.obs_stats), jax.random.PRNGKey(0), a.episodes, batch=a.episodes)
-        row = dict(alpha=alpha, loss=float(same[0]), loss_linear=None, reward_part=float(same[1]),
-                   value_part=float(same[2]), collisions=int(same[3]), successes=int(same[4]),
-                   fresh_loss=float(fresh[0]), fresh_reward_part=float(fresh[1]), fresh_value_part=float(fresh[2]),
-                   success=ev["success"], collision=ev["collision"], traversed=ev["traversed"],
-                   stalled=ev["stalled"], episode_return=ev["mean_return"])  # fmt: skip
+        row = dict(
+            alpha=alpha,
+            loss=float(same[0]),
+            loss_linear=None,
+            reward_part=float(same[1]),
+            value_part=float(same[2]),
+            collisions=int(same[3]),
+            successes=int(same[4]),
+            fresh_loss=float(fresh[0]),
+            fresh_reward_part=float(fresh[1]),
+            fresh_value_part=float(fresh[2]),
+            success=ev["success"],
+            collision=ev["collision"],
+            traversed=ev["traversed"],
+            stalled=ev["stalled"],
+            episode_return=ev["mean_return"],
+        )
         rows.append(row)
-        print(f"alpha {alpha:+.3f}: L {same[0]:+.5f} (R {same[1]:+.5f} V {same[2]:+.5f}; {int(same[3])} collisions, "
-              f"{int(same[4])} successes in the batch) | fresh L {fresh[0]:+.5f} | success {ev['success']:.3f} "
-              f"collision {ev['collision']:.3f} return {ev['mean_return']:+.1f} ({a.episodes} episodes)  [{time.time() - t0:.0f} s]", flush=True)  # fmt: skip
+        print(
+            f"alpha {alpha:+.3f}: L {same[0]:+.5f} (R {same[1]:+.5f} V {same[2]:+.5f}; {int(same[3])} collisions, "
+            f"{int(same[4])} successes in the batch) | fresh L {fresh[0]:+.5f} | success {ev['success']:.3f} "
+            f"collision {ev['collision']:.3f} return {ev['mean_return']:+.1f} ({a.episodes} episodes)  [{time.time() - t0:.0f} s]",
+            flush=True,
+        )
     l0 = float(losses(ts0.actor_params, ts0, eps0)[0])  # the clone's own loss, whatever --alphas holds
     for r in rows:
         r["loss_linear"] = l0 - r["alpha"] * slope
     with open(a.out, "w") as f:
-        json.dump(dict(checkpoint=a.checkpoint, grad_norm=gnorm, weights=n_par, slope=slope, slope_reward=slope_r,
-                       args=vars(a), rows=rows), f, indent=1)  # fmt: skip
+        json.dump(
+            dict(
+                checkpoint=a.checkpoint,
+                grad_norm=gnorm,
+                weights=n_par,
+                slope=slope,
+                slope_reward=slope_r,
+                args=vars(a),
+                rows=rows,
+            ),
+            f,
+            indent=1,
+        )
     print(f"wrote {a.out}")
 
 

@@ -28,9 +28,11 @@ def losses(rec: dict) -> str:
     later = valid.copy()
     later[:, 0] = False
     const = np.sum((label[valid].mean(0) - label) ** 2, -1)[valid].mean()
-    return (f"{int(valid.sum())} steps; copy previous action {sq.sum(-1)[valid].mean():.4f} (after step 0: "
-            f"{sq.sum(-1)[later].mean():.4f}; per component {np.round(sq[valid].mean(0), 4)}); constant mean label "
-            f"{const:.4f}")  # fmt: skip
+    return (
+        f"{int(valid.sum())} steps; copy previous action {sq.sum(-1)[valid].mean():.4f} (after step 0: "
+        f"{sq.sum(-1)[later].mean():.4f}; per component {np.round(sq[valid].mean(0), 4)}); constant mean label "
+        f"{const:.4f}"
+    )
 
 
 if __name__ == "__main__":

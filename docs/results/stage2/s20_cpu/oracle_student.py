@@ -57,8 +57,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out")
     ap.add_argument("--inputs", choices=("corners", "corners_velocity", "privileged"), default="corners")
-    ap.add_argument("--student", choices=("gru", "mlp"), default="gru",
-                    help="mlp: a memoryless MLP (3 x 256) of the features alone (the teacher: 3 x 512)")  # fmt: skip
+    ap.add_argument(
+        "--student",
+        choices=("gru", "mlp"),
+        default="gru",
+        help="mlp: a memoryless MLP (3 x 256) of the features alone (the teacher: 3 x 512)",
+    )
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=64)
     ap.add_argument("--updates", type=int, default=600)
@@ -145,23 +149,36 @@ def main():
         t0 = time.time()
         rec, ok = fly(params, jax.random.fold_in(key, 1000 * (r + 1)), 0.5**r)
         data = rec if data is None else jax.tree.map(lambda x, y: jnp.concatenate([x, y]), data, rec)
-        print(f"round {r}: {n} episodes (teacher p = {0.5**r:.3f}), success {float(ok.mean()):.3f}; "
-              f"{int(data['valid'].sum())} labelled steps in all", flush=True)  # fmt: skip
+        print(
+            f"round {r}: {n} episodes (teacher p = {0.5**r:.3f}), success {float(ok.mean()):.3f}; "
+            f"{int(data['valid'].sum())} labelled steps in all",
+            flush=True,
+        )
         losses = []
         for i in range(a.updates):
             pick = rng.integers(0, data["valid"].shape[0], a.batch)
             params, opt_state, loss = update(params, opt_state, {k: v[pick] for k, v in data.items()})
             losses.append(float(loss))
             if (i + 1) % max(1, a.updates // 4) == 0:
-                print(f"  update {i + 1}/{a.updates}: loss {np.mean(losses[-50:]):.4f} ({time.time() - t0:.0f} s)",
-                      flush=True)  # fmt: skip
+                print(
+                    f"  update {i + 1}/{a.updates}: loss {np.mean(losses[-50:]):.4f} ({time.time() - t0:.0f} s)",
+                    flush=True,
+                )
         res = evaluate(env_cfg, policy(params), jax.random.fold_in(key, 7 + r), a.eval_episodes, batch=64)
-        history.append(dict(round=r, loss=float(np.mean(losses[-50:])), flights_success=float(ok.mean()),
-                            **{k: res[k] for k in ("success", "collision", "floor", "missed", "stalled",
-                                                   "under_roll_deg")}))  # fmt: skip
-        print(f"round {r}: alone success {res['success']:.3f}, collision {res['collision']:.3f}, floor "
-              f"{res['floor']:.3f}, flew around {res['missed']:.3f}, median under-roll {res['under_roll_deg']:.0f} "
-              f"deg ({a.eval_episodes} episodes, {time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+        history.append(
+            dict(
+                round=r,
+                loss=float(np.mean(losses[-50:])),
+                flights_success=float(ok.mean()),
+                **{k: res[k] for k in ("success", "collision", "floor", "missed", "stalled", "under_roll_deg")},
+            )
+        )
+        print(
+            f"round {r}: alone success {res['success']:.3f}, collision {res['collision']:.3f}, floor "
+            f"{res['floor']:.3f}, flew around {res['missed']:.3f}, median under-roll {res['under_roll_deg']:.0f} "
+            f"deg ({a.eval_episodes} episodes, {time.time() - t0:.0f} s)",
+            flush=True,
+        )
         with open(a.out, "w") as f:
             json.dump(dict(args=vars(a), history=history), f, indent=2)
 

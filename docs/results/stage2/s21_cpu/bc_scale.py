@@ -112,11 +112,21 @@ def main():
                 student = lambda o, p=params: act_fn(p, o)  # noqa: E731
                 res = evaluate(env_cfg, student, jax.random.PRNGKey(7), a.eval_episodes, batch=128)
                 keep = ("success", "collision", "floor", "missed", "under_roll_deg")
-                history.append(dict(round=tag, update=i + 1, loss=float(np.mean(losses[-100:])),
-                                    labelled_steps=len(priv), **{k: res[k] for k in keep}))  # fmt: skip
-                print(f"round {tag} update {i + 1}: loss {np.mean(losses[-100:]):.5f}, alone success "
-                      f"{res['success']:.3f}, collision {res['collision']:.3f}, median under-roll "
-                      f"{res['under_roll_deg']:+.0f} deg ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+                history.append(
+                    dict(
+                        round=tag,
+                        update=i + 1,
+                        loss=float(np.mean(losses[-100:])),
+                        labelled_steps=len(priv),
+                        **{k: res[k] for k in keep},
+                    )
+                )
+                print(
+                    f"round {tag} update {i + 1}: loss {np.mean(losses[-100:]):.5f}, alone success "
+                    f"{res['success']:.3f}, collision {res['collision']:.3f}, median under-roll "
+                    f"{res['under_roll_deg']:+.0f} deg ({time.time() - t0:.0f} s)",
+                    flush=True,
+                )
                 with open(a.out, "w") as f:
                     json.dump(dict(args=vars(a), history=history), f, indent=2)
         return params
@@ -125,8 +135,10 @@ def main():
     for r in range(1, a.dagger_rounds + 1):
         p_new, l_new = flights(jax.random.fold_in(key, 1000 * r), params, a.beta**r)
         priv, label = np.concatenate([priv, p_new]), np.concatenate([label, l_new])
-        print(f"round {r}: {len(p_new)} steps flown with the teacher at p = {a.beta**r:.3f}; {len(priv)} in all",
-              flush=True)  # fmt: skip
+        print(
+            f"round {r}: {len(p_new)} steps flown with the teacher at p = {a.beta**r:.3f}; {len(priv)} in all",
+            flush=True,
+        )
         params = fit(params, a.dagger_updates, a.lr / 2, a.dagger_updates, r)
 
 

@@ -102,8 +102,13 @@ def main():
             corners = s.obs["privileged"][:, CORNERS]
             ahead = corners.reshape(n, 4, 3)[:, :, 0].min(-1) > 0.05  # the gate in front: before the crossing
             roll = jnp.degrees(jax.vmap(lambda q: qm.roll_pitch(q)[0])(s.gate.quat))
-            rec = dict(mask=s.obs["mask"].astype(jnp.uint8), corners=corners, roll=roll, valid=~s.done & ahead,
-                       in_view=jax.vmap(lambda p, q, g: corners_in_view(p, q, g).all())(s.quad.pos, s.quad.quat, s.gate))  # fmt: skip
+            rec = dict(
+                mask=s.obs["mask"].astype(jnp.uint8),
+                corners=corners,
+                roll=roll,
+                valid=~s.done & ahead,
+                in_view=jax.vmap(lambda p, q, g: corners_in_view(p, q, g).all())(s.quad.pos, s.quad.quat, s.gate),
+            )
             return nxt, rec
 
         def chunk(c, ks):
@@ -122,8 +127,10 @@ def main():
     for val in (False, True):
         v = split(rec["valid"], val).reshape(-1)
         data[val] = {k: split(rec[k], val).reshape((-1,) + rec[k].shape[2:])[v] for k in KEPT}
-    print(f"{len(data[False]['mask'])} training and {len(data[True]['mask'])} held-out masks "
-          f"({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+    print(
+        f"{len(data[False]['mask'])} training and {len(data[True]['mask'])} held-out masks ({time.time() - t0:.0f} s)",
+        flush=True,
+    )
 
     net = Readout(a.features) if a.encoder == "spec" else KeypointReadout()
     params = net.init(jax.random.fold_in(key, 1), jnp.zeros((1,) + data[False]["mask"].shape[1:], jnp.uint8))
@@ -184,13 +191,16 @@ def main():
             by_distance = ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in r["median_cm_by_distance"].items())
             by_roll = ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in r["median_cm_by_gate_roll"].items())
             xyz = "/".join(f"{v:.0f}" for v in r["rms_cm_xyz"])
-            print(f"update {i + 1}: train {float(loss):.4f}, held-out mse {r['held_out_mse']:.4f} (normalised), "
-                  f"median corner error {r['held_out_median_cm']:.1f} cm (the mean's "
-                  f"{r['mean_predictor_median_cm']:.1f}; centre {r['centre_median_cm']:.1f} cm; rms x/y/z {xyz} cm); "
-                  f"by distance ahead {by_distance}; by |gate roll| {by_roll}; either half turn "
-                  f"{r['median_cm_either_half_turn']:.1f} cm; every corner in view {r['in_view_fraction']:.2f} "
-                  f"of masks: {r['median_cm_in_view']:.1f} cm, else {r['median_cm_not_in_view']:.1f} cm "
-                  f"({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+            print(
+                f"update {i + 1}: train {float(loss):.4f}, held-out mse {r['held_out_mse']:.4f} (normalised), "
+                f"median corner error {r['held_out_median_cm']:.1f} cm (the mean's "
+                f"{r['mean_predictor_median_cm']:.1f}; centre {r['centre_median_cm']:.1f} cm; rms x/y/z {xyz} cm); "
+                f"by distance ahead {by_distance}; by |gate roll| {by_roll}; either half turn "
+                f"{r['median_cm_either_half_turn']:.1f} cm; every corner in view {r['in_view_fraction']:.2f} "
+                f"of masks: {r['median_cm_in_view']:.1f} cm, else {r['median_cm_not_in_view']:.1f} cm "
+                f"({time.time() - t0:.0f} s)",
+                flush=True,
+            )
             with open(a.out, "w") as f:
                 json.dump(dict(args=vars(a), history=history), f, indent=2)
 

@@ -22,8 +22,14 @@ from mjx_gap.evaluation import evaluate
 from mjx_gap.policy import Policy, load_policy, make_policy
 
 TEACHER = "pretrained/expert_track"
-GROUPS = dict(velocity=slice(0, 3), attitude=slice(3, 7), acceleration=slice(7, 10), corners=slice(10, 22),
-              goal=slice(22, 25), all_but_action=slice(0, 25))  # fmt: skip
+GROUPS = dict(
+    velocity=slice(0, 3),
+    attitude=slice(3, 7),
+    acceleration=slice(7, 10),
+    corners=slice(10, 22),
+    goal=slice(22, 25),
+    all_but_action=slice(0, 25),
+)
 
 
 def main():
@@ -48,8 +54,9 @@ def main():
             priv = obs["privileged"]
             step = carry[0]
             if kind == "white":
-                k = jax.random.fold_in(jax.random.fold_in(seed, step.astype(jnp.int32)),
-                                       jax.lax.bitcast_convert_type(priv[0], jnp.int32))  # fmt: skip
+                k = jax.random.fold_in(
+                    jax.random.fold_in(seed, step.astype(jnp.int32)), jax.lax.bitcast_convert_type(priv[0], jnp.int32)
+                )
                 err = jax.random.normal(k, (29,))
             else:
                 k = jax.random.fold_in(seed, jax.lax.bitcast_convert_type(priv[10] + priv[11], jnp.int32))
@@ -62,8 +69,16 @@ def main():
 
     rows = []
     base = evaluate(env_cfg, teacher, jax.random.PRNGKey(0), a.episodes, batch=min(128, a.episodes))
-    rows.append(dict(group="none", kind="-", sigma=0.0, success=base["success"], collision=base["collision"],
-                     under_roll_deg=base["under_roll_deg"]))  # fmt: skip
+    rows.append(
+        dict(
+            group="none",
+            kind="-",
+            sigma=0.0,
+            success=base["success"],
+            collision=base["collision"],
+            under_roll_deg=base["under_roll_deg"],
+        )
+    )
     print(f"teacher alone: success {base['success']:.3f}, collision {base['collision']:.3f}", flush=True)
     applies = {k: make(k) for k in ("white", "bias")}
     for g in a.groups:
@@ -72,8 +87,16 @@ def main():
             for s in a.sigmas:
                 pol = Policy(applies[kind], (s * mask, jax.random.PRNGKey(11)), 30)
                 r = evaluate(env_cfg, pol, jax.random.PRNGKey(0), a.episodes, batch=min(128, a.episodes))
-                rows.append(dict(group=g, kind=kind, sigma=s, success=r["success"], collision=r["collision"],
-                                 under_roll_deg=r["under_roll_deg"]))  # fmt: skip
+                rows.append(
+                    dict(
+                        group=g,
+                        kind=kind,
+                        sigma=s,
+                        success=r["success"],
+                        collision=r["collision"],
+                        under_roll_deg=r["under_roll_deg"],
+                    )
+                )
                 print(
                     f"{g:>15} {kind:>5} sigma {s:.2f}: success {r['success']:.3f}, collision "
                     f"{r['collision']:.3f}, median under-roll {r['under_roll_deg']:+.0f} deg",

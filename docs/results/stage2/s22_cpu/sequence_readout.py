@@ -72,8 +72,13 @@ class SequenceReadout(nn.Module):
         x = jnp.concatenate([f, lowdim], -1)
         cell = nn.GRUCell(256)
         h0 = jnp.zeros(x.shape[:1] + (256,)) if h0 is None else h0
-        scan = nn.scan(lambda c, h, xt: c(h if self.memory else jnp.zeros_like(h), xt),
-                       variable_broadcast="params", split_rngs={"params": False}, in_axes=1, out_axes=1)  # fmt: skip
+        scan = nn.scan(
+            lambda c, h, xt: c(h if self.memory else jnp.zeros_like(h), xt),
+            variable_broadcast="params",
+            split_rngs={"params": False},
+            in_axes=1,
+            out_axes=1,
+        )
         h_last, h = scan(cell, h0, x)
         return nn.Dense(self.outputs)(h), h_last
 
@@ -100,8 +105,13 @@ def main():
     ap.add_argument("--read-state", action="store_true", help="read the velocity and the gate-relative attitude too")
     ap.add_argument("--load", default=None, metavar="DIR", help="start from the readout written here (--save)")
     ap.add_argument("--save", default=None, metavar="DIR", help="write the fitted readout here")
-    ap.add_argument("--fly-suites", nargs="+", default=["spec"], choices=("spec", "train", "real"),
-                    help="where the teacher flies on the reading (spec: the teacher's own full distribution)")  # fmt: skip
+    ap.add_argument(
+        "--fly-suites",
+        nargs="+",
+        default=["spec"],
+        choices=("spec", "train", "real"),
+        help="where the teacher flies on the reading (spec: the teacher's own full distribution)",
+    )
     a = ap.parse_args()
     if a.load and not os.path.exists(os.path.join(a.load, "readout.msgpack")):
         raise SystemExit(f"--load {a.load}: no readout.msgpack there")
@@ -140,8 +150,15 @@ def main():
             state = jnp.concatenate([s.obs["privileged"][:, :3], q_rel], -1)
             ahead = corners.reshape(m, 4, 3)[:, :, 0].min(-1) > 0.05
             seen = jax.vmap(lambda p, q, g: corners_in_view(p, q, g).all())(s.quad.pos, s.quad.quat, s.gate)
-            rec = dict(mask=s.obs["mask"].astype(jnp.uint8), lowdim=s.obs["lowdim"], corners=corners, state=state,
-                       alive=~s.done, ahead=ahead, in_view=seen)  # fmt: skip
+            rec = dict(
+                mask=s.obs["mask"].astype(jnp.uint8),
+                lowdim=s.obs["lowdim"],
+                corners=corners,
+                state=state,
+                alive=~s.done,
+                ahead=ahead,
+                in_view=seen,
+            )
             return step_frozen(env, s, act), rec
 
         _, rec = jax.lax.scan(body, s0, jax.random.split(k_run, a.steps))
@@ -159,10 +176,13 @@ def main():
     val = {k: v[:n_val] for k, v in rec.items()}
     train = {k: v[n_val:] for k, v in rec.items()}
     cut = rec["before"][:, -1].mean()  # episodes still before the crossing at the last kept step
-    print(f"{int(train['valid'].sum())} training and {int(val['before'].sum())} held-out steps "
-          f"{'(all steps alive; held out: before the crossing)' if a.fit_after_crossing else 'before the crossing'} "
-          f"in {n} episodes of {a.steps} steps ({cut:.2f} still before it at the last; "
-          f"{time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+    print(
+        f"{int(train['valid'].sum())} training and {int(val['before'].sum())} held-out steps "
+        f"{'(all steps alive; held out: before the crossing)' if a.fit_after_crossing else 'before the crossing'} "
+        f"in {n} episodes of {a.steps} steps ({cut:.2f} still before it at the last; "
+        f"{time.time() - t0:.0f} s)",
+        flush=True,
+    )
 
     out_dim = 19 if a.read_state else 12
     net = SequenceReadout(bool(a.memory), out_dim)
@@ -196,8 +216,9 @@ def main():
     predict = jax.jit(lambda p, m, low: net.apply(p, m, low)[0] * spread + mean)
 
     def held_out(p):
-        full = np.concatenate([np.asarray(predict(p, val["mask"][i : i + 8], val["lowdim"][i : i + 8]))
-                               for i in range(0, n_val, 8)])  # fmt: skip
+        full = np.concatenate(
+            [np.asarray(predict(p, val["mask"][i : i + 8], val["lowdim"][i : i + 8])) for i in range(0, n_val, 8)]
+        )
         pred = full[..., :12]
         v, c = val["before"], val["corners"]
         d = (pred - c)[v].reshape(-1, 4, 3)
@@ -240,15 +261,20 @@ def main():
     def state_line(r):
         if not a.read_state:
             return ""
-        return (f"; velocity {r['velocity_median_cm_s_before']:.1f} / {r['velocity_median_cm_s_after']:.1f} cm/s, "
-                f"attitude {r['attitude_median_deg_before']:.2f} / {r['attitude_median_deg_after']:.2f} deg "
-                "(before / after the crossing)")  # fmt: skip
+        return (
+            f"; velocity {r['velocity_median_cm_s_before']:.1f} / {r['velocity_median_cm_s_after']:.1f} cm/s, "
+            f"attitude {r['attitude_median_deg_before']:.2f} / {r['attitude_median_deg_after']:.2f} deg "
+            "(before / after the crossing)"
+        )
 
     if a.updates == 0:  # a loaded readout, reported as it is
         r = held_out(params)
         history.append(dict(update=0, train_loss=float("nan"), **r))
-        print(f"held-out median corner error {r['held_out_median_cm']:.1f} cm before the crossing, "
-              f"{r['held_out_median_cm_after_crossing']:.1f} cm after it{state_line(r)}", flush=True)  # fmt: skip
+        print(
+            f"held-out median corner error {r['held_out_median_cm']:.1f} cm before the crossing, "
+            f"{r['held_out_median_cm_after_crossing']:.1f} cm after it{state_line(r)}",
+            flush=True,
+        )
         with open(a.out, "w") as f:
             json.dump(dict(args=vars(a), history=history), f, indent=2)
     for i in range(a.updates):
@@ -259,12 +285,15 @@ def main():
             r = held_out(params)
             history.append(dict(update=i + 1, train_loss=float(loss), **r))
             by_distance = ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in r["median_cm_by_distance"].items())
-            print(f"update {i + 1}: train {float(loss):.4f}, held-out median corner error {r['held_out_median_cm']:.1f} "
-                  f"cm; every corner in view at {r['in_view_fraction']:.2f} of the steps: {r['median_cm_in_view']:.1f} "
-                  f"cm, else {r['median_cm_not_in_view']:.1f} cm; rms x/y/z "
-                  f"{'/'.join(f'{x:.0f}' for x in r['rms_cm_xyz'])} cm; by distance ahead {by_distance}; after the "
-                  f"crossing {r['held_out_median_cm_after_crossing']:.1f} cm{state_line(r)} "
-                  f"({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+            print(
+                f"update {i + 1}: train {float(loss):.4f}, held-out median corner error {r['held_out_median_cm']:.1f} "
+                f"cm; every corner in view at {r['in_view_fraction']:.2f} of the steps: {r['median_cm_in_view']:.1f} "
+                f"cm, else {r['median_cm_not_in_view']:.1f} cm; rms x/y/z "
+                f"{'/'.join(f'{x:.0f}' for x in r['rms_cm_xyz'])} cm; by distance ahead {by_distance}; after the "
+                f"crossing {r['held_out_median_cm_after_crossing']:.1f} cm{state_line(r)} "
+                f"({time.time() - t0:.0f} s)",
+                flush=True,
+            )
             with open(a.out, "w") as f:
                 json.dump(dict(args=vars(a), history=history), f, indent=2)
         if out_of_time:
@@ -274,9 +303,19 @@ def main():
     if a.save:
         os.makedirs(a.save, exist_ok=True)
         with open(os.path.join(a.save, "readout.json"), "w") as f:
-            json.dump(dict(args=vars(a), teacher=TEACHER, memory=bool(a.memory), outputs=out_dim,
-                           mean=np.asarray(mean).tolist(), scale=np.asarray(spread).tolist(), history=history), f,
-                      indent=2)  # fmt: skip
+            json.dump(
+                dict(
+                    args=vars(a),
+                    teacher=TEACHER,
+                    memory=bool(a.memory),
+                    outputs=out_dim,
+                    mean=np.asarray(mean).tolist(),
+                    scale=np.asarray(spread).tolist(),
+                    history=history,
+                ),
+                f,
+                indent=2,
+            )
         with open(os.path.join(a.save, "readout.msgpack.part"), "wb") as f:
             f.write(flax.serialization.to_bytes(params))
         os.replace(os.path.join(a.save, "readout.msgpack.part"), os.path.join(a.save, "readout.msgpack"))
@@ -290,8 +329,9 @@ def main():
             fly_cfg = base if suite == "spec" else suite_configs(base, suite)[0][1]
             if len(a.fly_suites) > 1:
                 print(f"suite {suite}:", flush=True)
-            r = fly_on_readout(fly_cfg, teacher, net, params, mean, spread, a.fly_episodes, jax.random.PRNGKey(7),
-                               a.fly_batch)  # fmt: skip
+            r = fly_on_readout(
+                fly_cfg, teacher, net, params, mean, spread, a.fly_episodes, jax.random.PRNGKey(7), a.fly_batch
+            )
             flights.update(r) if a.fly_suites == ["spec"] else flights.update({suite: r})
             with open(a.out, "w") as f:
                 json.dump(dict(args=vars(a), history=history, flights=flights), f, indent=2)
@@ -328,9 +368,11 @@ def fly_on_readout(env_cfg, teacher, net, params, mean, spread, episodes, key, b
         t0 = time.time()
         r = evaluate(env_cfg, pol, key, episodes, batch=min(batch, episodes))
         out[name] = {k: r[k] for k in ("success", "clean", "traversed", "collision", "floor", "out_of_bounds")}
-        print(f"{name}: success {r['success']:.3f}, clean traversal {r['clean']:.3f}, collision "
-              f"{r['collision']:.3f}, floor {r['floor']:.3f} ({episodes} episodes, {time.time() - t0:.0f} s)",
-              flush=True)  # fmt: skip
+        print(
+            f"{name}: success {r['success']:.3f}, clean traversal {r['clean']:.3f}, collision "
+            f"{r['collision']:.3f}, floor {r['floor']:.3f} ({episodes} episodes, {time.time() - t0:.0f} s)",
+            flush=True,
+        )
     return out
 
 

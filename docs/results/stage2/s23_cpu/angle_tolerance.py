@@ -39,8 +39,14 @@ from mjx_gap.evaluation import evaluate
 from mjx_gap.policy import Policy, load_policy, make_policy
 
 TEACHER = "pretrained/expert_track"
-DEFAULT_SIGMAS = dict(roll=[2.0, 5.0, 10.0], yaw_goal=[0.5, 1.0, 2.0, 5.0], yaw_centre=[2.0, 5.0, 10.0],
-                      centre=[1.0, 2.0, 5.0], bearing=[0.25, 0.5, 1.0, 2.0], range=[1.0, 2.0, 5.0, 10.0])  # fmt: skip
+DEFAULT_SIGMAS = dict(
+    roll=[2.0, 5.0, 10.0],
+    yaw_goal=[0.5, 1.0, 2.0, 5.0],
+    yaw_centre=[2.0, 5.0, 10.0],
+    centre=[1.0, 2.0, 5.0],
+    bearing=[0.25, 0.5, 1.0, 2.0],
+    range=[1.0, 2.0, 5.0, 10.0],
+)
 
 
 def _rotate(v, axis, angle):
@@ -119,10 +125,21 @@ def main():
         for s in DEFAULT_SIGMAS.get(kind, [0.0]):
             pol = Policy(apply, (jnp.float32(s), jax.random.PRNGKey(11)), 4)
             r = evaluate(env_cfg, pol, jax.random.PRNGKey(0), a.episodes, batch=min(128, a.episodes))
-            rows.append(dict(kind=kind, sigma=s, success=r["success"], clean=r["clean"], collision=r["collision"],
-                             under_roll_deg=r["under_roll_deg"]))  # fmt: skip
-            print(f"{kind:>13} sigma {s:4.1f}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision "
-                  f"{r['collision']:.3f}, median under-roll {r['under_roll_deg']:+.0f} deg", flush=True)  # fmt: skip
+            rows.append(
+                dict(
+                    kind=kind,
+                    sigma=s,
+                    success=r["success"],
+                    clean=r["clean"],
+                    collision=r["collision"],
+                    under_roll_deg=r["under_roll_deg"],
+                )
+            )
+            print(
+                f"{kind:>13} sigma {s:4.1f}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision "
+                f"{r['collision']:.3f}, median under-roll {r['under_roll_deg']:+.0f} deg",
+                flush=True,
+            )
             with open(a.out, "w") as f:
                 json.dump(dict(args=vars(a), rows=rows), f, indent=2)
 

@@ -90,20 +90,31 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--history", type=int, default=1, help="inputs of this many latest steps (oldest first)")
     ap.add_argument("--after", action="store_true", help="fit the steps after the crossing, too")
-    ap.add_argument("--deltas", action="store_true",
-                    help="with --history: feed the latest inputs and the differences of consecutive ones (same information)")  # fmt: skip
+    ap.add_argument(
+        "--deltas",
+        action="store_true",
+        help="with --history: feed the latest inputs and the differences of consecutive ones (same information)",
+    )
     ap.add_argument("--velocity", action="store_true", help="read the body-frame velocity, too (and fly on it)")
     ap.add_argument("--width", type=int, default=256, help="units in each of the MLP's three hidden layers")
-    ap.add_argument("--dagger-rounds", type=int, default=0,
-                    help="then this many rounds of --episodes flights on the readout's estimates, added to the fit")  # fmt: skip
+    ap.add_argument(
+        "--dagger-rounds",
+        type=int,
+        default=0,
+        help="then this many rounds of --episodes flights on the readout's estimates, added to the fit",
+    )
     ap.add_argument("--dagger-updates", type=int, default=10000, help="updates after each DAgger round")
     ap.add_argument("--eval-physics", choices=("jax", "mjx"), default="jax", help="physics of the final flights")
     ap.add_argument("--suites", nargs="+", default=["train"], help="train.evaluate suites of the final flights")
     ap.add_argument("--eval-seed", type=int, default=7, help="seed of the final flights (train.evaluate's: 0)")
     ap.add_argument("--load", default=None, help="fly a readout written by an earlier run (its .msgpack); no fit")
     ap.add_argument("--eval-batch", type=int, default=64, help="episodes flown at once in the final flights")
-    ap.add_argument("--variants", nargs="+", default=["teacher", "readout", "readout_relative_yaw",
-                    "readout_until_crossed"], help="which policies the final flights fly")  # fmt: skip
+    ap.add_argument(
+        "--variants",
+        nargs="+",
+        default=["teacher", "readout", "readout_relative_yaw", "readout_until_crossed"],
+        help="which policies the final flights fly",
+    )
     a = ap.parse_args()
 
     tcfg, actor, stats, _, _ = load_policy(TEACHER)
@@ -191,8 +202,11 @@ def main():
         print(f"readout loaded from {a.load}", flush=True)
     else:
         data = collect(key, params, (jnp.zeros(w0), jnp.ones(w0)), False)
-        print(f"{len(data[False]['x'])} training and {len(data[True]['x'])} held-out steps "
-              f"({'all' if a.after else 'before the crossing'}; {time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+        print(
+            f"{len(data[False]['x'])} training and {len(data[True]['x'])} held-out steps "
+            f"({'all' if a.after else 'before the crossing'}; {time.time() - t0:.0f} s)",
+            flush=True,
+        )
         mu, sd = data[False]["x"].mean(0), data[False]["x"].std(0) + 1e-3
         norm = (jnp.asarray(mu), jnp.asarray(sd))
         target = lambda c: (c - stats.mean[idx]) / scale  # noqa: E731
@@ -232,11 +246,14 @@ def main():
 
         def report(tag, r):
             per = ", ".join(f"{k}: {v[0]:.1f} cm ({v[1]})" for k, v in r["centre_median_cm_by_distance"].items())
-            print(f"{tag}: held-out median corner error {r['corner_median_cm']:.1f} cm (every corner in view "
-                  f"{r['corner_median_cm_in_view']:.1f}, else {r['corner_median_cm_not_in_view']:.1f}), centre "
-                  f"{r['centre_median_cm']:.1f} cm, bearing {r['bearing_median_deg']:.2f} deg; centre by distance {per}; "
-                  f"after the crossing {r['corner_median_cm_after_crossing']:.1f} cm; velocity "
-                  f"{r['velocity_median_cm_s']:.1f} cm/s ({time.time() - t0:.0f} s)", flush=True)  # fmt: skip
+            print(
+                f"{tag}: held-out median corner error {r['corner_median_cm']:.1f} cm (every corner in view "
+                f"{r['corner_median_cm_in_view']:.1f}, else {r['corner_median_cm_not_in_view']:.1f}), centre "
+                f"{r['centre_median_cm']:.1f} cm, bearing {r['bearing_median_deg']:.2f} deg; centre by distance {per}; "
+                f"after the crossing {r['corner_median_cm_after_crossing']:.1f} cm; velocity "
+                f"{r['velocity_median_cm_s']:.1f} cm/s ({time.time() - t0:.0f} s)",
+                flush=True,
+            )
 
         def fit(p, updates, rnd, val):
             opt = optax.adam(optax.cosine_decay_schedule(a.lr, updates))
@@ -269,10 +286,17 @@ def main():
 
         with open(os.path.splitext(a.out)[0] + ".msgpack", "wb") as f:  # the readout, to fly again
             f.write(flax.serialization.to_bytes(dict(params=params, mu=np.asarray(mu), sd=np.asarray(sd))))
-    variants = dict(teacher=(False, False), readout=(False, False), readout_relative_yaw=(True, False),
-                    readout_until_crossed=(True, True))  # fmt: skip
-    for suite, suite_cfg in [c for name in (a.suites if a.fly_episodes else []) for c in
-                             suite_configs(dataclasses.replace(env_cfg, physics=a.eval_physics), name)]:  # fmt: skip
+    variants = dict(
+        teacher=(False, False),
+        readout=(False, False),
+        readout_relative_yaw=(True, False),
+        readout_until_crossed=(True, True),
+    )
+    for suite, suite_cfg in [
+        c
+        for name in (a.suites if a.fly_episodes else [])
+        for c in suite_configs(dataclasses.replace(env_cfg, physics=a.eval_physics), name)
+    ]:
         out.setdefault("flights", {})[suite] = {}
         for name in a.variants:
             rel, switch = variants[name]
@@ -293,11 +317,15 @@ def main():
             r = evaluate(
                 suite_cfg, pol, jax.random.PRNGKey(a.eval_seed), a.fly_episodes, batch=min(a.eval_batch, a.fly_episodes)
             )
-            out["flights"][suite][name] = {k: r[k] for k in ("success", "clean", "traversed", "collision", "floor",
-                                                             "out_of_bounds", "success_by_roll_deg")}  # fmt: skip
-            print(f"{suite} ({a.eval_physics}) {name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision "
-                  f"{r['collision']:.3f}, floor {r['floor']:.3f} ({a.fly_episodes} episodes, {time.time() - t1:.0f} s)",
-                  flush=True)  # fmt: skip
+            out["flights"][suite][name] = {
+                k: r[k]
+                for k in ("success", "clean", "traversed", "collision", "floor", "out_of_bounds", "success_by_roll_deg")
+            }
+            print(
+                f"{suite} ({a.eval_physics}) {name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision "
+                f"{r['collision']:.3f}, floor {r['floor']:.3f} ({a.fly_episodes} episodes, {time.time() - t1:.0f} s)",
+                flush=True,
+            )
             save()
 
 

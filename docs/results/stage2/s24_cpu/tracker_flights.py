@@ -59,10 +59,12 @@ def errors(env_cfg, teacher, tc, key, n):
     live, ahead = rec["live"], rec["live"] & rec["ahead"]
     med = lambda x, m: float(np.median(x[m])) if m.any() else float("nan")  # noqa: E731
     return dict(
-        corner_cm_before=100 * med(rec["corner"], ahead), corner_cm_after=100 * med(rec["corner"], live & ~ahead),
-        velocity_cm_s=100 * med(rec["vel"], live), velocity_cm_s_p90=100 * float(np.percentile(rec["vel"][live], 90)),
+        corner_cm_before=100 * med(rec["corner"], ahead),
+        corner_cm_after=100 * med(rec["corner"], live & ~ahead),
+        velocity_cm_s=100 * med(rec["vel"], live),
+        velocity_cm_s_p90=100 * float(np.percentile(rec["vel"][live], 90)),
         psi_deg=float(np.degrees(med(rec["psi"], live))),
-    )  # fmt: skip
+    )
 
 
 def true_velocity(teacher, tc):
@@ -106,19 +108,26 @@ def main():
         out["errors"] = errors(suite_cfg, teacher, tc, jax.random.PRNGKey(a.seed + 1), a.batch)
         print(f"errors ({a.batch} flights, {time.time() - t0:.0f} s): {out['errors']}", flush=True)
         save()
-    policies = dict(teacher=lambda: teacher, tracker=lambda: estimate.tracking_policy(teacher, tc),
-                    tracker_true_velocity=lambda: true_velocity(teacher, tc))  # fmt: skip
+    policies = dict(
+        teacher=lambda: teacher,
+        tracker=lambda: estimate.tracking_policy(teacher, tc),
+        tracker_true_velocity=lambda: true_velocity(teacher, tc),
+    )
     for suite, suite_cfg in [c for name in a.suites for c in suite_configs(env_cfg, name)]:
         out["flights"][suite] = {}
         for name in a.variants:
             pol = policies[name]()
             t1 = time.time()
             r = evaluate(suite_cfg, pol, jax.random.PRNGKey(a.seed), a.episodes, batch=min(a.batch, a.episodes))
-            out["flights"][suite][name] = {k: r[k] for k in ("success", "clean", "traversed", "collision", "floor",
-                                                             "out_of_bounds", "success_by_roll_deg")}  # fmt: skip
-            print(f"{suite} ({a.physics}) {name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision "
-                  f"{r['collision']:.3f}, floor {r['floor']:.3f} ({a.episodes} episodes, {time.time() - t1:.0f} s)",
-                  flush=True)  # fmt: skip
+            out["flights"][suite][name] = {
+                k: r[k]
+                for k in ("success", "clean", "traversed", "collision", "floor", "out_of_bounds", "success_by_roll_deg")
+            }
+            print(
+                f"{suite} ({a.physics}) {name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision "
+                f"{r['collision']:.3f}, floor {r['floor']:.3f} ({a.episodes} episodes, {time.time() - t1:.0f} s)",
+                flush=True,
+            )
             save()
 
 

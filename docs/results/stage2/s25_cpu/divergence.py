@@ -89,22 +89,38 @@ def main():
     for i in lost:
         k = int(np.argmax(apart[:, i])) if apart[:, i].any() else int(tr["live"][:, i].sum())
         win = slice(0, k + 1)
-        rows.append(dict(
-            episode=int(i), gate_roll_deg=round(float(np.degrees(roll[i])), 1), parted_step=k,
-            end_step=int(tr["live"][:, i].sum()), collision=bool(tr_col[i]),
-            vel_cm_s_max=round(100 * float(tr["vel"][win, i].max()), 2),
-            vel_cm_s_at_start=round(100 * float(tr["vel"][0, i]), 2),
-            corner_mm_max=round(1000 * float(tr["corner"][win, i].max()), 2),
-            psi_deg_max=round(float(np.degrees(tr["psi"][win, i].max())), 3),
-            steps_out_of_view=int((tr["lit"][win, i] < tc.min_points).sum()),
-        ))  # fmt: skip
-    out = dict(args=vars(a), suite=name, episodes=n, teacher_success=float(te_ok.mean()),
-               tracker_success=float(tr_ok.mean()), both=int((te_ok & tr_ok).sum()), teacher_only=len(lost),
-               tracker_only=int((~te_ok & tr_ok).sum()), neither=int((~te_ok & ~tr_ok).sum()), lost=rows)  # fmt: skip
+        rows.append(
+            dict(
+                episode=int(i),
+                gate_roll_deg=round(float(np.degrees(roll[i])), 1),
+                parted_step=k,
+                end_step=int(tr["live"][:, i].sum()),
+                collision=bool(tr_col[i]),
+                vel_cm_s_max=round(100 * float(tr["vel"][win, i].max()), 2),
+                vel_cm_s_at_start=round(100 * float(tr["vel"][0, i]), 2),
+                corner_mm_max=round(1000 * float(tr["corner"][win, i].max()), 2),
+                psi_deg_max=round(float(np.degrees(tr["psi"][win, i].max())), 3),
+                steps_out_of_view=int((tr["lit"][win, i] < tc.min_points).sum()),
+            )
+        )
+    out = dict(
+        args=vars(a),
+        suite=name,
+        episodes=n,
+        teacher_success=float(te_ok.mean()),
+        tracker_success=float(tr_ok.mean()),
+        both=int((te_ok & tr_ok).sum()),
+        teacher_only=len(lost),
+        tracker_only=int((~te_ok & tr_ok).sum()),
+        neither=int((~te_ok & ~tr_ok).sum()),
+        lost=rows,
+    )
     out["sign_test_p"] = sign_test_p(out["teacher_only"], out["tracker_only"])
-    print(f"{name} ({a.physics}, {n} episodes): teacher {out['teacher_success']:.3f}, tracker "
-          f"{out['tracker_success']:.3f}; both {out['both']}, teacher only {out['teacher_only']}, tracker only "
-          f"{out['tracker_only']}, neither {out['neither']} (sign test p {out['sign_test_p']:.3f})")  # fmt: skip
+    print(
+        f"{name} ({a.physics}, {n} episodes): teacher {out['teacher_success']:.3f}, tracker "
+        f"{out['tracker_success']:.3f}; both {out['both']}, teacher only {out['teacher_only']}, tracker only "
+        f"{out['tracker_only']}, neither {out['neither']} (sign test p {out['sign_test_p']:.3f})"
+    )
     for r in rows:
         print("  " + ", ".join(f"{k} {v}" for k, v in r.items()))
     with open(a.out, "w") as f:

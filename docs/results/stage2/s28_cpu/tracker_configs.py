@@ -49,8 +49,9 @@ def main():
     base = dataclasses.replace(full_distribution(tcfg.env), physics=a.physics, visual=True)
     name, env_cfg = suite_configs(base, a.suite)[0]
     env, teacher = GapEnv(env_cfg), make_policy(tcfg, actor, stats)
-    variants = {"default": {}} | {v[0]: dict((s.split("=", 1)[0], parse_value(s.split("=", 1)[1])) for s in v[1:])
-                                  for v in a.variant}  # fmt: skip
+    variants = {"default": {}} | {
+        v[0]: dict((s.split("=", 1)[0], parse_value(s.split("=", 1)[1])) for s in v[1:]) for v in a.variant
+    }
     tcs = {k: estimate.TrackerConfig.from_env(env_cfg, **kw) for k, kw in variants.items()}
     n = a.episodes
 
@@ -66,14 +67,15 @@ def main():
             x_min = true[:, 10:22].reshape(n, 4, 3)[:, :, 0].min(-1)
             rec, new = dict(live=~s.done, ahead=x_min > 0.05, near=(x_min > 0.05) & (x_min < 1.0)), {}
             for k, tc in tcs.items():
-                c = jax.vmap(lambda x, m, low, tc=tc: estimate.track(x, m, low, tc))(cs[k], s.obs["mask"],
-                                                                                  s.obs["lowdim"])  # fmt: skip
+                c = jax.vmap(lambda x, m, low, tc=tc: estimate.track(x, m, low, tc))(
+                    cs[k], s.obs["mask"], s.obs["lowdim"]
+                )
                 est = jax.vmap(lambda x, low, tc=tc: estimate.privileged(x, low, tc))(c, s.obs["lowdim"])
                 rec[k] = dict(
                     vel=jnp.linalg.norm(est[:, :3] - true[:, :3], axis=-1),
                     corner=jnp.linalg.norm((est[:, 10:22] - true[:, 10:22]).reshape(n, 4, 3), axis=-1).mean(-1),
                     psi=jnp.abs(jnp.mod(c[:, 2] - psi_true + jnp.pi, 2 * jnp.pi) - jnp.pi),
-                )  # fmt: skip
+                )
                 new[k] = c
             return (step_frozen(env, s, act), new), rec
 

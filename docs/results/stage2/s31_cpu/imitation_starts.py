@@ -24,12 +24,31 @@ def main():
     ap.add_argument("--horizon", type=int, default=32)
     ap.add_argument("--horizons", type=int, default=4)
     a = ap.parse_args()
-    argv = ["--critic-from", a.teacher, "--physics", "jax", "--num-envs", str(a.envs), "--horizon", str(a.horizon),
-            "--set", f"init_from={a.student}", "--set", "env.lowdim_prev_action=false", "--set",
-            f"teacher_from={a.teacher}", "--set", "teacher_weight=1", "--set", "qpg_weight=0"]  # fmt: skip
+    argv = [
+        "--critic-from",
+        a.teacher,
+        "--physics",
+        "jax",
+        "--num-envs",
+        str(a.envs),
+        "--horizon",
+        str(a.horizon),
+        "--set",
+        f"init_from={a.student}",
+        "--set",
+        "env.lowdim_prev_action=false",
+        "--set",
+        f"teacher_from={a.teacher}",
+        "--set",
+        "teacher_weight=1",
+        "--set",
+        "qpg_weight=0",
+    ]
     base = build_config(make_parser().parse_args(argv))
-    for name, env in (("curriculum", base.env),
-                      ("SPEC", dataclasses.replace(base.env, start_near_gate=0.0, start_past_gate=0.0))):  # fmt: skip
+    for name, env in (
+        ("curriculum", base.env),
+        ("SPEC", dataclasses.replace(base.env, start_near_gate=0.0, start_past_gate=0.0)),
+    ):
         cfg = dataclasses.replace(base, env=env)
         parts = trainer_parts(cfg)
         ts = init_from_run(jax.jit(parts["init"])(jax.random.PRNGKey(0)), a.student)
@@ -41,9 +60,12 @@ def main():
             per.append(np.asarray(traj["imitation"]))
             ts = ts.replace(env_state=env_final, actor_carry=carry_final)
         err = np.stack(per)  # (horizons, h, E)
-        print(f"{name:10s} starts: imitation error per horizon "
-              f"{' '.join(f'{x:.4f}' for x in err.mean(axis=(1, 2)))}; in all {err.mean():.4f}, "
-              f"median {np.median(err):.4f}, p90 {np.percentile(err, 90):.4f}", flush=True)  # fmt: skip
+        print(
+            f"{name:10s} starts: imitation error per horizon "
+            f"{' '.join(f'{x:.4f}' for x in err.mean(axis=(1, 2)))}; in all {err.mean():.4f}, "
+            f"median {np.median(err):.4f}, p90 {np.percentile(err, 90):.4f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

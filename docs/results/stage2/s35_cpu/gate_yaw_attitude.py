@@ -44,8 +44,10 @@ def main():
 
     for name, pol in (("teacher", teacher), ("teacher, gate-relative yaw", Policy(relative, None, 0))):
         r = evaluate(env_cfg, pol, jax.random.PRNGKey(7), a.episodes, batch=min(64, a.episodes))
-        print(f"{name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision {r['collision']:.3f} "
-              f"({a.episodes} episodes, physics={a.physics})")  # fmt: skip
+        print(
+            f"{name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision {r['collision']:.3f} "
+            f"({a.episodes} episodes, physics={a.physics})"
+        )
 
 
 if __name__ == "__main__":

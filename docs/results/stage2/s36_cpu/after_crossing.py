@@ -56,9 +56,12 @@ def main():
             runs.append((f"+{d * 100:.0f} cm along body {axis}", shifted(offset)))
     for name, pol in runs:
         r = evaluate(env_cfg, pol, jax.random.PRNGKey(7), a.episodes, batch=min(64, a.episodes))
-        print(f"{name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision {r['collision']:.3f}, floor "
-              f"{r['floor']:.3f}, out of bounds {r['out_of_bounds']:.3f}, median end distance to goal "
-              f"{r['median_d_goal_end']:.2f} m ({a.episodes} episodes, physics={a.physics})", flush=True)  # fmt: skip
+        print(
+            f"{name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision {r['collision']:.3f}, floor "
+            f"{r['floor']:.3f}, out of bounds {r['out_of_bounds']:.3f}, median end distance to goal "
+            f"{r['median_d_goal_end']:.2f} m ({a.episodes} episodes, physics={a.physics})",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

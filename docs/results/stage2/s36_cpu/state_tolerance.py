@@ -57,15 +57,20 @@ def main():
     runs += [
         (f"velocity + {d * 100:.0f} cm/s along body y (held)", vel_offset([0.0, d, 0.0])) for d in (0.05, 0.1, 0.2)
     ]
-    runs += [(f"velocity + 10 cm/s along body {ax} (held)", vel_offset([0.1 * (ax == "x"), 0.0, 0.1 * (ax == "z")]))
-             for ax in ("x", "z")]  # fmt: skip
+    runs += [
+        (f"velocity + 10 cm/s along body {ax} (held)", vel_offset([0.1 * (ax == "x"), 0.0, 0.1 * (ax == "z")]))
+        for ax in ("x", "z")
+    ]
     runs += [(f"velocity + white noise {s * 100:.0f} cm/s a step", vel_white(s)) for s in (0.1, 0.3)]
     runs += [(f"attitude turned {d:g} deg about the vertical (held)", yaw_offset(d)) for d in (1.0, 3.0, 5.0)]
     for name, pol in runs:
         r = evaluate(env_cfg, pol, jax.random.PRNGKey(7), a.episodes, batch=min(64, a.episodes))
-        print(f"{name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision {r['collision']:.3f}, floor "
-              f"{r['floor']:.3f}, out of bounds {r['out_of_bounds']:.3f} ({a.episodes} episodes, "
-              f"physics={a.physics})", flush=True)  # fmt: skip
+        print(
+            f"{name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision {r['collision']:.3f}, floor "
+            f"{r['floor']:.3f}, out of bounds {r['out_of_bounds']:.3f} ({a.episodes} episodes, "
+            f"physics={a.physics})",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

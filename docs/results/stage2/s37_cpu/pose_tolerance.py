@@ -71,9 +71,12 @@ def main():
         if a.only and not any(name.startswith(o) for o in a.only):
             continue
         r = evaluate(env_cfg, pol, jax.random.PRNGKey(7), a.episodes, batch=min(64, a.episodes))
-        print(f"{name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision {r['collision']:.3f}, floor "
-              f"{r['floor']:.3f}, out of bounds {r['out_of_bounds']:.3f} ({a.episodes} episodes, "
-              f"physics={a.physics})", flush=True)  # fmt: skip
+        print(
+            f"{name}: success {r['success']:.3f}, clean {r['clean']:.3f}, collision {r['collision']:.3f}, floor "
+            f"{r['floor']:.3f}, out of bounds {r['out_of_bounds']:.3f} ({a.episodes} episodes, "
+            f"physics={a.physics})",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":
