@@ -7,7 +7,8 @@ pure-JAX full model and the surrogate; mask rendering (two 84 x 150 views); the 
 the surrogate against through the full pure-JAX model with substeps (h = 64); one QPG iteration; compile
 times and peak device memory where the backend reports it. ``--only collisions``: the environment's batched step
 without collision detection, with every world's contacts, and with the broad phase, at 0, 5 and 20% of the worlds
-in the gate plane. ``--only seeds [--seeds 1 3]``: one QPG iteration of several
+in the gate plane (``--collision-steps`` per scan, the three timed in turn ``--rounds`` times, medians).
+``--only seeds [--seeds 1 3]``: one QPG iteration of several
 seeds in one program (``train_seeds``) against one seed. ``--only export``: one policy step's latency, exported
 to ONNX and run by onnxruntime on the CPU (1 thread, all threads), beside the jitted JAX step.
 """
@@ -120,11 +121,11 @@ def bench_step_gated(n: int, steps: int, near_fraction: float = 0.1, capacity: f
     return n * steps / dt, comp
 
 
-def bench_env_step(n: int, steps: int, physics: str, near_fraction: float, capacity: float | None):
-    """``env.step_batch`` over a batch whose first ``near_fraction`` of worlds fly through the gate plane (within
-    -0.3..0.1 m of it at 3 m/s, ±0.1 m off its axis, level: most touch the rolled frame) and the rest stand at their
-    starts; ``capacity`` is ``collision_capacity`` (0: every world's contacts, per world), None skips collision
-    detection altogether. Returns (control steps/s, compile s)."""
+def env_step_runner(n: int, steps: int, physics: str, near_fraction: float, capacity: float | None):
+    """A jitted scan of ``steps`` calls of ``env.step_batch`` and its input, over a batch whose first
+    ``near_fraction`` of worlds fly through the gate plane (within -0.3..0.1 m of it at 3 m/s, ±0.1 m off its axis,
+    level: most touch the rolled frame) and the rest stand at their starts; ``capacity`` is ``collision_capacity``
+    (0: every world's contacts, per world), None skips collision detection altogether. Returns (run, state)."""
     from mjx_gap.env import EnvConfig, GapEnv, VecEnv, step_batch
 
     cfg = EnvConfig(physics=physics, collision_capacity=capacity or 0.0)
@@ -146,9 +147,25 @@ def bench_env_step(n: int, steps: int, physics: str, near_fraction: float, capac
             return jax.vmap(env.finish_step)(s, a, x_sim, x_full, jnp.zeros(n, bool))
         return step_batch(env, s, a)
 
-    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (one(c), None), s, None, length=steps)[0])
-    dt, comp, _ = _time(run, s, reps=3)
-    return n * steps / dt, comp
+    return jax.jit(lambda s: jax.lax.scan(lambda c, _: (one(c), None), s, None, length=steps)[0]), s
+
+
+def time_alternating(runs: dict, arg, rounds: int = 7) -> dict:
+    """{name: (median seconds per call, compile seconds)} of jitted functions of one argument, called in turn
+    ``rounds`` times after compilation, so that a slow spell of the machine hits each of them alike."""
+    compiled, out = {}, {}
+    for name, fn in runs.items():
+        t0 = time.perf_counter()
+        compiled[name] = fn.lower(arg).compile()
+        out[name] = [time.perf_counter() - t0]
+        jax.block_until_ready(compiled[name](arg))
+    times = {name: [] for name in runs}
+    for _ in range(rounds):
+        for name, fn in compiled.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(arg))
+            times[name].append(time.perf_counter() - t0)
+    return {name: (float(np.median(times[name])), out[name][0]) for name in runs}
 
 
 def bench_masks(n: int, reps_steps: int = 10):
@@ -362,6 +379,10 @@ def main(argv=None):
     ap.add_argument("--iter-envs", type=int, default=1024)
     ap.add_argument("--quick", action="store_true", help="small sizes (CPU)")
     ap.add_argument("--near-fraction", type=float, default=0.1, help="worlds near the gate in the gated row")
+    ap.add_argument("--collision-steps", type=int, default=200, help="control steps per timed scan, collision rows")
+    ap.add_argument("--rounds", type=int, default=7, help="alternating timed calls per collision row (median)")
+    ap.add_argument("--near-fractions", type=float, nargs="+", default=[0.0, 0.05, 0.2], help="collision rows")
+    ap.add_argument("--collision-physics", nargs="+", choices=("jax", "mjx"), default=["jax", "mjx"])
     ap.add_argument("--capacity", type=float, default=0.25, help="collision_capacity of the gated rows")
     ap.add_argument(
         "--only", choices=("all", "steps", "collisions", "iterations", "visual", "seeds", "export"), default="all"
@@ -411,16 +432,23 @@ def main(argv=None):
         add(f"MJX, gated collisions ({a.near_fraction:.0%} near, cap {a.capacity:.0%})", n, v, "ctrl steps/s", c)
         v, c = bench_masks(n)
         add("mask rendering (2 x 84x150)", n, v, "env-frames/s", c)
-    for physics in ("jax", "mjx") if a.only in ("all", "collisions") else ():
+    for physics in a.collision_physics if a.only in ("all", "collisions") else ():
         for n in sizes:
-            for near in (0.0, 0.05, 0.2):
-                for label, cap in (
-                    ("no collision", None),
-                    ("every world", 0.0),
-                    (f"gated, cap {a.capacity:.0%}", a.capacity),
-                ):
-                    v, c = bench_env_step(n, a.steps, physics, near, cap)
-                    add(f"env step {physics}, {near:.0%} at the gate, {label}", n, v, "ctrl steps/s", c)
+            for near in a.near_fractions:
+                arms = {"no collision": None, "every world": 0.0, f"gated, cap {a.capacity:.0%}": a.capacity}
+                runs, states = {}, []
+                for label, cap in arms.items():
+                    runs[label], st = env_step_runner(n, a.collision_steps, physics, near, cap)
+                    states.append(st)
+                timed = time_alternating(runs, states[0], a.rounds)
+                for label, (dt, c) in timed.items():
+                    add(
+                        f"env step {physics}, {near:.0%} at the gate, {label}",
+                        n,
+                        n * a.collision_steps / dt,
+                        "ctrl steps/s",
+                        c,
+                    )
     if a.only in ("all", "iterations", "visual"):
         dt, c = bench_visual_iteration(a.iter_envs, a.visual_horizon, "mjx", time_it=not a.compile_only)
         add(f"stage-2 QPG iteration (h={a.visual_horizon}, mjx, 2 cameras)", a.iter_envs, dt, "s / iteration", c)

@@ -176,9 +176,11 @@ def _piece_separation(box_c, box_r, half, verts_w, piece_yz, gate_r):
     return jnp.max(jnp.where(valid, sep, -jnp.inf))
 
 
-def _bars_separation(pos, box_r, half, gate: Gate):
+def _bars_separation(pos, box_r, half, gate: Gate, normalise: bool = True):
     """Signed SAT separation between the box and the nearest bar of a rectangular frame: every bar is a box aligned
-    with the gate frame, so all four share the 15 box-box axes (3 + 3 face normals, 9 edge crosses), computed once."""
+    with the gate frame, so all four share the 15 box-box axes (3 + 3 face normals, 9 edge crosses), computed once.
+    ``normalise=False`` leaves the axes unnormalised: each axis's separation is then scaled by its (positive) length,
+    so the sign of the result, all that a collision flag needs, is the same for less work."""
     gate_r = gate.rot()
     c = (pos - gate.center) @ gate_r  # box centre in the gate frame
     a = gate_r.T @ box_r  # (3, 3) columns: the box axes in the gate frame
@@ -187,7 +189,8 @@ def _bars_separation(pos, box_r, half, gate: Gate):
     axes = jnp.concatenate([eye, a.T, crosses], 0)  # (15, 3)
     n2 = jnp.sum(axes * axes, -1)
     valid = n2 > 1e-10
-    axes = axes / jnp.sqrt(jnp.where(valid, n2, 1.0))[:, None]
+    if normalise:
+        axes = axes / jnp.sqrt(jnp.where(valid, n2, 1.0))[:, None]
     r_box = jnp.abs(axes @ a) @ jnp.asarray(half, a.dtype)  # (15,)
     yz = gate.pieces_yz  # (4, 4, 2) bar corners
     lo, hi = yz.min(1), yz.max(1)
@@ -212,4 +215,8 @@ def box_gate_separation(pos, quat, gate: Gate, half=DRONE_HALF):
 
 def box_gate_collision(pos, quat, gate: Gate, half=DRONE_HALF):
     """Analytic OBB-vs-frame test by the separating-axis theorem. pos (3,), quat (4,) wxyz -> bool ()."""
+    if gate.name == "rectangle":
+        pos = jnp.asarray(pos, jnp.float32)
+        box_r = qm.quat_to_rot(jnp.asarray(quat, jnp.float32))
+        return _bars_separation(pos, box_r, half, gate, normalise=False) < 0.0
     return box_gate_separation(pos, quat, gate, half) < 0.0

@@ -336,9 +336,9 @@ def batch_collisions(
 ):
     """Collision flags (E,) of a batch of worlds at their poses pos (E, P, 3), quat (E, P, 4).
 
-    Broad phase: a world whose every pose keeps the drone's bounding sphere clear of the frame's bounding
-    sphere, or its centroid further from the gate plane than the box's half diagonal plus the slab's half thickness,
-    cannot collide. Contacts are computed for at most ``capacity`` worlds that fail this test,
+    Broad phase (``_maybe_near``, from each world's first and last pose): a world whose path keeps the drone's
+    bounding sphere clear of the frame's bounding sphere, or its centroid on one side of the gate plane further than
+    the box's half diagonal plus the slab's half thickness, cannot collide. Contacts are computed for at most ``capacity`` worlds that fail this test,
     gathered into a fixed-size batch; when more worlds than that are near their gates, for all of them
     (the same flags, at the ungated cost). Exact either way: the broad phase only skips worlds that
     cannot touch. ``active`` (E,) bool, optional: worlds whose flag is not needed (finished episodes of an
@@ -368,14 +368,32 @@ def batch_collisions(
 
 
 def _batch_collisions(pos, quat, gates: Gate, capacity: int, backend: str, params: PlantParams, dt: float, active):
-    reach = float(np.linalg.norm(DRONE_HALF)) + gate_bound_radius(gates.name) + 0.01
-    sphere = jnp.linalg.norm(pos - gates.center[:, None], axis=-1) < reach  # (E, P)
-    # the box cannot reach the slab |x_g| <= t while its centroid is further from the gate plane than its half diagonal
-    normal = jax.vmap(lambda g: g.rot()[:, 0])(gates)  # (E, 3)
-    x_g = jnp.sum((pos - gates.center[:, None]) * normal[:, None], -1)  # (E, P)
-    slab = jnp.abs(x_g) < float(np.linalg.norm(DRONE_HALF)) + HALF_THICKNESS + 0.01
-    near = jnp.any(sphere & slab, axis=-1) & active
+    near = _maybe_near(pos, gates, params, dt * (pos.shape[1] - 1)) & active
     return _narrow_phase(pos, quat, gates, near, capacity, backend, params, dt)
+
+
+def _maybe_near(pos, gates: Gate, params: PlantParams, span: float):
+    """(E,) False for the worlds whose drone cannot touch the frame at any of the poses pos (E, P, 3), which span
+    ``span`` seconds of flight; True for the rest (and for non-finite poses).
+
+    Only the first and last pose are read: with the acceleration bounded by a_max = thrust_max / m + g (the contacts
+    never push), the path between them stays within a_max·span²/8 of the straight chord. A world is far if the chord,
+    widened by that, keeps the drone's bounding sphere clear of the frame's, or stays on one side of the slab of
+    half-thickness (box half-diagonal + frame half-thickness) about the gate plane."""
+    a_max = params.thrust_max / params.mass + GRAVITY
+    bow = a_max * span**2 / 8.0 + 1e-3  # path's distance from the chord, and a millimetre for rounding
+    half_diag = float(np.linalg.norm(DRONE_HALF))
+    p0, p1 = pos[:, 0] - gates.center, pos[:, -1] - gates.center  # (E, 3) about the opening centre
+    chord = jnp.sqrt(jnp.sum((p1 - p0) ** 2, -1))
+    # every point of the chord lies within half its length of an end
+    reach = half_diag + gate_bound_radius(gates.name) + 0.01 + 0.5 * chord + bow
+    d2 = jnp.minimum(jnp.sum(p0**2, -1), jnp.sum(p1**2, -1))
+    sphere_far = d2 > reach**2
+    normal = jax.vmap(lambda q: qm.quat_to_rot(q)[:, 0])(gates.quat)  # (E, 3) the gate planes' normals
+    x0, x1 = jnp.sum(p0 * normal, -1), jnp.sum(p1 * normal, -1)
+    slab = half_diag + HALF_THICKNESS + 0.01 + bow
+    slab_far = (jnp.minimum(x0, x1) > slab) | (jnp.maximum(x0, x1) < -slab)
+    return ~(sphere_far | slab_far)
 
 
 def _narrow_phase(pos, quat, gates: Gate, near, capacity: int, backend: str, params: PlantParams, dt: float):

@@ -142,3 +142,59 @@ def test_qpg_iteration_same_with_gating():
         out.append(m)
     for k in ("actor_loss", "grad_norm", "reward"):
         assert float(out[0][k]) == pytest.approx(float(out[1][k]), rel=1e-5, abs=1e-7), k
+
+
+def test_chord_broad_phase_keeps_every_world_a_pose_test_keeps():
+    """The broad phase reads a step's first and last pose only: it must never call far a world that some pose of the
+    step brings within reach of the frame (the per-pose test), whatever the actions: full thrust, zero thrust and
+    the largest body rates, from any attitude and at up to 12 m/s, starting on either side of the slab's edge."""
+    from mjx_gap.physics import _maybe_near
+
+    params, e = PlantParams(), 4096
+    gates = jax.vmap(lambda r, y: Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), r, y))(
+        jnp.linspace(-1.5, 1.5, e), jnp.linspace(-0.3, 0.3, e)[::-1]
+    )
+    k = jax.random.split(jax.random.PRNGKey(5), 5)
+    # starts in a shell about the slab's edge (0.15-0.45 m from the gate plane) and about the frame's bounding sphere
+    local = jax.random.uniform(k[0], (e, 3), minval=jnp.array([-0.45, -0.8, -0.8]), maxval=jnp.array([0.45, 0.8, 0.8]))
+    pos = gates.center + jnp.einsum("nij,nj->ni", jax.vmap(lambda g: g.rot())(gates), local)
+    ang = jax.random.uniform(k[1], (e, 3), minval=-3.0, maxval=3.0)
+    quat = jax.vmap(qm.euler_quat)(ang[:, 0], ang[:, 1], ang[:, 2])
+    vel = jax.random.normal(k[2], (e, 3)) * 6.0
+    vel = vel * jnp.minimum(1.0, 12.0 / jnp.linalg.norm(vel, axis=-1, keepdims=True))
+    states = jax.vmap(lambda p, q, v: QuadState.at_rest(p, q, params).replace(vel=v))(pos, quat, vel)
+    actions = jnp.sign(jax.random.normal(k[3], (e, 4)))  # the corners of the action box
+    _, p, q = jax.jit(jax.vmap(lambda s, a, g: full_step_poses(params, s, a, g, "jax")))(states, actions, gates)
+
+    reach = float(np.linalg.norm(np.asarray([0.18, 0.18, 0.06]))) + gate_bound_radius("rectangle") + 0.01
+    rel = p - gates.center[:, None]
+    normal = jax.vmap(lambda g: g.rot()[:, 0])(gates)
+    x_g = jnp.sum(rel * normal[:, None], -1)
+    per_pose = jnp.any(
+        (jnp.linalg.norm(rel, axis=-1) < reach) & (jnp.abs(x_g) < float(np.linalg.norm([0.18, 0.18, 0.06])) + 0.035),
+        -1,
+    )
+    chord = _maybe_near(p, gates, params, 0.01)
+    per_pose, chord = np.asarray(per_pose), np.asarray(chord)
+    assert 0.2 < per_pose.mean() < 0.8  # the sample straddles the boundary
+    assert not np.any(per_pose & ~chord)  # conservative: nothing the per-pose test keeps is dropped
+    assert (chord & ~per_pose).mean() < 0.15  # and not much looser
+    # a non-finite pose is never called far
+    bad = p.at[0, -1].set(jnp.nan)
+    assert bool(_maybe_near(bad, gates, params, 0.01)[0])
+
+
+def test_unnormalised_rectangle_test_flags_as_the_separation_does():
+    """``box_gate_collision`` on a rectangle skips the axes' normalisation; its flag must be the separation's sign,
+    near the boundary too."""
+    from mjx_gap.geometry import box_gate_collision, box_gate_separation
+
+    gate = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.4, 0.1)
+    states = _near_gate_states(jax.random.PRNGKey(7), 3000, gate)
+    sep = jax.jit(jax.vmap(lambda p, q: box_gate_separation(p, q, gate)))(states.pos, states.quat)
+    hit = jax.jit(jax.vmap(lambda p, q: box_gate_collision(p, q, gate)))(states.pos, states.quat)
+    sep, hit = np.asarray(sep), np.asarray(hit)
+    assert 0.2 < hit.mean() < 0.8
+    clear = np.abs(sep) > 1e-6  # rounding may differ exactly on the boundary
+    np.testing.assert_array_equal(hit[clear], (sep < 0)[clear])
+    assert np.abs(sep).min() < 5e-3  # poses close to contact were tested
