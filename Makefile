@@ -12,7 +12,7 @@ $(BIN)/python:
 venv: $(BIN)/python
 
 demo: $(BIN)/python
-	$(BIN)/python -m train.demo
+	$(BIN)/python -m mjx_gap.train.demo
 
 # the suite is dominated by XLA compilation, one test file per worker (pytest-xdist; -n auto = one per CPU core)
 test: $(BIN)/python

@@ -125,7 +125,7 @@ def test_fit_clones_the_demonstrations_and_writes_a_loadable_run(tmp_path):
 
 
 def test_cli_errors_and_fit_from_a_demo_file(tmp_path, capsys):
-    from train import bc
+    from mjx_gap.train import bc
 
     with pytest.raises(SystemExit):
         bc.main(["--out", str(tmp_path / "x")])  # neither --starts nor --demos

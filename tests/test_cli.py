@@ -7,7 +7,7 @@ import pytest
 
 
 def test_expert_overrides_build_a_config():
-    from train.expert import build_config, make_parser
+    from mjx_gap.train.expert import build_config, make_parser
 
     argv = [
         "--preset",
@@ -53,7 +53,7 @@ def test_expert_overrides_build_a_config():
 def test_expert_stop_at_ends_the_call_with_a_checkpoint_and_resumes(tmp_path, capsys):
     import json
 
-    from train.expert import main
+    from mjx_gap.train.expert import main
 
     argv = [
         "--preset",
@@ -101,7 +101,7 @@ def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
     import dataclasses
 
     from mjx_gap.rundir import load_config
-    from train.expert import build_config, make_parser
+    from mjx_gap.train.expert import build_config, make_parser
 
     cfg = build_config(
         make_parser().parse_args(["--preset", "gpu_continue", "--init-from", "pretrained/expert_first", "--seed", "10"])
@@ -115,7 +115,7 @@ def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
 
 
 def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):
-    from train.evaluate import main
+    from mjx_gap.train.evaluate import main
 
     with pytest.raises(SystemExit):
         main(["--checkpoint", str(tmp_path / "nope"), "--episodes", "1"])
@@ -128,14 +128,14 @@ def test_evaluate_rejects_missing_checkpoint(tmp_path, capsys):
             ["--checkpoint", "pretrained/visual_pose", "--episodes", "1", "--refine-pixels", "--pose-std-deg", "0", "0"]
         )
     assert "refine_pixels" in capsys.readouterr().err
-    from viz.rollout import main as rollout_main
+    from mjx_gap.viz.rollout import main as rollout_main
 
     with pytest.raises(SystemExit):  # viz.rollout takes the same options, with the same refusal
         rollout_main(["--checkpoint", "pretrained/expert_track", "--out", str(tmp_path / "v.mp4"), "--refine-pixels"])
     assert "readout runs (train.readout) only" in capsys.readouterr().err
     import argparse
 
-    from train.evaluate import add_readout_flying_args, readout_overrides
+    from mjx_gap.train.evaluate import add_readout_flying_args, readout_overrides
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--checkpoint")
@@ -175,7 +175,7 @@ def test_suites():
 def test_evaluate_at_fixed_gate_rolls(tmp_path, capsys):
     import json
 
-    from train.evaluate import main
+    from mjx_gap.train.evaluate import main
 
     with pytest.raises(SystemExit):
         main(["--checkpoint", "pretrained/expert", "--gate-roll-deg", "45", "--gate-roll-max-deg", "10"])
@@ -211,7 +211,7 @@ def test_evaluate_on_the_revised_plant(tmp_path):
     import json
 
     from mjx_gap.plant import PlantParams
-    from train.evaluate import main
+    from mjx_gap.train.evaluate import main
 
     runs = {}
     for plant in ("nominal", "revised"):
@@ -243,7 +243,7 @@ def test_evaluate_flies_the_expert_on_the_tracker(tmp_path):
     """--tracker: the expert reads estimate's reading of the masks; the episodes come out as for any policy."""
     import json
 
-    from train.evaluate import main
+    from mjx_gap.train.evaluate import main
 
     out = tmp_path / "t.json"
     main(
@@ -286,7 +286,7 @@ def test_evaluate_names_a_bad_checkpoint_and_exits_2(tmp_path, capsys):
     import json
     import shutil
 
-    from train.evaluate import main
+    from mjx_gap.train.evaluate import main
 
     cases = {}
     assert json.loads(open("pretrained/expert/config.json").read())["config"]["teacher_weight"] == 0.0
@@ -328,7 +328,7 @@ def test_evaluate_names_a_bad_checkpoint_and_exits_2(tmp_path, capsys):
     ],
 )
 def test_evaluate_refuses_bad_counts_and_names(tmp_path, capsys, argv, why):
-    from train.evaluate import main
+    from mjx_gap.train.evaluate import main
 
     out = tmp_path / "e.json"
     with pytest.raises(SystemExit) as e:
@@ -344,7 +344,7 @@ def test_expert_phases_chain_the_runs_and_copy_the_result(tmp_path, capsys):
     errors (exit 2) that write nothing."""
     import json
 
-    from train.expert import main
+    from mjx_gap.train.expert import main
 
     out = tmp_path / "ph"
     argv = (

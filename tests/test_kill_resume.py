@@ -38,7 +38,7 @@ ARGS = [
 
 def _train(out, **kw):
     return subprocess.Popen(
-        [sys.executable, "-m", "train.expert", *ARGS, "--out", str(out)],
+        [sys.executable, "-m", "mjx_gap.train.expert", *ARGS, "--out", str(out)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         **kw,

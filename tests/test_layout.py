@@ -1,6 +1,8 @@
 """The package's layout, by its imports (every import statement, function-level ones included): no import circles
-among the modules of mjx_gap, train and viz; nothing in mjx_gap imports the scripts (train, viz); no algorithm
-imports another (they share the services mjx_gap.config, .policy, .rundir and .evaluation)."""
+among the modules of mjx_gap; the library below the command lines (mjx_gap.train, mjx_gap.viz) never imports them;
+no algorithm imports another (they share the services mjx_gap.config, .policy, .rundir and .evaluation); the
+checkout's train/ and viz/ are `python -m` shims that run the package's modules and import nothing of the project,
+and the installed package is mjx_gap alone."""
 
 import ast
 import os
@@ -77,10 +79,27 @@ def test_no_import_circles_and_the_layers_hold():
     graph = import_graph()
     assert "mjx_gap.algos.qpg.train" in graph and "mjx_gap.policy" in graph["mjx_gap.algos.qpg.train"]
     assert cycles(graph) == []
-    upward = sorted(
+    outside = sorted(
         (m, d) for m, deps in graph.items() if m.startswith("mjx_gap") for d in deps if not d.startswith("mjx_gap")
     )
+    assert outside == [], outside
+    cli = ("mjx_gap.train", "mjx_gap.viz")
+    upward = sorted((m, d) for m, deps in graph.items() if not m.startswith(cli) for d in deps if d.startswith(cli))
     assert upward == [], upward
     algo = lambda m: m.split(".")[2] if m.startswith("mjx_gap.algos.") and m.count(".") >= 2 else None  # noqa: E731
     across = sorted((m, d) for m, deps in graph.items() for d in deps if algo(m) and algo(d) and algo(m) != algo(d))
     assert across == [], across
+
+
+def test_the_checkout_scripts_are_shims_and_only_mjx_gap_is_installed():
+    graph = import_graph()
+    for top in ("train", "viz"):
+        names = [m for m in graph if m.split(".")[0] == top and m != top]
+        assert names, top
+        for m in names:
+            assert graph[m] == set(), (m, graph[m])
+            with open(os.path.join(ROOT, *m.split(".")) + ".py") as f:
+                assert f'runpy.run_module("mjx_gap.{m}"' in f.read(), m
+            assert "mjx_gap." + m in graph, m  # the module it runs exists
+    with open(os.path.join(ROOT, "pyproject.toml")) as f:
+        assert 'include = ["mjx_gap*"]' in f.read()

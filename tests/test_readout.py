@@ -128,7 +128,7 @@ def test_run_resumes_exactly_after_a_round_and_evaluates(tmp_path, capsys):
     """Two rounds (the second flown half by the readout policy) in one call and in two (stop after round 0): the same
     weights; the fit lowers the held-out corner error; another config in the directory is refused; train.evaluate
     flies the run."""
-    from train.evaluate import main as evaluate_main
+    from mjx_gap.train.evaluate import main as evaluate_main
 
     cfg = ReadoutConfig(episodes=6, steps=12, updates=4, batch=2, rounds=2, val_fraction=0.34, lr=3e-3)
     logs = []
@@ -171,7 +171,7 @@ def test_run_resumes_exactly_after_a_round_and_evaluates(tmp_path, capsys):
     with open(out) as f:
         res = json.load(f)["results"]["train"]
     assert res["episodes"] == 2 and 0.0 <= res["success"] <= 1.0
-    from viz.rollout import rollout  # viz.rollout films it: the masks the policy saw
+    from mjx_gap.viz.rollout import rollout  # viz.rollout films it: the masks the policy saw
 
     run_cfg, policy = load_readout_policy(str(tmp_path / "full"))
     traj = rollout(dataclasses.replace(run_cfg.env, physics="jax"), policy, jax.random.PRNGKey(0), steps=3)

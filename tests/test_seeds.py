@@ -83,7 +83,7 @@ def test_seeds_in_one_program_match_single_runs_and_resume(tmp_path, cfg):
 
 
 def test_cli_seeds_errors(capsys):
-    from train.expert import main
+    from mjx_gap.train.expert import main
 
     # the config's own checks reach the user as usage errors, before anything is written
     for bad, said in (

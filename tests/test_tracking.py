@@ -162,7 +162,7 @@ def test_dagger_tracked_writes_every_round_and_aggregates_labels(tmp_path):
 
 
 def test_train_bc_track_refuses_demos_without_their_seeds(tmp_path, capsys):
-    from train import bc
+    from mjx_gap.train import bc
 
     np.savez(tmp_path / "d.npz", obs=np.zeros((1, 2, 29)))
     with pytest.raises(SystemExit):
@@ -255,7 +255,7 @@ def test_a_plan_library_survives_a_round_trip_and_a_foreign_file_is_refused(tmp_
     np.savez(tmp_path / "plans.npz", action=us)  # a demonstrations file, not a library
     with pytest.raises(ValueError, match="not a plan library"):
         dm.load_library(str(tmp_path / "plans.npz"), CFG)
-    from train import bc
+    from mjx_gap.train import bc
 
     with pytest.raises(SystemExit):
         bc.main(["--track-library", path, "--out", str(tmp_path / "o")])
@@ -279,7 +279,7 @@ def test_oversampled_repeats_the_steep_plans_after_the_library(tmp_path, capsys)
     np.testing.assert_array_equal(same[3], us)
     with pytest.raises(ValueError, match="at least 1"):
         dm.oversampled(gates, starts, goals, us, deg, 0)
-    from train import bc
+    from mjx_gap.train import bc
 
     for bad in (
         ["--track-oversample", "60", "2"],
@@ -319,7 +319,7 @@ def test_library_from_policy_keeps_the_policys_successful_flights_as_plans():
 
 
 def test_train_bc_refuses_a_bad_seed_policy(tmp_path, capsys):
-    from train import bc
+    from mjx_gap.train import bc
 
     for bad in (
         ["--track-seed-policy", "pretrained/expert_track", "8"],  # without --track

@@ -203,7 +203,7 @@ def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
     import json
 
     from mjx_gap.rundir import config_to_dict
-    from train.visual import build_config, make_parser
+    from mjx_gap.train.visual import build_config, make_parser
 
     s1 = dataclasses.replace(tiny_stage1(), log_std_init=-2.5, value_grad_warmup=7)
     (tmp_path / "s1").mkdir()
@@ -228,7 +228,7 @@ def test_visual_cli_rejects_missing_critic(capsys, tmp_path):
     import json
 
     from mjx_gap.rundir import config_to_dict
-    from train.visual import main
+    from mjx_gap.train.visual import main
 
     with pytest.raises(SystemExit):
         main([])

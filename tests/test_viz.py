@@ -15,7 +15,7 @@ def test_short_video_frames_not_blank(tmp_path):
     import jax
 
     from mjx_gap.env import EnvConfig
-    from viz.rollout import hover_policy, render_frames, rollout, write_video
+    from mjx_gap.viz.rollout import hover_policy, render_frames, rollout, write_video
 
     cfg = dataclasses.replace(EnvConfig(physics="jax"), episode_steps=40, goal_hold_steps=10)
     traj = rollout(cfg, hover_policy(cfg.params), jax.random.PRNGKey(0))
@@ -45,7 +45,7 @@ def _has_pyav():
 
 
 def test_rollout_cli_rejects_a_missing_checkpoint(tmp_path, capsys):
-    from viz.rollout import main
+    from mjx_gap.viz.rollout import main
 
     with pytest.raises(SystemExit):
         main(["--checkpoint", str(tmp_path / "none"), "--out", str(tmp_path / "v.mp4")])
@@ -53,7 +53,7 @@ def test_rollout_cli_rejects_a_missing_checkpoint(tmp_path, capsys):
 
 
 def test_curves_png(tmp_path):
-    from viz.curves import plot
+    from mjx_gap.viz.curves import plot
 
     for seed in (0, 1):
         d = tmp_path / f"qpg_s{seed}"
@@ -111,7 +111,7 @@ def test_analytic_mask_lies_on_mujoco_frame_edge():
 def test_bench_plot_writes_a_png_and_rejects_bad_input(tmp_path):
     import json
 
-    from viz.bench_plot import main, plot
+    from mjx_gap.viz.bench_plot import main, plot
 
     rows = [
         dict(what="surrogate", envs=n, value=1e6 * n, unit="ctrl steps/s", compile_s=0.1, peak_mb=1.0)
@@ -127,7 +127,7 @@ def test_bench_plot_writes_a_png_and_rejects_bad_input(tmp_path):
 
 def test_contact_response_makes_a_crash_look_like_one():
     """After a collision the viewing-only continuation pushes the drone out of the frame and lets it fall."""
-    from viz.rollout import with_contact_response
+    from mjx_gap.viz.rollout import with_contact_response
 
     c = np.array([0.0, 0.0, 1.4])
     level = np.array([1.0, 0.0, 0.0, 0.0])

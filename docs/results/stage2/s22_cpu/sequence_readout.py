@@ -321,7 +321,7 @@ def main():
         os.replace(os.path.join(a.save, "readout.msgpack.part"), os.path.join(a.save, "readout.msgpack"))
         print(f"readout written to {a.save}", flush=True)
     if a.fly_episodes:
-        from train.evaluate import suite_configs
+        from mjx_gap.train.evaluate import suite_configs
 
         flights = {}
         for suite in a.fly_suites:

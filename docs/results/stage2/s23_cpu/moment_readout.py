@@ -52,7 +52,7 @@ from mjx_gap.env import LOWDIM_GAIN, GapEnv, full_distribution, step_frozen
 from mjx_gap.evaluation import evaluate
 from mjx_gap.policy import Policy, load_policy, make_policy
 from mjx_gap.render import MOMENTS_PER_CAMERA, corners_in_view, mask_moments
-from train.evaluate import suite_configs
+from mjx_gap.train.evaluate import suite_configs
 
 TEACHER = "pretrained/expert_track"
 CORNERS = slice(10, 22)

@@ -26,7 +26,7 @@ from mjx_gap import math as qm
 from mjx_gap.env import GapEnv, full_distribution, step_frozen
 from mjx_gap.evaluation import evaluate
 from mjx_gap.policy import Policy, load_policy, make_policy
-from train.evaluate import suite_configs
+from mjx_gap.train.evaluate import suite_configs
 
 TEACHER = "pretrained/expert_track"
 

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from mjx_gap.algos.qpg.train import init_from_run, trainer_parts
-from train.visual import build_config, make_parser
+from mjx_gap.train.visual import build_config, make_parser
 
 
 def main():
