@@ -10,7 +10,7 @@ import pytest
 
 from mjx_gap import math as qm
 from mjx_gap.env import EnvConfig, GapEnv, VecEnv
-from mjx_gap.geometry import Gate
+from mjx_gap.geometry import DRONE_HALF, HALF_THICKNESS, Gate
 from mjx_gap.physics import (
     QuadState,
     batch_collisions,
@@ -166,14 +166,13 @@ def test_chord_broad_phase_keeps_every_world_a_pose_test_keeps():
     actions = jnp.sign(jax.random.normal(k[3], (e, 4)))  # the corners of the action box
     _, p, q = jax.jit(jax.vmap(lambda s, a, g: full_step_poses(params, s, a, g, "jax")))(states, actions, gates)
 
-    reach = float(np.linalg.norm(np.asarray([0.18, 0.18, 0.06]))) + gate_bound_radius("rectangle") + 0.01
+    half_diag = float(np.linalg.norm(DRONE_HALF))
+    reach = half_diag + gate_bound_radius("rectangle") + 0.01
     rel = p - gates.center[:, None]
     normal = jax.vmap(lambda g: g.rot()[:, 0])(gates)
     x_g = jnp.sum(rel * normal[:, None], -1)
-    per_pose = jnp.any(
-        (jnp.linalg.norm(rel, axis=-1) < reach) & (jnp.abs(x_g) < float(np.linalg.norm([0.18, 0.18, 0.06])) + 0.035),
-        -1,
-    )
+    slab = half_diag + HALF_THICKNESS + 0.01
+    per_pose = jnp.any((jnp.linalg.norm(rel, axis=-1) < reach) & (jnp.abs(x_g) < slab), -1)
     chord = _maybe_near(p, gates, params, 0.01)
     per_pose, chord = np.asarray(per_pose), np.asarray(chord)
     assert 0.2 < per_pose.mean() < 0.8  # the sample straddles the boundary
