@@ -118,9 +118,6 @@ class EnvConfig:
     margin: str = "speed"
     """"speed": paper margin × clip(v^g_x / v_ref, 0, 1) × sg(1 - P) (default); "paper": as written."""
     v_ref: float = 5.0
-    margin_neg_width: float = 1.0
-    """Width of the margin's tanh for corners outside the opening, in units of σ_m (1 = paper). A wider
-    negative side keeps a centring gradient for a drone far off the gate axis instead of saturating."""
     w_center: float = 0.0
     """Weight of the optional centring term r_center = −‖p^g_yz‖² · exp(−(p^g_x/σ_c)²) · sg(1 − P) (0: off)."""
     sigma_center: float = 1.0
@@ -389,8 +386,7 @@ class GapEnv:
         half_w, half_h = _half_extent(gate)
         m = jnp.minimum(half_w - jnp.abs(corners_g[:, 1]), half_h - jnp.abs(corners_g[:, 2]))
         sigma_m = 0.5 * half_h
-        m_scaled = jnp.where(m >= 0, m / sigma_m, m / (sigma_m * c.margin_neg_width))
-        margin = jnp.sum(jnp.tanh(m_scaled) * jnp.exp(-((corners_g[:, 0] / c.sigma_x) ** 2)))
+        margin = jnp.sum(jnp.tanh(m / sigma_m) * jnp.exp(-((corners_g[:, 0] / c.sigma_x) ** 2)))
         if c.margin == "speed":
             v_gx = jnp.dot(gate.rot()[:, 0], quad.vel)
             margin = margin * jnp.clip(v_gx / c.v_ref, 0.0, 1.0) * p_before

@@ -95,6 +95,7 @@ RETIRED = dict(
     eval_same_episodes=False,
     reset_each_iteration=False,
 )
+RETIRED_ENV = dict(margin_neg_width=1.0)  # EnvConfig's retired options, likewise
 
 
 def load_config(ckpt_dir: str) -> QPGConfig:
@@ -106,11 +107,14 @@ def load_config(ckpt_dir: str) -> QPGConfig:
             d = json.load(f)["config"]
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise ValueError(f"{path} is not a training config ({type(e).__name__}: {e})") from None
-    for k, inert in RETIRED.items():  # options this version no longer has: harmless where they were off
-        if k in d:
-            if d[k] != inert:
-                raise ValueError(f"{path} was trained with {k}={d[k]!r}, an option this version no longer has")
-            del d[k]
+    for where, retired, prefix in ((d, RETIRED, ""), (d.get("env", {}), RETIRED_ENV, "env.")):
+        for k, inert in retired.items():  # options this version no longer has: harmless where they were off
+            if k in where:
+                if where[k] != inert:
+                    raise ValueError(
+                        f"{path} was trained with {prefix}{k}={where[k]!r}, an option this version no longer has"
+                    )
+                del where[k]
     unknown = sorted(set(d) - {f.name for f in dataclasses.fields(QPGConfig)})
     unknown += sorted(f"env.{k}" for k in set(d.get("env", {})) - {f.name for f in dataclasses.fields(EnvConfig)})
     if unknown:

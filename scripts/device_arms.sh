@@ -4,13 +4,14 @@
 # e.g. warm="train.visual --critic-from pretrained/expert --physics jax". Each arm runs `python -m MODULE FLAGS
 # --out runs/dev/NAME --max-minutes MINUTES` (resuming runs/dev/NAME when it is there), all arms at once; then each
 # is evaluated with MJX physics on EPISODES episodes of the train and the real suite (seed 0; 0: none; each evaluation
-# stopped after EVAL_TIMEOUT seconds, default 240). Each arm's run directory comes back as $OUT/NAME.tgz, its
-# checkpoint as $OUT/NAME.checkpoint.msgpack (a visual run's would take the archive past the tool's 16 MiB a file).
+# stopped after EVAL_TIMEOUT seconds, default 240). Each arm's run directory comes back as one file, $OUT/NAME.tgz
+# (the tool returns few files), without TensorBoard events and without checkpoints over 8 MB (a visual run's would
+# take the archive past the tool's 16 MiB a file).
 source scripts/device_setup.sh > /dev/null || exit 1; unset XLA_PYTHON_CLIENT_MEM_FRACTION; export XLA_PYTHON_CLIENT_PREALLOCATE=false
 M=$1; N=$2; shift 2; S=$(date +%s); mkdir -p runs/dev
 names=(); for arm in "$@"; do names+=("${arm%%=*}"); done
-trap 'for n in "${names[@]}"; do tar czf $OUT/$n.tgz --exclude="checkpoint.msgpack*" --exclude=tb runs/dev/$n
-  cp runs/dev/$n/checkpoint.msgpack $OUT/$n.checkpoint.msgpack 2>/dev/null; done; ls -la $OUT' EXIT
+trap 'for n in "${names[@]}"; do big=$(find runs/dev/$n -name "checkpoint.msgpack*" -size +8M | sed "s|^|--exclude=|")
+  tar czf $OUT/$n.tgz $big --exclude=tb runs/dev/$n; done; ls -la $OUT' EXIT
 for arm in "$@"; do
   n=${arm%%=*}; cmd=${arm#*=}
   python3 -m $cmd --out runs/dev/$n --max-minutes $M 2>&1 | grep --line-buffered -v -i warp > runs/dev/$n.train.log &

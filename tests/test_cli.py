@@ -50,6 +50,18 @@ def test_expert_overrides_build_a_config():
             build_config(make_parser().parse_args(["--preset", "cpu", "--set", *bad]))
 
 
+def test_qpg_roll_preset_is_qpg_with_clearance_and_curriculum():
+    import dataclasses
+
+    from mjx_gap.train.expert import build_config, make_parser
+
+    cfg = build_config(make_parser().parse_args(["--preset", "qpg_roll"]))
+    base = build_config(make_parser().parse_args(["--preset", "qpg"]))
+    assert cfg.roll_curriculum and cfg.env.w_clear == 300.0 and not base.roll_curriculum
+    same = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, w_clear=base.env.w_clear), roll_curriculum=False)
+    assert same == base
+
+
 def test_expert_stop_at_ends_the_call_with_a_checkpoint_and_resumes(tmp_path, capsys):
     import json
 
@@ -289,8 +301,9 @@ def test_evaluate_names_a_bad_checkpoint_and_exits_2(tmp_path, capsys):
     from mjx_gap.train.evaluate import main
 
     cases = {}
-    assert json.loads(open("pretrained/expert/config.json").read())["config"]["teacher_weight"] == 0.0
-    for name in ("foreign", "retired", "garbled", "truncated"):
+    saved = json.loads(open("pretrained/expert/config.json").read())["config"]
+    assert saved["teacher_weight"] == 0.0 and saved["env"]["margin_neg_width"] == 1.0
+    for name in ("foreign", "retired", "retired_env", "garbled", "truncated"):
         d = tmp_path / name
         shutil.copytree("pretrained/expert", d)
         cases[name] = d
@@ -300,6 +313,9 @@ def test_evaluate_names_a_bad_checkpoint_and_exits_2(tmp_path, capsys):
     cfg = json.loads((cases["retired"] / "config.json").read_text())
     cfg["config"]["teacher_weight"] = 0.5
     (cases["retired"] / "config.json").write_text(json.dumps(cfg))
+    cfg = json.loads((cases["retired_env"] / "config.json").read_text())
+    cfg["config"]["env"]["margin_neg_width"] = 4.0
+    (cases["retired_env"] / "config.json").write_text(json.dumps(cfg))
     (cases["garbled"] / "config.json").write_text("{not json")
     data = (cases["truncated"] / "policy.msgpack").read_bytes()
     (cases["truncated"] / "policy.msgpack").write_bytes(data[: len(data) // 3])
@@ -307,6 +323,7 @@ def test_evaluate_names_a_bad_checkpoint_and_exits_2(tmp_path, capsys):
         "foreign": "does not know (env.gate_colour)",
         "garbled": "is not a training config",
         "retired": "teacher_weight=0.5, an option this version no longer has",
+        "retired_env": "env.margin_neg_width=4.0, an option this version no longer has",
         "truncated": "is corrupt",
     }
     for name, d in cases.items():

@@ -56,23 +56,24 @@ def test_reward_terms_hand_worked():
 
 
 def test_optional_reward_terms_hand_worked():
-    """The centring term and the wider negative side of the margin (EnvConfig options, off by default)."""
+    """The centring term (an EnvConfig option, off by default)."""
     u = up = jnp.zeros(4)
     env = GapEnv(EnvConfig(physics="jax", w_center=2.0, sigma_center=1.0))
     t = env.reward_terms(quad([-0.5, 0.3, 1.6], [0.0, 0.0, 0.0]), GATE, GOAL, jnp.array(False), u, up)
     assert float(t["r_center"]) == pytest.approx(-(0.3**2 + 0.2**2) * math.exp(-0.25), rel=1e-5)
     t_after = env.reward_terms(quad([0.5, 0.3, 1.6], [0.0, 0.0, 0.0]), GATE, GOAL, jnp.array(True), u, up)
     assert float(t_after["r_center"]) == 0.0
-    # 0.5 m to the side: every corner is outside (m = 0.24 - |y| < 0); paper margin at v = 5 m/s
-    pos, vel = [-0.3, 0.5, 1.4], [5.0, 0.0, 0.0]
-    ys = np.array([0.5 + 0.18, 0.5 - 0.18])
+
+
+def test_margin_outside_the_opening_hand_worked():
+    """0.5 m to the side every corner is outside the opening (m = 0.24 - |y| < 0): the paper margin at 5 m/s."""
+    u = up = jnp.zeros(4)
+    env = GapEnv(EnvConfig(physics="jax"))
+    t = env.reward_terms(quad([-0.3, 0.5, 1.4], [5.0, 0.0, 0.0]), GATE, GOAL, jnp.array(False), u, up)
+    m = np.minimum(0.24 - np.array([0.5 + 0.18, 0.5 - 0.18]), 0.125 - 0.06)  # both negative
     xs = np.array([0.48, 0.12])
-    for width in (1.0, 4.0):
-        env = GapEnv(EnvConfig(physics="jax", margin_neg_width=width))
-        t = env.reward_terms(quad(pos, vel), GATE, GOAL, jnp.array(False), u, up)
-        m = np.minimum(0.24 - ys, 0.125 - 0.06)  # both negative
-        expect = sum(4 * math.tanh(mi / (0.0625 * width)) * math.exp(-((x / 0.6) ** 2)) for mi in m for x in xs) / 2
-        assert float(t["r_margin"]) == pytest.approx(expect, rel=1e-5)
+    expect = sum(4 * math.tanh(mi / 0.0625) * math.exp(-((x / 0.6) ** 2)) for mi in m for x in xs) / 2
+    assert float(t["r_margin"]) == pytest.approx(expect, rel=1e-5)
 
 
 def test_vecenv_desync_spreads_the_episode_phase():

@@ -6,6 +6,7 @@
     python -m train.expert --preset gpu --seeds 0 1 2 --out runs/gpu3               # 3 seeds in one program
     python -m train.expert --preset gpu_continue --init-from RUN_DIR ...            # fine-tune (phase 2)
     python -m train.expert --preset qpg --phases 0:4890 100:1323 300:3532 300:1200  # pretrained/expert's recipe
+    python -m train.expert --preset qpg_roll --out runs/qpg_roll  # one phase from scratch, the roll curriculum
 
 Common fields have flags (``--num-envs 256 --horizon 32 --physics jax``); any QPGConfig or EnvConfig field
 can be set with ``--set``, e.g. ``--set critic_epochs=4 --set env.w_center=4 --set env.gate_z=1.3,1.5``.

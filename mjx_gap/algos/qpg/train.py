@@ -113,6 +113,10 @@ _QPG = QPGConfig(
 PRESETS = {
     "default": QPGConfig(),
     "qpg": _QPG,
+    # the paper's configuration with the clearance cost at 300 and the automatic roll curriculum from level gates: a
+    # level pass needs no bank, so the drones learn to fly through before a rolled gate's margin can hold them at the
+    # start, and the roll range widens only once passes on it are clean
+    "qpg_roll": dataclasses.replace(_QPG, env=dataclasses.replace(_QPG.env, w_clear=300.0), roll_curriculum=True),
     "cpu": _CPU,
     "gpu": _GPU,
     # the second phase of pretrained/expert_first: fine-tune a `gpu` run (init_from: train.expert's --init-from)
