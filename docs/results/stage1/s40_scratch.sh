@@ -18,7 +18,7 @@ source scripts/device_setup.sh > /dev/null || exit 1; unset XLA_PYTHON_CLIENT_ME
 # A stage starts only if the time left before DEADLINE seconds (from the start) is enough for it (training 240 s,
 # evaluation 75 s, qpg MIN minutes + 40 s) and is limited to what is left. Each stage's wall time goes to
 # runs/s40/times.txt. Everything but the library comes back as one file, $OUT/s40.tgz (the device tool returns 8
-# files at most). Run on 2026-12-24 (one H100, two calls on one machine; docs/results/stage1/README.md, "Forty-first
+# files at most). Run on 2026-12-24 (one H100, two calls on one machine; docs/HISTORY.md, the stage-1 run log, "Forty-first
 # session"): 560 "p0 2048 12288 60000 1e-3 40" "eval p0", then 330 "iter i1 p0 16384 8192 60000 2e-4 41" "eval i1".
 DL=$1; shift; S=$(date +%s); R=runs/s40; mkdir -p $R
 # the library (about 11 MB) comes back beside the archive, and only where p0's fit did not end (16 MiB a file at most)
