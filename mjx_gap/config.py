@@ -35,10 +35,6 @@ class QPGConfig:
     """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
     value_grad: bool = True
     """Back-propagate through the terminal value (False: the QPG-without-value-gradient baseline)."""
-    value_grad_state_only: bool = True
-    """The terminal adjoint flows through the critic's kinematic inputs only (velocity, attitude, gate corners,
-    goal); u_{k-1} and the accelerometer (≡ T_ref in the surrogate) enter it stop-gradiented, so the actor
-    cannot raise V by moving its last action along the critic's spurious slopes (docs/DEVIATIONS.md)."""
     value_grad_warmup: int = 100
     """Iterations before the terminal value's gradient is used (the critic learns first; its values are
     bootstrapped from the start). Early critics fitted to a few iterations of data have slopes the actor
@@ -65,9 +61,6 @@ class QPGConfig:
     visual_moments: bool = False
     """Visual actor: also feed the GRU the mask's fixed image moments (``render.mask_moments``: per camera view
     the outline's pixel fraction, centroid, second moments, bounding box and border contacts)."""
-    visual_remat: bool = True
-    """Recompute the visual actor's CNN in the backward pass rather than store its activations: same gradients,
-    about a tenth of the memory at 1,024 envs × h = 64."""
     visual_encoder_grad: str = "scan"
     """Visual actor: how the CNN encoder's gradient is taken. "scan": through the rollout's scan, one convolution's
     backward pass a step; "batched": the rollout computes the features with the encoder's parameters stopped, takes

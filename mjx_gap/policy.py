@@ -30,7 +30,6 @@ class ActorSpec:
             self.net = VisualActor(
                 features=cfg.visual_features,
                 moments=cfg.visual_moments,
-                remat=cfg.visual_remat,
                 mean_bias=bias,
                 log_std_init=cfg.log_std_init,
             )

@@ -94,6 +94,8 @@ RETIRED = dict(
     update_normaliser=True,
     eval_same_episodes=False,
     reset_each_iteration=False,
+    value_grad_state_only=True,
+    visual_remat=True,
 )
 RETIRED_ENV = dict(margin_neg_width=1.0)  # EnvConfig's retired options, likewise
 

@@ -278,9 +278,11 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             a = jnp.tanh(mu + eps_k * jnp.exp(log_std))
             nxt, stepped = venv.step(env_state, a, ts.gate_roll_max if cfg.roll_curriculum else None)
             hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
+            # the terminal adjoint flows through the critic's kinematic inputs only (velocity, attitude, gate
+            # corners, goal): u_{k-1} and the accelerometer enter stop-gradiented, so that the actor cannot raise V
+            # by moving its last action along the critic's spurious slopes
             c_obs = stepped.obs["privileged"]
-            if cfg.value_grad_state_only:
-                c_obs = jnp.where(STATE_FEATURES, c_obs, jax.lax.stop_gradient(c_obs))
+            c_obs = jnp.where(STATE_FEATURES, c_obs, jax.lax.stop_gradient(c_obs))
             v_next = critic.apply(ts.target_params, stats.normalize(c_obs))  # terminal adjoint
             if not cfg.value_grad:
                 v_next = jax.lax.stop_gradient(v_next)
