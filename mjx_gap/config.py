@@ -24,13 +24,17 @@ class QPGConfig:
     iterations: int = 25000
     """Maximum iterations (the learning rates decay linearly to 0 over them)."""
     gamma: float = 0.99
+    """Discount factor."""
     lam: float = 0.95
     """TD-λ λ."""
     actor_lr: float = 5e-4
+    """Actor learning rate (Adam, decaying linearly to 0 over ``iterations``)."""
     critic_lr: float = 2e-3
+    """Critic learning rate (Adam, decaying linearly to 0 over ``iterations``)."""
     betas: tuple[float, float] = (0.7, 0.95)
     """Adam betas (SHAC's reference)."""
     grad_clip: float = 1.0
+    """Global-norm clip of the actor's and the critic's gradients."""
     critic: bool = True
     """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
     value_grad: bool = True
@@ -42,7 +46,9 @@ class QPGConfig:
     value_grad_ramp: int = 100
     """Iterations over which the value gradient's weight then rises linearly from 0 to 1."""
     critic_epochs: int = 8
+    """Critic passes over each iteration's rollout."""
     critic_minibatches: int = 4
+    """Minibatches per critic pass."""
     target_alpha: float = 0.2
     """Soft target update: target <- α target + (1 - α) critic."""
     reward_scale: float = 0.1
@@ -51,7 +57,9 @@ class QPGConfig:
     """Initial log σ of the exploration noise (SPEC §6: −1 drifts a hovering drone out of tolerance; −2
     still made QPG unable to learn hover on CPU, −3.5 learnt it: docs/DEVIATIONS.md)."""
     hidden: tuple[int, ...] = (256, 256, 256)
+    """Hidden layer sizes of the privileged actor and of the critic."""
     layer_norm: bool = True
+    """LayerNorm after each hidden layer of the privileged actor and the critic."""
     actor: str = "mlp"
     """"mlp": privileged expert (stage 1); "visual": CNN+GRU on masks + low-dim values (stage 2; needs
     env.visual=True). The critic always sees the privileged observation (asymmetric in stage 2)."""
@@ -81,14 +89,18 @@ class QPGConfig:
     whenever a periodic evaluation on SPEC's start distribution restricted to the current roll range reaches
     roll_threshold success. The range is part of the checkpoint (resume continues it)."""
     roll_start_deg: float = 0.0
+    """Roll curriculum: the initial training roll range ±[deg]."""
     roll_step_deg: float = 10.0
+    """Roll curriculum: the widening step [deg]."""
     roll_threshold: float = 0.6
+    """Roll curriculum: the success on the current range at which it widens."""
     train_critic: bool = True
     """False freezes the critic (the frozen-critic ablation)."""
     obs_gradient: bool = False
     """True lets the actor's observations carry gradient (back-propagation through the closed loop, as in SHAC);
     False is QPG's stop-gradient on every observation (the paper). An ablation."""
     seed: int = 0
+    """Seed of the networks' initialisation, the resets and the exploration noise."""
     eval_every: int = 50
     """Evaluate every K iterations (0: never during training)."""
     eval_envs: int = 256
@@ -99,6 +111,7 @@ class QPGConfig:
     eval_full: bool = True
     """Evaluate on SPEC §5's full reset distribution (False: on the training distribution, for diagnosis)."""
     checkpoint_every: int = 50
+    """Write the resumable checkpoint every K iterations."""
     tensorboard: bool = True
     """Also write the per-iteration and evaluation metrics as TensorBoard events under <out>/tb (tensorboardX; skipped
     with a note where it is not installed). The CSVs are always written."""

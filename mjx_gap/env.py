@@ -53,18 +53,27 @@ class EnvConfig:
     gate_shape: str = "rectangle"
     """Opening shape: rectangle, ellipse, trapezoid or triangle."""
     gate_z: tuple[float, float] = (1.2, 1.6)
+    """Gate centre height range z_g [m] (SPEC §5)."""
     gate_roll_max: float = math.radians(90.0)
     """Gate roll range ±[rad]; lower it for a training curriculum (evaluation uses the full range)."""
     gate_roll_values: tuple[float, ...] = ()
     """If set, gate roll is drawn from these values [rad] instead (the ``real`` suite: ±45/60/70/80°)."""
     gate_yaw_max: float = math.radians(20.0)
+    """Gate yaw range ±[rad] (SPEC §5)."""
     start_distance: tuple[float, float] = (1.5, 2.5)
+    """Start distance d in front of the gate [m], along the gate's yawed axis (SPEC §5)."""
     start_lateral: float = 0.5
+    """Start lateral offset range ±y0 [m] (SPEC §5)."""
     start_vertical: float = 0.3
+    """Start vertical offset range ±z0 [m] (SPEC §5)."""
     start_speed: float = 0.2
+    """Start velocity range ± per axis [m/s] (SPEC §5)."""
     start_yaw_dev: float = math.radians(15.0)
+    """Start yaw range about the gate's yaw ±[rad] (SPEC §5)."""
     start_tilt: float = math.radians(5.0)
+    """Start roll and pitch range ±[rad] (SPEC §5)."""
     goal_offset: float = 1.5
+    """Goal distance past the gate centre along its axis [m] (SPEC §5)."""
     start_near_gate: float = 0.0
     """Training curriculum: probability that an episode starts in front of the opening on its axis (by default
     0.4-1.0 m, ±2 cm), aligned with the gate and moving through it (1.0-2.5 m/s), so the critic sees clean passes early.
@@ -89,10 +98,15 @@ class EnvConfig:
     value of the hover phase before the policy reaches it. Evaluation uses 0 (``full_distribution``)."""
     # reward (SPEC §6)
     w_prog: float = 1.0
+    """Weight of r_prog, the velocity towards the target (SPEC §6)."""
     w_align: float = 8.0
+    """Weight of r_align, the attitude alignment near the gate (SPEC §6)."""
     w_margin: float = 12.0
+    """Weight of r_margin, the corners' clearance margin (SPEC §6)."""
     w_hover: float = 10.0
+    """Weight of r_hover, holding at the goal after P (SPEC §6)."""
     w_action: float = 0.01
+    """Weight of r_action, the action and action-change cost (SPEC §6)."""
     collision_terminates: bool = False
     """A collision ends the episode (SPEC's first version). False (SPEC's revision): ``collided`` latches and the
     flight goes on through the frame, whose contacts only detect; success is decided as before."""
@@ -118,18 +132,26 @@ class EnvConfig:
     margin: str = "speed"
     """"speed": paper margin × clip(v^g_x / v_ref, 0, 1) × sg(1 - P) (default); "paper": as written."""
     v_ref: float = 5.0
+    """Forward speed at which the speed-weighted margin pays in full [m/s]."""
     w_center: float = 0.0
     """Weight of the optional centring term r_center = −‖p^g_yz‖² · exp(−(p^g_x/σ_c)²) · sg(1 − P) (0: off)."""
     sigma_center: float = 1.0
     """σ_c of the centring term [m]."""
     sigma_x: float = 0.6
+    """σ_x of the gate-plane window of r_align and r_margin [m] (SPEC §6)."""
     sigma_p: float = 0.25
+    """σ_p of r_hover's distance term [m] (SPEC §6)."""
     sigma_v: float = 0.5
+    """σ_v of r_hover's speed term [m/s] (SPEC §6)."""
     # termination / success (SPEC §5)
     z_min: float = 0.05
+    """Termination below this height [m] (SPEC §5)."""
     max_distance: float = 4.0
+    """Termination beyond this distance from the gate centre [m] (SPEC §5)."""
     goal_tolerance: float = 0.3
+    """Success: the distance to the goal at which the drone counts as holding it [m] (SPEC §5)."""
     goal_hold_steps: int = 100
+    """Success: the control steps at the episode's end for which it must hold the goal (SPEC §5)."""
     # observations (SPEC §7, §8)
     accel_noise: float = 0.0
     """Accelerometer noise σ [m/s²]."""
