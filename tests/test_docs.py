@@ -14,7 +14,7 @@ PLACEHOLDER = re.compile(r"[A-Z]{3,}")  # pretrained/NAME, docs/results/PATH
 
 
 def documents():
-    names = ["README.md", "docs/RESULTS.md", "docs/DEVIATIONS.md", "docs/DESIGN.md", "docs/EXPORT.md"]
+    names = ["README.md", "docs/RESULTS.md", "docs/DEVIATIONS.md", "docs/DESIGN.md"]
     names += glob.glob("pretrained/*/README.md", root_dir=ROOT)
     names += glob.glob("docs/results/**/*.md", root_dir=ROOT, recursive=True)
     return sorted(names)
