@@ -259,14 +259,13 @@ def bench_visual_iteration(n: int, h: int, physics: str, time_it: bool = True):
     """One stage-2 QPG iteration (visual actor on two-camera masks rendered inside the rollout, privileged critic):
     (seconds per iteration, or NaN with ``time_it=False``: compile only, for the memory of a size this machine
     cannot run in reasonable time; compile seconds). Records XLA's memory analysis in LAST_MB."""
-    import dataclasses
 
     from mjx_gap.algos.qpg.train import make_trainer
-    from mjx_gap.config import QPGConfig
+    from mjx_gap.config import make_config
     from mjx_gap.env import EnvConfig
 
     env = EnvConfig(physics=physics, visual=True, cameras="two")
-    cfg = dataclasses.replace(QPGConfig(), env=env, actor="visual", num_envs=n, horizon=h)
+    cfg = make_config(env=env, actor="visual", num_envs=n, horizon=h)
     init, it = make_trainer(cfg)
     ts = jax.eval_shape(init, jax.random.PRNGKey(0)) if not time_it else init(jax.random.PRNGKey(0))
     t0 = time.perf_counter()
@@ -316,13 +315,13 @@ def bench_export_latency(reps: int = 200):
     the same step jitted in JAX. Returns [(name, ms)]."""
     import onnxruntime as ort
 
-    from mjx_gap.config import QPGConfig
+    from mjx_gap.config import make_config
     from mjx_gap.env import PRIVILEGED_DIM, EnvConfig
     from mjx_gap.export import expert_model, visual_model
     from mjx_gap.networks import RunningStats
     from mjx_gap.policy import ActorSpec, load_policy, make_policy
 
-    cfg = QPGConfig(actor="visual", env=EnvConfig(visual=True))
+    cfg = make_config(actor="visual", env=EnvConfig(visual=True))
     spec = ActorSpec(cfg)
     vp = spec.init(jax.random.PRNGKey(0))
     vis = make_policy(cfg, vp, RunningStats.create(PRIVILEGED_DIM))

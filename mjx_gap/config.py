@@ -12,47 +12,9 @@ from mjx_gap.env import EnvConfig
 
 
 @dataclasses.dataclass(frozen=True)
-class QPGConfig:
-    """Stage-1 training configuration. Defaults are SPEC §10's values or recorded deviations."""
+class NetworkConfig:
+    """The networks: sizes and kinds of the actor and the critic (SPEC §10)."""
 
-    env: EnvConfig = EnvConfig()
-    """Task configuration (physics backend, reward, reset distribution)."""
-    num_envs: int = 1024
-    """Parallel environments."""
-    horizon: int = 64
-    """Short horizon h (500 with critic=False is full-episode BPTT)."""
-    iterations: int = 25000
-    """Maximum iterations (the learning rates decay linearly to 0 over them)."""
-    gamma: float = 0.99
-    """Discount factor."""
-    lam: float = 0.95
-    """TD-λ λ."""
-    actor_lr: float = 5e-4
-    """Actor learning rate (Adam, decaying linearly to 0 over ``iterations``)."""
-    critic_lr: float = 2e-3
-    """Critic learning rate (Adam, decaying linearly to 0 over ``iterations``)."""
-    betas: tuple[float, float] = (0.7, 0.95)
-    """Adam betas (SHAC's reference)."""
-    grad_clip: float = 1.0
-    """Global-norm clip of the actor's and the critic's gradients."""
-    critic: bool = True
-    """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
-    value_grad: bool = True
-    """Back-propagate through the terminal value (False: the QPG-without-value-gradient baseline)."""
-    value_grad_warmup: int = 100
-    """Iterations before the terminal value's gradient is used (the critic learns first; its values are
-    bootstrapped from the start). Early critics fitted to a few iterations of data have slopes the actor
-    exploits: the drone flies off along them and the critic follows (docs/DEVIATIONS.md)."""
-    value_grad_ramp: int = 100
-    """Iterations over which the value gradient's weight then rises linearly from 0 to 1."""
-    critic_epochs: int = 8
-    """Critic passes over each iteration's rollout."""
-    critic_minibatches: int = 4
-    """Minibatches per critic pass."""
-    target_alpha: float = 0.2
-    """Soft target update: target <- α target + (1 - α) critic."""
-    reward_scale: float = 0.1
-    """Rewards are multiplied by this in the losses (value normalisation; see docs/DEVIATIONS.md)."""
     log_std_init: float = -3.5
     """Initial log σ of the exploration noise (SPEC §6: −1 drifts a hovering drone out of tolerance; −2
     still made QPG unable to learn hover on CPU, −3.5 learnt it: docs/DEVIATIONS.md)."""
@@ -76,6 +38,83 @@ class QPGConfig:
     encoder over the horizon's masks gives the encoder's gradient. The same gradient (the masks are constants);
     on the CPU "batched" is about four times faster, and it holds the first-layer
     activations of all h × E masks at once (about 12 GB at 1,024 × 64)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """The optimisers of the actor and the critic (Adam with a global-norm clip)."""
+
+    actor_lr: float = 5e-4
+    """Actor learning rate (Adam, decaying linearly to 0 over ``iterations``)."""
+    critic_lr: float = 2e-3
+    """Critic learning rate (Adam, decaying linearly to 0 over ``iterations``)."""
+    betas: tuple[float, float] = (0.7, 0.95)
+    """Adam betas (SHAC's reference)."""
+    grad_clip: float = 1.0
+    """Global-norm clip of the actor's and the critic's gradients."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """The run's bookkeeping: seed, periodic evaluation, checkpoints, logging, time limit."""
+
+    seed: int = 0
+    """Seed of the networks' initialisation, the resets and the exploration noise."""
+    eval_every: int = 50
+    """Evaluate every K iterations (0: never during training)."""
+    eval_envs: int = 256
+    """Episodes per evaluation during training."""
+    eval_full: bool = True
+    """Evaluate on SPEC §5's full reset distribution (False: on the training distribution, for diagnosis)."""
+    checkpoint_every: int = 50
+    """Write the resumable checkpoint every K iterations."""
+    tensorboard: bool = True
+    """Also write the per-iteration and evaluation metrics as TensorBoard events under <out>/tb (tensorboardX; skipped
+    with a note where it is not installed). The CSVs are always written."""
+    max_minutes: float = 0.0
+    """Stop (and checkpoint) after this many minutes of this run (0: no limit)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class QPGConfig:
+    """Stage-1 training configuration. Defaults are SPEC §10's values or recorded deviations."""
+
+    env: EnvConfig = EnvConfig()
+    """Task configuration (physics backend, reward, reset distribution)."""
+    net: NetworkConfig = NetworkConfig()
+    """The networks."""
+    optim: OptimConfig = OptimConfig()
+    """The optimisers."""
+    run: RunConfig = RunConfig()
+    """Seed, evaluation, checkpoints, logging and time limit."""
+    num_envs: int = 1024
+    """Parallel environments."""
+    horizon: int = 64
+    """Short horizon h (500 with critic=False is full-episode BPTT)."""
+    iterations: int = 25000
+    """Maximum iterations (the learning rates decay linearly to 0 over them)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    lam: float = 0.95
+    """TD-λ λ."""
+    critic: bool = True
+    """Use a critic (False: no bootstrap, pure BPTT over the horizon)."""
+    value_grad: bool = True
+    """Back-propagate through the terminal value (False: the QPG-without-value-gradient baseline)."""
+    value_grad_warmup: int = 100
+    """Iterations before the terminal value's gradient is used (the critic learns first; its values are
+    bootstrapped from the start). Early critics fitted to a few iterations of data have slopes the actor
+    exploits: the drone flies off along them and the critic follows (docs/DEVIATIONS.md)."""
+    value_grad_ramp: int = 100
+    """Iterations over which the value gradient's weight then rises linearly from 0 to 1."""
+    critic_epochs: int = 8
+    """Critic passes over each iteration's rollout."""
+    critic_minibatches: int = 4
+    """Minibatches per critic pass."""
+    target_alpha: float = 0.2
+    """Soft target update: target <- α target + (1 - α) critic."""
+    reward_scale: float = 0.1
+    """Rewards are multiplied by this in the losses (value normalisation; see docs/DEVIATIONS.md)."""
     critic_from: str = ""
     """Warm start: copy critic, target critic and normaliser from this stage-1 run directory."""
     init_from: str = ""
@@ -99,50 +138,71 @@ class QPGConfig:
     obs_gradient: bool = False
     """True lets the actor's observations carry gradient (back-propagation through the closed loop, as in SHAC);
     False is QPG's stop-gradient on every observation (the paper). An ablation."""
-    seed: int = 0
-    """Seed of the networks' initialisation, the resets and the exploration noise."""
-    eval_every: int = 50
-    """Evaluate every K iterations (0: never during training)."""
-    eval_envs: int = 256
-    """Episodes per evaluation during training."""
     desync: bool = True
     """Start the worlds at random points of their first episode (step counter uniform in [0, 500)), so that
     every batch mixes all phases of an episode (docs/DEVIATIONS.md)."""
-    eval_full: bool = True
-    """Evaluate on SPEC §5's full reset distribution (False: on the training distribution, for diagnosis)."""
-    checkpoint_every: int = 50
-    """Write the resumable checkpoint every K iterations."""
-    tensorboard: bool = True
-    """Also write the per-iteration and evaluation metrics as TensorBoard events under <out>/tb (tensorboardX; skipped
-    with a note where it is not installed). The CSVs are always written."""
-    max_minutes: float = 0.0
-    """Stop (and checkpoint) after this many minutes of this run (0: no limit)."""
 
     def __post_init__(self):
         if self.horizon < 1 or self.num_envs < 1 or self.iterations < 1:
             raise ValueError("horizon, num_envs and iterations must be positive")
         if not (0.0 < self.gamma <= 1.0 and 0.0 <= self.lam <= 1.0):
             raise ValueError(f"gamma must lie in (0, 1] and lam in [0, 1], got gamma={self.gamma}, lam={self.lam}")
-        if not (self.actor_lr > 0 and self.critic_lr > 0 and self.grad_clip > 0):
+        if not (self.optim.actor_lr > 0 and self.optim.critic_lr > 0 and self.optim.grad_clip > 0):
             raise ValueError(
-                f"actor_lr, critic_lr and grad_clip must be positive, got {self.actor_lr}, "
-                f"{self.critic_lr}, {self.grad_clip} (train_critic=False freezes the critic)"
+                f"actor_lr, critic_lr and grad_clip must be positive, got {self.optim.actor_lr}, "
+                f"{self.optim.critic_lr}, {self.optim.grad_clip} (train_critic=False freezes the critic)"
             )
         if not (0.0 <= self.target_alpha <= 1.0 and self.reward_scale > 0):
             raise ValueError(
                 f"target_alpha must lie in [0, 1] and reward_scale be positive, got {self.target_alpha}, "
                 f"{self.reward_scale}"
             )
-        if self.actor not in ("mlp", "visual"):
-            raise ValueError(f"actor must be 'mlp' or 'visual', got {self.actor!r}")
-        if self.actor == "visual" and not self.env.visual:
+        if self.net.actor not in ("mlp", "visual"):
+            raise ValueError(f"actor must be 'mlp' or 'visual', got {self.net.actor!r}")
+        if self.net.actor == "visual" and not self.env.visual:
             raise ValueError("actor='visual' needs EnvConfig(visual=True)")
         if (self.horizon * self.num_envs) % self.critic_minibatches:
             raise ValueError("horizon * num_envs must divide into critic_minibatches")
-        if not self.init_critic and self.actor == "mlp":
+        if not self.init_critic and self.net.actor == "mlp":
             raise ValueError(
                 "init_critic=False is for the visual actor: the privileged actor reads the normaliser, "
                 "which belongs to it"
             )
-        if self.visual_encoder_grad not in ("scan", "batched"):
-            raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.visual_encoder_grad!r}")
+        if self.net.visual_encoder_grad not in ("scan", "batched"):
+            raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.net.visual_encoder_grad!r}")
+
+
+GROUPS = {"net": NetworkConfig, "optim": OptimConfig, "run": RunConfig}
+"""QPGConfig's sub-configs by field name. Their field names are unique across QPGConfig, so a flat name finds its
+group (``seed`` is ``run.seed``)."""
+
+
+def group_of(name: str) -> str | None:
+    """The sub-config holding the field ``name`` ("net", "optim" or "run"), or None for QPGConfig's own fields."""
+    for group, cls in GROUPS.items():
+        if name in cls.__dataclass_fields__:
+            return group
+    return None
+
+
+def replace(cfg: QPGConfig, **changes) -> QPGConfig:
+    """``dataclasses.replace`` that also takes a QPGConfig's sub-config fields by their own names:
+    ``replace(cfg, seed=1, hidden=(64, 64))`` sets ``cfg.run.seed`` and ``cfg.net.hidden`` (any other dataclass is
+    replaced as ``dataclasses.replace`` does)."""
+    if not isinstance(cfg, QPGConfig):
+        return dataclasses.replace(cfg, **changes)
+    top, nested = {}, {}
+    for name, value in changes.items():
+        group = group_of(name)
+        if group is None:
+            top[name] = value
+        else:
+            nested.setdefault(group, {})[name] = value
+    for group, fields in nested.items():
+        top[group] = dataclasses.replace(top.get(group, getattr(cfg, group)), **fields)
+    return dataclasses.replace(cfg, **top)
+
+
+def make_config(**fields) -> QPGConfig:
+    """A QPGConfig from SPEC's defaults with ``fields`` changed, sub-configs' fields by their own names."""
+    return replace(QPGConfig(), **fields)

@@ -25,18 +25,18 @@ class ActorSpec:
     def __init__(self, cfg: QPGConfig):
         hover = cfg.env.params.hover_action
         bias = (float(np.arctanh(hover[0])), 0.0, 0.0, 0.0)
-        self.visual = cfg.actor == "visual"
+        self.visual = cfg.net.actor == "visual"
         if self.visual:
             self.net = VisualActor(
-                features=cfg.visual_features,
-                moments=cfg.visual_moments,
+                features=cfg.net.visual_features,
+                moments=cfg.net.visual_moments,
                 mean_bias=bias,
-                log_std_init=cfg.log_std_init,
+                log_std_init=cfg.net.log_std_init,
             )
             self.carry_dim = self.net.gru
             self.mask_shape = cfg.env.rig.shape
         else:
-            self.net = Actor(cfg.hidden, bias, cfg.log_std_init, cfg.layer_norm)
+            self.net = Actor(cfg.net.hidden, bias, cfg.net.log_std_init, cfg.net.layer_norm)
             self.carry_dim = 0
 
     def init(self, key):
@@ -57,7 +57,7 @@ class ActorSpec:
 
 
 def networks(cfg: QPGConfig):
-    return ActorSpec(cfg), Critic(cfg.hidden, cfg.layer_norm)
+    return ActorSpec(cfg), Critic(cfg.net.hidden, cfg.net.layer_norm)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,7 +14,7 @@ import flax.serialization
 import jax
 import jax.numpy as jnp
 
-from mjx_gap.config import QPGConfig
+from mjx_gap.config import GROUPS, QPGConfig, group_of
 from mjx_gap.env import FIRST_TASK, EnvConfig
 from mjx_gap.plant import PlantParams
 
@@ -33,9 +33,20 @@ def env_config_from_dict(d: dict) -> EnvConfig:
     return EnvConfig(**env)
 
 
+def nest(d: dict) -> dict:
+    """A config dict with the sub-configs' fields written flat (config.json before the sub-configs existed) moved
+    into their groups; a nested dict comes back unchanged."""
+    d = dict(d)
+    for name in [k for k in d if group_of(k) is not None]:
+        d.setdefault(group_of(name), {})[name] = d.pop(name)
+    return d
+
+
 def config_from_dict(d: dict) -> QPGConfig:
-    d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-    return QPGConfig(env=env_config_from_dict(d.pop("env")), **d)
+    d = nest(d)
+    tuples = lambda x: {k: tuple(v) if isinstance(v, list) else v for k, v in x.items()}  # noqa: E731
+    groups = {g: cls(**tuples(d.pop(g, {}))) for g, cls in GROUPS.items()}
+    return QPGConfig(env=env_config_from_dict(d.pop("env")), **groups, **tuples(d))
 
 
 def atomic_write(path: str, data: bytes):
@@ -117,7 +128,10 @@ def load_config(ckpt_dir: str) -> QPGConfig:
                         f"{path} was trained with {prefix}{k}={where[k]!r}, an option this version no longer has"
                     )
                 del where[k]
+    d = nest(d)
     unknown = sorted(set(d) - {f.name for f in dataclasses.fields(QPGConfig)})
+    for group, cls in GROUPS.items():
+        unknown += sorted(f"{group}.{k}" for k in set(d.get(group, {})) - set(cls.__dataclass_fields__))
     unknown += sorted(f"env.{k}" for k in set(d.get("env", {})) - {f.name for f in dataclasses.fields(EnvConfig)})
     if unknown:
         raise ValueError(

@@ -53,15 +53,16 @@ def main(argv=None) -> int:
     if min(a.resumes, a.chunk, a.evals, a.episodes) < 1:
         ap.error("--resumes, --chunk, --evals and --episodes must be positive")
     from mjx_gap.algos.qpg.train import PRESETS, train
+    from mjx_gap.config import replace
     from mjx_gap.env import full_distribution
     from mjx_gap.evaluation import evaluate
     from mjx_gap.policy import load_policy, make_policy
 
-    cfg = dataclasses.replace(PRESETS["qpg"], iterations=a.resumes * a.chunk, eval_every=0, tensorboard=False)
+    cfg = replace(PRESETS["qpg"], iterations=a.resumes * a.chunk, eval_every=0, tensorboard=False)
     episodes = a.episodes
     if a.quick:
         env = dataclasses.replace(cfg.env, episode_steps=60, goal_hold_steps=10)
-        cfg = dataclasses.replace(cfg, env=env, num_envs=16, horizon=8, hidden=(32, 32), critic_epochs=1)
+        cfg = replace(cfg, env=env, num_envs=16, horizon=8, hidden=(32, 32), critic_epochs=1)
         episodes = 16
     jax.monitoring.register_event_duration_secs_listener(_on_duration)
     bad, report = [], []

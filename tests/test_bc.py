@@ -190,10 +190,10 @@ def test_fit_with_other_layer_sizes_starts_fresh_networks(tmp_path):
     d = _synthetic_demos(n_plans=4, steps=20)
     cfg = bt.BCConfig(init_from=EXPERT, updates=200, batch_size=64, lr=3e-3, hidden=(16, 16), val_fraction=0.0)
     qcfg, params, stats, critic, target, hist = bt.fit(cfg, d, log=None)
-    assert qcfg.hidden == (16, 16) and hist[-1]["train_loss"] < hist[0]["train_loss"]
+    assert qcfg.net.hidden == (16, 16) and hist[-1]["train_loss"] < hist[0]["train_loss"]
     bt.save_run(str(tmp_path / "r"), cfg, qcfg, params, stats, critic, target, hist, summary={})
     cfg2, actor2, _, critic2, _ = load_policy(str(tmp_path / "r"))  # loads with the new sizes
-    assert cfg2.hidden == (16, 16)
+    assert cfg2.net.hidden == (16, 16)
     assert {x.shape for x in jax.tree.leaves(actor2)} >= {(29, 16), (16, 16), (16, 4)}
 
 
@@ -265,7 +265,7 @@ def test_fit_with_widen_starts_from_the_same_functions():
     )
     qcfg, params, stats, critic, _, _ = bt.fit(cfg, d, log=None)
     qcfg0, actor0, _, critic0, _ = load_policy(EXPERT)
-    assert qcfg.hidden == (256, 256) and qcfg0.hidden == (128, 128)
+    assert qcfg.net.hidden == (256, 256) and qcfg0.net.hidden == (128, 128)
     obs, _, _ = bt.demo_arrays(d)
     obs = jnp.asarray(obs[:64])
     mu = bt.ActorSpec(qcfg).apply(params, {"privileged": obs}, stats, None)[0]

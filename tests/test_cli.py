@@ -5,6 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from mjx_gap.config import replace
+
 
 def test_expert_overrides_build_a_config():
     from mjx_gap.train.expert import build_config, make_parser
@@ -40,25 +42,24 @@ def test_expert_overrides_build_a_config():
     ]
     ns = make_parser().parse_args(argv)
     cfg = build_config(ns)
-    assert (cfg.num_envs, cfg.horizon, cfg.iterations, cfg.seed, cfg.critic) == (16, 8, 3, 2, False)
+    assert (cfg.num_envs, cfg.horizon, cfg.iterations, cfg.run.seed, cfg.critic) == (16, 8, 3, 2, False)
     assert cfg.env.physics == "mjx" and cfg.env.w_crash == 0.0 and cfg.env.margin == "paper"
     assert cfg.env.gate_roll_max == pytest.approx(math.radians(30.0))
     assert cfg.critic_epochs == 2 and cfg.env.w_center == 4.0 and cfg.env.gate_z == (1.3, 1.5)
-    assert cfg.eval_full is False and cfg.env.margin == "paper"
+    assert cfg.run.eval_full is False and cfg.env.margin == "paper"
     for bad in (["nope=1"], ["env.w_center=abc"], ["eval_full=maybe"]):
         with pytest.raises(SystemExit, match="--set"):
             build_config(make_parser().parse_args(["--preset", "cpu", "--set", *bad]))
 
 
 def test_qpg_roll_preset_is_qpg_with_clearance_and_curriculum():
-    import dataclasses
 
     from mjx_gap.train.expert import build_config, make_parser
 
     cfg = build_config(make_parser().parse_args(["--preset", "qpg_roll"]))
     base = build_config(make_parser().parse_args(["--preset", "qpg"]))
     assert cfg.roll_curriculum and cfg.env.w_clear == 300.0 and not base.roll_curriculum
-    same = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, w_clear=base.env.w_clear), roll_curriculum=False)
+    same = replace(cfg, env=replace(cfg.env, w_clear=base.env.w_clear), roll_curriculum=False)
     assert same == base
 
 
@@ -110,7 +111,6 @@ def test_expert_stop_at_ends_the_call_with_a_checkpoint_and_resumes(tmp_path, ca
 def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
     """`--preset gpu_continue --init-from RUN` resolves to the config stored with pretrained/expert_first (phase 2 of
     its training, DEVIATIONS 22) apart from the per-call time limit; it refuses to run without a run to start from."""
-    import dataclasses
 
     from mjx_gap.rundir import load_config
     from mjx_gap.train.expert import build_config, make_parser
@@ -119,7 +119,7 @@ def test_gpu_continue_preset_is_the_committed_experts_phase_two(tmp_path):
         make_parser().parse_args(["--preset", "gpu_continue", "--init-from", "pretrained/expert_first", "--seed", "10"])
     )
     stored = load_config("pretrained/expert_first")  # its init_from names the folder's path when it was trained
-    assert cfg == dataclasses.replace(stored, max_minutes=0.0, init_from="pretrained/expert_first")
+    assert cfg == replace(stored, max_minutes=0.0, init_from="pretrained/expert_first")
     with pytest.raises(SystemExit, match="--init-from"):
         build_config(make_parser().parse_args(["--preset", "gpu_continue"]))
     with pytest.raises(SystemExit, match="no policy.msgpack"):

@@ -1,6 +1,5 @@
 """Collision work only near the gate: the batched broad phase must give exactly the ungated flags."""
 
-import dataclasses
 import math
 
 import jax
@@ -9,6 +8,7 @@ import numpy as np
 import pytest
 
 from mjx_gap import math as qm
+from mjx_gap.config import make_config, replace
 from mjx_gap.env import EnvConfig, GapEnv, VecEnv
 from mjx_gap.geometry import DRONE_HALF, HALF_THICKNESS, Gate
 from mjx_gap.physics import (
@@ -104,7 +104,7 @@ def test_vecenv_gated_steps_identical(physics):
     cfg = EnvConfig(physics=physics, start_near_gate=0.5, near_gate_distance=(0.0, 0.3), near_gate_lateral=0.3)
     e = 16
     plain = VecEnv(GapEnv(cfg), e)
-    gated = VecEnv(GapEnv(dataclasses.replace(cfg, collision_capacity=0.25)), e)
+    gated = VecEnv(GapEnv(replace(cfg, collision_capacity=0.25)), e)
     state = plain.reset(jax.random.PRNGKey(2))
     actions = jax.random.uniform(jax.random.PRNGKey(3), (5, e, 4), minval=-1.0, maxval=1.0)
 
@@ -130,13 +130,12 @@ def test_capacity_validated():
 def test_qpg_iteration_same_with_gating():
     """The differentiated rollout through the gated batch step gives the ungated loss and gradient."""
     from mjx_gap.algos.qpg.train import make_trainer
-    from mjx_gap.config import QPGConfig
 
     env = EnvConfig(physics="jax", start_near_gate=0.5, near_gate_distance=(0.0, 0.3))
-    cfg = QPGConfig(env=env, num_envs=8, horizon=4, hidden=(16, 16), critic_epochs=1, critic_minibatches=1)
+    cfg = make_config(env=env, num_envs=8, horizon=4, hidden=(16, 16), critic_epochs=1, critic_minibatches=1)
     out = []
     for capacity in (0.0, 0.25):
-        c = dataclasses.replace(cfg, env=dataclasses.replace(env, collision_capacity=capacity))
+        c = replace(cfg, env=replace(env, collision_capacity=capacity))
         init, it = make_trainer(c)
         _, m = it(init(jax.random.PRNGKey(0)))
         out.append(m)

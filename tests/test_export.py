@@ -1,11 +1,11 @@
 """ONNX export (mjx_gap.export) against the JAX policies it was written from, in onnxruntime."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+from mjx_gap.config import make_config, replace
 
 ort = pytest.importorskip("onnxruntime")
 
@@ -18,7 +18,7 @@ def _rollout_obs(env_cfg, policy, worlds: int, steps: int):
     """Observations of ``worlds`` episodes flown ``steps`` steps by ``policy`` (pure-JAX physics): a list, one per step."""
     from mjx_gap.env import GapEnv
 
-    env = GapEnv(dataclasses.replace(env_cfg, physics="jax"))
+    env = GapEnv(replace(env_cfg, physics="jax"))
     s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), worlds))
     act = jax.jit(jax.vmap(lambda o, c: policy.apply(policy.params, o, c)))
     step = jax.jit(jax.vmap(env.step))
@@ -47,13 +47,12 @@ def test_expert_matches_the_jax_policy_on_recorded_observations(ckpt):
 def test_visual_actor_matches_step_by_step_with_its_gru_state_carried():
     """A visual actor (random weights) flown 50 steps: onnxruntime, fed its own ``carry_out`` back, gives the JAX
     policy's actions and GRU states on the recorded masks."""
-    from mjx_gap.config import QPGConfig
     from mjx_gap.env import PRIVILEGED_DIM, EnvConfig
     from mjx_gap.export import visual_model
     from mjx_gap.networks import RunningStats
     from mjx_gap.policy import ActorSpec, make_policy
 
-    cfg = QPGConfig(actor="visual", env=EnvConfig(visual=True, physics="jax"))
+    cfg = make_config(actor="visual", env=EnvConfig(visual=True, physics="jax"))
     spec = ActorSpec(cfg)
     params = spec.init(jax.random.PRNGKey(1))
     policy = make_policy(cfg, params, RunningStats.create(PRIVILEGED_DIM))
@@ -102,7 +101,7 @@ def test_exported_expert_flies_the_episodes_the_jax_policy_flies():
     from mjx_gap.policy import load_policy, make_policy
 
     cfg, ap, stats, _, _ = load_policy("pretrained/expert")
-    env_cfg = dataclasses.replace(full_distribution(cfg.env), physics="jax", gate_roll_max=0.5)
+    env_cfg = replace(full_distribution(cfg.env), physics="jax", gate_roll_max=0.5)
     key = jax.random.PRNGKey(0)
     got = fly_onnx(checkpoint_model("pretrained/expert"), env_cfg, key, 12)
     pol = make_policy(cfg, ap, stats)

@@ -1,7 +1,5 @@
 """QPG pieces against plain loops and hand-worked values; the trainer end to end on a tiny run."""
 
-import dataclasses
-
 import jax
 import jax.flatten_util
 import jax.numpy as jnp
@@ -9,6 +7,7 @@ import numpy as np
 import pytest
 
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
+from mjx_gap.config import make_config, replace
 
 
 def td_lambda_reference(r, d, v, gamma, lam):
@@ -87,12 +86,11 @@ def test_learning_rates_decay_over_the_whole_run():
     """The critic takes epochs x minibatches updates per iteration: its schedule must span all of them
     (a schedule counted in iterations would reach 0 after 1/16 of the run)."""
     from mjx_gap.algos.qpg.train import lr_schedules
-    from mjx_gap.config import QPGConfig
 
-    cfg = QPGConfig(iterations=1000, critic_epochs=8, critic_minibatches=4)
+    cfg = make_config(iterations=1000, critic_epochs=8, critic_minibatches=4)
     actor, critic = lr_schedules(cfg)
-    assert float(actor(500)) == pytest.approx(cfg.actor_lr / 2)
-    assert float(critic(500 * 32)) == pytest.approx(cfg.critic_lr / 2)
+    assert float(actor(500)) == pytest.approx(cfg.optim.actor_lr / 2)
+    assert float(critic(500 * 32)) == pytest.approx(cfg.optim.critic_lr / 2)
     assert float(critic(999 * 32)) > 0.0
 
 
@@ -104,8 +102,8 @@ def curriculum_run(tmp_path_factory):
 
     from mjx_gap.algos.qpg.train import PRESETS, train
 
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
-    cfg = dataclasses.replace(
+    env = replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
+    cfg = replace(
         PRESETS["cpu"],
         env=env,
         num_envs=8,
@@ -138,7 +136,7 @@ def test_trainer_runs_resumes_exactly_and_evaluates(curriculum_run):
     half = train(cfg, str(root / "b"), log=quiet, stop_at=2)
     assert int(half.iteration) == 2
     with pytest.raises(ValueError, match="different config"):
-        train(dataclasses.replace(cfg, seed=1), str(root / "b"), log=quiet)
+        train(replace(cfg, seed=1), str(root / "b"), log=quiet)
     res = train(cfg, str(root / "b"), log=quiet)  # resumes from iteration 2, the curriculum's range with it
     assert int(res.iteration) == 4 and float(res.gate_roll_max) == float(full.gate_roll_max)
     for a_, b_ in zip(jax.tree.leaves(full.actor_params), jax.tree.leaves(res.actor_params)):
@@ -160,18 +158,19 @@ def test_trainer_runs_resumes_exactly_and_evaluates(curriculum_run):
     assert best["iteration"] == int(rows[np.argmax(rows[:, 1]), 0]) and best["eval_success"] == rows[:, 1].max()
     _, bap, bstats, _, _ = load_policy(str(root / "a" / "best"))
     key = jax.random.PRNGKey(10_000 + best["iteration"] - 1)
-    again = evaluate(full_distribution(cfg.env), make_policy(cfg, bap, bstats), key, cfg.eval_envs, batch=cfg.eval_envs)
+    again = evaluate(
+        full_distribution(cfg.env), make_policy(cfg, bap, bstats), key, cfg.run.eval_envs, batch=cfg.run.eval_envs
+    )
     assert again["success"] == best["eval_success"]
 
 
 def test_value_grad_weight_warmup_and_ramp():
     from mjx_gap.algos.qpg.train import value_grad_weight
-    from mjx_gap.config import QPGConfig
 
-    cfg = QPGConfig(value_grad_warmup=10, value_grad_ramp=4)
+    cfg = make_config(value_grad_warmup=10, value_grad_ramp=4)
     w = [float(value_grad_weight(cfg, jnp.asarray(i))) for i in (0, 9, 10, 11, 13, 100)]
     assert w == pytest.approx([0.0, 0.0, 0.25, 0.5, 1.0, 1.0])
-    assert float(value_grad_weight(QPGConfig(value_grad_warmup=0, value_grad_ramp=1), jnp.asarray(0))) == 1.0
+    assert float(value_grad_weight(make_config(value_grad_warmup=0, value_grad_ramp=1), jnp.asarray(0))) == 1.0
 
 
 def test_state_features_mask_the_action_channels_of_the_observation():
@@ -206,8 +205,8 @@ def test_evaluation_compiles_once_per_architecture():
     from mjx_gap.evaluation import _eval_runner, evaluate
     from mjx_gap.policy import make_policy
 
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4)
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1)
+    env = replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4)
+    cfg = replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1)
     init, _ = make_trainer(cfg)
     a, b = init(jax.random.PRNGKey(0)), init(jax.random.PRNGKey(1))
     before = _eval_runner.cache_info().misses
@@ -226,8 +225,8 @@ def test_evaluate_mean_return_equals_a_plain_loop_over_single_world_steps():
     from mjx_gap.evaluation import evaluate
     from mjx_gap.policy import make_policy
 
-    env_cfg = dataclasses.replace(PRESETS["cpu"].env, physics="jax", episode_steps=60, goal_hold_steps=4)
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env_cfg, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1)
+    env_cfg = replace(PRESETS["cpu"].env, physics="jax", episode_steps=60, goal_hold_steps=4)
+    cfg = replace(PRESETS["cpu"], env=env_cfg, num_envs=4, horizon=4, hidden=(16, 16), critic_epochs=1)
     ts = make_trainer(cfg)[0](jax.random.PRNGKey(3))
     actor = make_policy(cfg, ts.actor_params, ts.obs_stats)
     env, key = GapEnv(env_cfg), jax.random.PRNGKey(5)
@@ -257,10 +256,9 @@ def test_roll_curriculum_widens_on_success_and_caps():
     import math
 
     from mjx_gap.algos.qpg.train import initial_roll, widen_roll
-    from mjx_gap.config import QPGConfig
     from mjx_gap.env import EnvConfig
 
-    cfg = QPGConfig(
+    cfg = make_config(
         env=EnvConfig(gate_roll_max=math.radians(25)),
         roll_curriculum=True,
         roll_start_deg=10,
@@ -273,7 +271,7 @@ def test_roll_curriculum_widens_on_success_and_caps():
     r1 = widen_roll(cfg, r0, 0.6)
     assert r1 == pytest.approx(math.radians(20))
     assert widen_roll(cfg, r1, 0.9) == pytest.approx(math.radians(25))  # capped at the env's range
-    off = dataclasses.replace(cfg, roll_curriculum=False)
+    off = replace(cfg, roll_curriculum=False)
     assert initial_roll(off) == pytest.approx(math.radians(25)) and widen_roll(off, r0, 1.0) == r0
 
 
@@ -308,11 +306,11 @@ def test_curriculum_run_records_its_range_and_init_from_copies(curriculum_run):
     assert [float(r.split(",")[2]) for r in rows[1:]] == pytest.approx([0, 30, 60])
     assert os.path.exists(root / "a" / "metrics.csv")
     # fine-tuning starts from the run's networks (the same trainer otherwise: its compilation is cached)
-    ft = dataclasses.replace(cfg, init_from=str(root / "a"), seed=5)
+    ft = replace(cfg, init_from=str(root / "a"), seed=5)
     _, ap, stats, _, _ = load_policy(str(root / "a"))
     ts2 = train(ft, str(root / "ft"), log=lambda *_: None, stop_at=0)
     init, _ = make_trainer(ft)
-    fresh = init(jax.random.PRNGKey(ft.seed))
+    fresh = init(jax.random.PRNGKey(ft.run.seed))
     moved = [float(np.abs(a - b).max()) for a, b in zip(jax.tree.leaves(ts2.actor_params), jax.tree.leaves(ap))]
     assert max(moved) < 0.05  # one small step from the loaded weights ...
     far = [float(np.abs(a - b).max()) for a, b in zip(jax.tree.leaves(fresh.actor_params), jax.tree.leaves(ap))]
@@ -330,17 +328,16 @@ def test_curriculum_run_records_its_range_and_init_from_copies(curriculum_run):
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(ValueError, match="init_critic=False"):
-        dataclasses.replace(cfg, init_from=str(root / "a"), init_critic=False)
+        replace(cfg, init_from=str(root / "a"), init_critic=False)
 
 
 def test_mastered_roll_reads_the_curriculum(tmp_path):
     import math
 
     from mjx_gap.algos.qpg.train import mastered_roll
-    from mjx_gap.config import QPGConfig
     from mjx_gap.env import EnvConfig
 
-    cfg = QPGConfig(env=EnvConfig(gate_roll_max=math.radians(90)), roll_curriculum=True, roll_threshold=0.6)
+    cfg = make_config(env=EnvConfig(gate_roll_max=math.radians(90)), roll_curriculum=True, roll_threshold=0.6)
     d = tmp_path / "run"
     d.mkdir()
     (d / "curriculum.csv").write_text(
@@ -348,7 +345,7 @@ def test_mastered_roll_reads_the_curriculum(tmp_path):
         "100,1,0,0.8,0.8,0.2,0,10\n200,2,10,0.7,0.7,0.3,0,20\n300,3,20,0.3,0.3,0.7,0,20\n"
     )
     assert mastered_roll(str(d), cfg) == pytest.approx(math.radians(10))  # the widest range that passed
-    plain = dataclasses.replace(cfg, roll_curriculum=False, env=EnvConfig(gate_roll_max=0.0))
+    plain = replace(cfg, roll_curriculum=False, env=EnvConfig(gate_roll_max=0.0))
     assert mastered_roll(str(d), plain) == 0.0
 
 
@@ -391,11 +388,11 @@ def test_obs_gradient_changes_the_actor_gradient_and_not_the_loss():
     same rollout and loss, another (finite) gradient."""
     from mjx_gap.algos.qpg.train import PRESETS, trainer_parts
 
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, physics="jax")
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=2, horizon=6, hidden=(8, 8), critic_epochs=1)
+    env = replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, physics="jax")
+    cfg = replace(PRESETS["cpu"], env=env, num_envs=2, horizon=6, hidden=(8, 8), critic_epochs=1)
     out = {}
     for flag in (False, True):
-        parts = trainer_parts(dataclasses.replace(cfg, obs_gradient=flag))
+        parts = trainer_parts(replace(cfg, obs_gradient=flag))
         ts = parts["init"](jax.random.PRNGKey(0))
         eps = jax.random.normal(jax.random.PRNGKey(1), (cfg.horizon, cfg.num_envs, 4))
         out[flag] = jax.value_and_grad(parts["rollout_loss"], has_aux=True)(ts.actor_params, ts, eps)
@@ -412,12 +409,10 @@ def test_train_state_types_are_a_fixed_point_of_the_iteration(actor):
     twice per run (fresh, then strong-typed or restored from a checkpoint)."""
     from mjx_gap.algos.qpg.train import PRESETS, make_trainer
 
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
+    env = replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
     if actor == "visual":
-        env = dataclasses.replace(env, visual=True, cameras="forward")
-    cfg = dataclasses.replace(
-        PRESETS["cpu"], env=env, num_envs=2, horizon=2, hidden=(8, 8), critic_epochs=1, actor=actor
-    )
+        env = replace(env, visual=True, cameras="forward")
+    cfg = replace(PRESETS["cpu"], env=env, num_envs=2, horizon=2, hidden=(8, 8), critic_epochs=1, actor=actor)
     init, iteration = make_trainer(cfg)
     ts = jax.eval_shape(init, jax.random.PRNGKey(0))
     out, _ = jax.eval_shape(iteration, ts)
@@ -448,13 +443,12 @@ def test_drop_rows_after_keeps_the_header_and_the_rows_up_to_the_iteration(tmp_p
 def test_runs_that_differ_in_host_fields_share_one_compiled_iteration():
     """make_trainer keys its cache on the config without RUN_ONLY's fields (seed, init_from, evaluation and
     checkpoint cadence, time limit): those runs share the jitted functions; any field the iteration reads does not."""
-    import dataclasses
 
-    from mjx_gap.algos.qpg.train import QPGConfig, make_trainer
+    from mjx_gap.algos.qpg.train import make_trainer
 
-    base = QPGConfig(num_envs=4, horizon=2, hidden=(8,))
-    same = dataclasses.replace(base, seed=7, init_from="runs/x", eval_every=3, max_minutes=2.0, tensorboard=False)
+    base = make_config(num_envs=4, horizon=2, hidden=(8,))
+    same = replace(base, seed=7, init_from="runs/x", eval_every=3, max_minutes=2.0, tensorboard=False)
     assert make_trainer(same) is make_trainer(base)
-    other = dataclasses.replace(base, env=dataclasses.replace(base.env, w_clear=base.env.w_clear + 1.0))
+    other = replace(base, env=replace(base.env, w_clear=base.env.w_clear + 1.0))
     assert make_trainer(other) is not make_trainer(base)
-    assert make_trainer(dataclasses.replace(base, gamma=0.9)) is not make_trainer(base)
+    assert make_trainer(replace(base, gamma=0.9)) is not make_trainer(base)

@@ -2,7 +2,6 @@
 curriculum. One config for both, so that the single-run iteration compiles once."""
 
 import csv
-import dataclasses
 import math
 
 import jax
@@ -10,6 +9,7 @@ import numpy as np
 import pytest
 
 from mjx_gap.algos.qpg.train import PRESETS, train, train_seeds
+from mjx_gap.config import replace
 from mjx_gap.rundir import load_config
 
 
@@ -35,11 +35,11 @@ def _rows(path):
 
 @pytest.fixture(scope="module")
 def cfg():
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
+    env = replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10, gate_roll_max=math.pi / 2)
     # no periodic evaluation (it would add a compilation); the evaluations and curriculum are train's, per run. The
     # roll curriculum is on (at 0°, the preset's level gates, until an evaluation widens it) so that the curriculum
     # test compiles no other trainer.
-    return dataclasses.replace(
+    return replace(
         PRESETS["cpu"],
         env=env,
         num_envs=2,
@@ -63,7 +63,7 @@ def test_seeds_in_one_program_match_single_runs_and_resume(tmp_path, cfg):
     runs = train_seeds(cfg, str(tmp_path / "m"), [3, 5], log=quiet, stop_at=2)
     single = train(cfg, str(tmp_path / "s"), log=quiet, stop_at=2)
     assert [int(r.iteration) for r in runs] == [2, 2]
-    assert load_config(str(tmp_path / "m" / "seed_5")) == dataclasses.replace(cfg, seed=5)
+    assert load_config(str(tmp_path / "m" / "seed_5")) == replace(cfg, seed=5)
     for a, b in zip(jax.tree.leaves(runs[1].actor_params), jax.tree.leaves(single.actor_params)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
     assert any(
@@ -106,8 +106,8 @@ def test_each_seed_keeps_its_own_curriculum(tmp_path, cfg, monkeypatch):
     import mjx_gap.algos.qpg.train as qt
 
     widen = qt.widen_roll
-    monkeypatch.setattr(qt, "widen_roll", lambda c, roll, success: widen(c, roll, 1.0) if c.seed == 3 else roll)
-    cur = dataclasses.replace(cfg, eval_every=1, eval_envs=2)  # the fixture's trainer: evaluation is the host's
+    monkeypatch.setattr(qt, "widen_roll", lambda c, roll, success: widen(c, roll, 1.0) if c.run.seed == 3 else roll)
+    cur = replace(cfg, eval_every=1, eval_envs=2)  # the fixture's trainer: evaluation is the host's
     runs = train_seeds(cur, str(tmp_path / "m"), [3, 5], log=lambda *_: None, stop_at=2)
     assert [math.degrees(float(r.gate_roll_max)) for r in runs] == pytest.approx([60.0, 0.0], abs=1e-4)
     steps = {

@@ -9,12 +9,13 @@ import pytest
 
 SCRIPT = textwrap.dedent(
     """
-    import dataclasses, sys
+    import sys
     import jax, numpy as np
     from mjx_gap.algos.qpg.train import PRESETS, make_trainer, shard_state
+    from mjx_gap.config import replace
     assert len(jax.devices()) == 2, jax.devices()
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
-    cfg = dataclasses.replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, hidden=(32, 32), critic_epochs=1)
+    env = replace(PRESETS["cpu"].env, episode_steps=40, goal_hold_steps=10)
+    cfg = replace(PRESETS["cpu"], env=env, num_envs=8, horizon=8, hidden=(32, 32), critic_epochs=1)
     init, it = make_trainer(cfg)
     a = init(jax.random.PRNGKey(0))
     b = shard_state(a)

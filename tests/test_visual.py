@@ -1,7 +1,5 @@
 """Stage 2: the visual actor inside the same trainer; warm start; recurrent state handling."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,7 +7,7 @@ import optax
 import pytest
 
 from mjx_gap.algos.qpg.train import PRESETS, make_trainer, train, trainer_parts
-from mjx_gap.config import QPGConfig
+from mjx_gap.config import make_config, replace
 from mjx_gap.env import PRIVILEGED_DIM, EnvConfig
 from mjx_gap.evaluation import evaluate
 from mjx_gap.networks import RunningStats
@@ -18,8 +16,8 @@ from mjx_gap.rundir import save_policy_run
 
 
 def tiny_stage1():
-    env = dataclasses.replace(PRESETS["cpu"].env, episode_steps=30, goal_hold_steps=5)
-    return dataclasses.replace(
+    env = replace(PRESETS["cpu"].env, episode_steps=30, goal_hold_steps=5)
+    return replace(
         PRESETS["cpu"],
         env=env,
         num_envs=4,
@@ -34,7 +32,7 @@ def tiny_stage1():
 
 def test_visual_needs_visual_env():
     with pytest.raises(ValueError, match="visual"):
-        QPGConfig(actor="visual")
+        make_config(actor="visual")
 
 
 @pytest.fixture(scope="module")
@@ -51,10 +49,10 @@ def warm_visual(tmp_path_factory):
     stats1 = RunningStats.create(PRIVILEGED_DIM).update(jax.random.normal(jax.random.PRNGKey(13), (8, PRIVILEGED_DIM)))
     save_policy_run(str(root / "s1"), s1, actor.init(jax.random.PRNGKey(10)), stats1, cp1, tp1)
     # episodes of exactly two horizons, all worlds starting together (desync off)
-    env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
+    env = replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
     # the encoder's gradient batched over the horizon (the same gradient: test below; at the tests' XLA level 0 the
     # convolutions' backward pass inside the scan costs about 30 s an iteration)
-    vcfg = dataclasses.replace(
+    vcfg = replace(
         s1,
         actor="visual",
         env=env,
@@ -90,10 +88,10 @@ def test_warm_start_copies_critic_and_visual_policy_evaluates(warm_visual):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # frozen: still the stage-1 critic
     np.testing.assert_array_equal(np.asarray(stats1.mean), np.asarray(ts.obs_stats.mean))
     cfg2, ap, st, _, _ = load_policy(str(root / "s2"))
-    assert cfg2.actor == "visual"
+    assert cfg2.net.actor == "visual"
     ev = evaluate(cfg2.env, make_policy(cfg2, ap, st), jax.random.PRNGKey(0), 2, batch=2)
     assert ev["episodes"] == 2
-    bad = dataclasses.replace(vcfg, hidden=(8,), train_critic=True)
+    bad = replace(vcfg, hidden=(8,), train_critic=True)
     with pytest.raises(ValueError, match="layer sizes"):
         train(bad, str(root / "s3"), log=lambda *_: None)
 
@@ -102,14 +100,14 @@ def test_batched_encoder_gradient_is_the_scan_gradient():
     """visual_encoder_grad="batched" (features with the encoder stopped, ∂L/∂f_t through zero offsets, one batched
     VJP of the encoder over the horizon's masks) gives the loss, trajectory and gradient of the scan's own."""
     with pytest.raises(ValueError, match="visual_encoder_grad"):
-        dataclasses.replace(tiny_stage1(), visual_encoder_grad="loop")
+        replace(tiny_stage1(), visual_encoder_grad="loop")
     s1 = tiny_stage1()
-    env = dataclasses.replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
-    cfg = dataclasses.replace(s1, actor="visual", env=env, visual_moments=True)
+    env = replace(s1.env, visual=True, cameras="forward", episode_steps=8, goal_hold_steps=1)
+    cfg = replace(s1, actor="visual", env=env, visual_moments=True)
     eps = jax.random.normal(jax.random.PRNGKey(3), (cfg.horizon, cfg.num_envs, 4))
     out = {}
     for mode in ("scan", "batched"):
-        parts = trainer_parts(dataclasses.replace(cfg, visual_encoder_grad=mode))
+        parts = trainer_parts(replace(cfg, visual_encoder_grad=mode))
         ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
         out[mode] = jax.jit(parts["actor_gradient"])(ts.actor_params, ts, eps)
     (loss_a, (_, traj_a)), grad_a = out["scan"]
@@ -205,7 +203,7 @@ def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
     from mjx_gap.rundir import config_to_dict
     from mjx_gap.train.visual import build_config, make_parser
 
-    s1 = dataclasses.replace(tiny_stage1(), log_std_init=-2.5, value_grad_warmup=7)
+    s1 = replace(tiny_stage1(), log_std_init=-2.5, value_grad_warmup=7)
     (tmp_path / "s1").mkdir()
     (tmp_path / "s1" / "config.json").write_text(json.dumps({"config": config_to_dict(s1)}))  # as train writes it
 
@@ -213,8 +211,8 @@ def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
         return build_config(make_parser().parse_args(["--critic-from", str(tmp_path / "s1"), *argv]))
 
     warm = cfg()
-    assert warm.actor == "visual" and warm.env.visual and warm.critic_from == str(tmp_path / "s1")
-    assert warm.log_std_init == -2.5 and warm.hidden == s1.hidden and warm.value_grad_warmup == 0
+    assert warm.net.actor == "visual" and warm.env.visual and warm.critic_from == str(tmp_path / "s1")
+    assert warm.net.log_std_init == -2.5 and warm.net.hidden == s1.net.hidden and warm.value_grad_warmup == 0
     cold = cfg("--cold-start")
     assert cold.critic_from == "" and cold.value_grad_warmup == 7 and cold.env == warm.env
     assert cold.init_critic and cfg("--set", "init_from=runs/d").init_critic  # (only with init_from, below)

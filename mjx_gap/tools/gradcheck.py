@@ -62,7 +62,7 @@ def actor_check(cfg, ts: TrainState, key, alphas=(1e-4, 3e-4, 1e-3, 3e-3, 1e-2))
 def critic_check(cfg, policy, target_params, stats, state, key, mc_steps: int, eps: float = 0.02) -> dict:
     """Correlation over the batch ``state`` of ∇_x V · d with the Monte-Carlo directional derivative of the return."""
     env = GapEnv(cfg.env)
-    critic = Critic(cfg.hidden, cfg.layer_norm)
+    critic = Critic(cfg.net.hidden, cfg.net.layer_norm)
     n = _worlds(state)
     d = jax.random.normal(key, (n, 6))
     d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
@@ -123,7 +123,7 @@ def diagnose(
     )
     obs_gradient = cfg.obs_gradient if obs_gradient is None else obs_gradient
     cfg = dataclasses.replace(cfg, env=env_cfg, num_envs=envs, critic_minibatches=1, obs_gradient=obs_gradient)
-    if cfg.actor != "mlp":
+    if cfg.net.actor != "mlp":
         raise ValueError("gradcheck takes a privileged (mlp) expert checkpoint")
     k_reset, k_actor, k_dir = jax.random.split(jax.random.PRNGKey(seed), 3)
     env = GapEnv(env_cfg)

@@ -22,7 +22,7 @@ import os
 import sys
 
 from mjx_gap.algos.qpg.train import PRESETS, train
-from mjx_gap.config import QPGConfig
+from mjx_gap.config import GROUPS, QPGConfig, group_of, replace
 from mjx_gap.env import EnvConfig
 from mjx_gap.evaluation import evaluate
 from mjx_gap.policy import make_policy
@@ -68,24 +68,29 @@ def build_config(a) -> QPGConfig:
     apply_sets(a.set, over, env_over)
     if env_over:
         over["env"] = dataclasses.replace(over.get("env", cfg.env), **env_over)
-    return dataclasses.replace(cfg, **over)
+    return replace(cfg, **over)
 
 
 def apply_sets(items, over: dict, env_over: dict):
-    """Parse ``--set KEY=VALUE`` items into the QPGConfig overrides ``over`` and, for ``env.FIELD``, the EnvConfig
-    overrides ``env_over`` (both updated in place)."""
+    """Parse ``--set KEY=VALUE`` items into the QPGConfig overrides ``over`` (a sub-config's field by its own name,
+    ``seed``, or as ``run.seed``) and, for ``env.FIELD``, the EnvConfig overrides ``env_over`` (both updated in
+    place)."""
     for item in items or ():
         key, _, value = item.partition("=")
         if key.startswith("env."):
             env_over[key[4:]] = parse_field(EnvConfig, key[4:], value)
         else:
-            over[key] = parse_field(QPGConfig, key, value)
+            prefix, _, name = key.rpartition(".")  # a sub-config's field by its own name or as GROUP.FIELD
+            group = prefix or group_of(name)
+            if group and group not in GROUPS:
+                raise SystemExit(f"--set {key}: no config group {group!r} (groups: env, {', '.join(GROUPS)})")
+            over[name] = parse_field(GROUPS[group] if group else QPGConfig, name, value)
 
 
 def parse_field(cls, name: str, value: str):
     """Parse ``value`` for the dataclass field ``cls.name`` by the type of its default."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    if name not in fields or name in ("env", "params"):
+    if name not in fields or name in ("env", "params", *GROUPS):
         raise SystemExit(f"--set: {cls.__name__} has no settable field {name!r} (fields: {', '.join(fields)})")
     default = fields[name].default
     try:
@@ -209,17 +214,17 @@ def main(argv=None):
             num_envs=cfg.num_envs,
             horizon=cfg.horizon,
             iterations=cfg.iterations,
-            seed=cfg.seed,
-            hidden=cfg.hidden,
+            seed=cfg.run.seed,
+            hidden=cfg.net.hidden,
         )
         print(f"stage 1 (PPO) physics={cfg.env.physics} envs={pcfg.num_envs} h={pcfg.horizon} -> {out}")
         train_ppo(
             pcfg,
             out,
-            eval_every=cfg.eval_every,
-            eval_envs=cfg.eval_envs,
-            max_minutes=cfg.max_minutes,
-            checkpoint_every=cfg.checkpoint_every,
+            eval_every=cfg.run.eval_every,
+            eval_envs=cfg.run.eval_envs,
+            max_minutes=cfg.run.max_minutes,
+            checkpoint_every=cfg.run.checkpoint_every,
             resume=not a.no_resume,
         )
         print(f"metrics: {out}/metrics.csv  eval: {out}/eval.csv")

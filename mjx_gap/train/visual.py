@@ -20,7 +20,7 @@ import os
 import sys
 
 from mjx_gap.algos.qpg.train import train
-from mjx_gap.config import QPGConfig
+from mjx_gap.config import QPGConfig, group_of, make_config
 from mjx_gap.rundir import load_config
 from mjx_gap.train.expert import apply_sets
 
@@ -46,7 +46,7 @@ INHERITED = (
 def build_config(a) -> QPGConfig:
     if a.critic_from:
         stage1 = load_config(a.critic_from)
-        over = {k: getattr(stage1, k) for k in INHERITED}
+        over = {k: getattr(getattr(stage1, group_of(k)) if group_of(k) else stage1, k) for k in INHERITED}
         env = stage1.env
     else:
         over, env = {}, QPGConfig().env
@@ -68,7 +68,7 @@ def build_config(a) -> QPGConfig:
     apply_sets(a.set, over, env_over)
     if not warm and not a.bptt and over.get("init_from"):  # a cold start that fine-tunes a run takes its actor alone
         over["init_critic"] = False
-    return QPGConfig(env=dataclasses.replace(env, **env_over), **over)
+    return make_config(env=dataclasses.replace(env, **env_over), **over)
 
 
 def make_parser() -> argparse.ArgumentParser:

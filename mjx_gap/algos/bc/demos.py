@@ -157,8 +157,8 @@ def _load_mlp_policy(run_dir: str):
     from mjx_gap.policy import load_policy, make_policy
 
     cfg, actor, stats, _, _ = load_policy(run_dir)
-    if cfg.actor != "mlp":
-        raise ValueError(f"{run_dir}: needs a privileged (mlp) policy, not {cfg.actor!r}")
+    if cfg.net.actor != "mlp":
+        raise ValueError(f"{run_dir}: needs a privileged (mlp) policy, not {cfg.net.actor!r}")
     return make_policy(cfg, actor, stats)
 
 

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mjx_gap.config import replace
 from mjx_gap.env import PRIVILEGED_DIM
 from mjx_gap.networks import RunningStats, widen_mlp
 from mjx_gap.policy import ActorSpec, load_policy, networks
@@ -92,11 +93,13 @@ def fit(cfg: BCConfig, demos: dict, log=print):
     """Clone the demonstrations. Returns (qpg config, actor params, normaliser, critic, target, history), history a
     list of dicts (update, train loss, validation loss) every 10 % of the updates."""
     qcfg = load_config(cfg.init_from)
-    if qcfg.actor != "mlp":
-        raise ValueError(f"{cfg.init_from}: behaviour cloning is for the privileged (mlp) actor, not {qcfg.actor!r}")
+    if qcfg.net.actor != "mlp":
+        raise ValueError(
+            f"{cfg.init_from}: behaviour cloning is for the privileged (mlp) actor, not {qcfg.net.actor!r}"
+        )
     _, actor_params, stats, critic, target = load_policy(cfg.init_from)
-    if cfg.hidden and tuple(cfg.hidden) != tuple(qcfg.hidden):
-        qcfg = dataclasses.replace(qcfg, hidden=tuple(cfg.hidden))
+    if cfg.hidden and tuple(cfg.hidden) != tuple(qcfg.net.hidden):
+        qcfg = replace(qcfg, hidden=tuple(cfg.hidden))
         k_a, k_c = jax.random.split(jax.random.PRNGKey(cfg.seed))
         if cfg.widen:
             wide = lambda p, k: widen_mlp(p, cfg.hidden, k, cfg.widen_noise)  # noqa: E731

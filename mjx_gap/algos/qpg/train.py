@@ -28,7 +28,7 @@ import optax
 from flax import struct
 
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
-from mjx_gap.config import QPGConfig
+from mjx_gap.config import QPGConfig, make_config, replace
 from mjx_gap.env import (
     FIRST_TASK,
     PRIVILEGED_DIM,
@@ -61,7 +61,7 @@ STATE_FEATURES = np.array([True] * 7 + [False] * 3 + [True] * 15 + [False] * 4)
 # CPU preset: trains end to end in minutes on 2 cores (pure-JAX physics, small batch) and learns the level gate: level
 # gates with near-gate / past-gate starts, a centring term and log σ = -2 (every other reset field is SPEC's). The miss
 # termination stays off: with it the short run learns to hover short of the gate.
-_CPU = QPGConfig(
+_CPU = make_config(
     env=dataclasses.replace(
         EnvConfig(**FIRST_TASK),
         physics="jax",
@@ -86,7 +86,7 @@ _CPU = QPGConfig(
 # GPU preset of the first task: the cpu recipe at 1,024 envs with MJX physics, the automatic roll curriculum from 0°
 # and the hover weight 40 (a drone that must hold the goal against the approach's momentum needs the larger weight).
 # Resumable: repeat the command with the same --out and --max-minutes per call.
-_GPU = dataclasses.replace(
+_GPU = replace(
     _CPU,
     env=dataclasses.replace(
         _CPU.env, physics="mjx", gate_roll_max=EnvConfig().gate_roll_max, w_hover=40.0, miss_terminates=True
@@ -101,7 +101,7 @@ _GPU = dataclasses.replace(
 # 25,000 iterations) on SPEC's revised task, the full reset distribution from the first iteration and no start
 # curriculum. It trains with the pure-JAX full model (the analytic OBB test flags collisions; the gradient is the
 # surrogate's either way) and is evaluated with MJX physics.
-_QPG = QPGConfig(
+_QPG = make_config(
     env=EnvConfig(physics="jax"),
     hidden=(256, 256, 256),
     layer_norm=False,
@@ -121,7 +121,7 @@ PRESETS = {
     "gpu": _GPU,
     # the second phase of pretrained/expert_first: fine-tune a `gpu` run (init_from: train.expert's --init-from)
     # with fresh optimisers, lower learning rates, no value-gradient warm-up and the roll curriculum from ±60°
-    "gpu_continue": dataclasses.replace(
+    "gpu_continue": replace(
         _GPU,
         iterations=3500,
         actor_lr=2e-4,
@@ -132,7 +132,7 @@ PRESETS = {
     ),
     "bptt": QPGConfig(critic=False, horizon=500, num_envs=256),
     "no_value_grad": QPGConfig(value_grad=False),
-    "gpu_short": QPGConfig(num_envs=1024, eval_every=100, eval_envs=1024, checkpoint_every=100),
+    "gpu_short": make_config(num_envs=1024, eval_every=100, eval_envs=1024, checkpoint_every=100),
 }
 
 
@@ -179,14 +179,14 @@ def lr_schedules(cfg: QPGConfig):
     actor_updates = cfg.iterations
     critic_updates = cfg.iterations * cfg.critic_epochs * cfg.critic_minibatches
     return (
-        optax.linear_schedule(cfg.actor_lr, 0.0, actor_updates),
-        optax.linear_schedule(cfg.critic_lr, 0.0, critic_updates),
+        optax.linear_schedule(cfg.optim.actor_lr, 0.0, actor_updates),
+        optax.linear_schedule(cfg.optim.critic_lr, 0.0, critic_updates),
     )
 
 
 def _optimizers(cfg: QPGConfig):
     def opt(sched):
-        return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(sched, *cfg.betas))
+        return optax.chain(optax.clip_by_global_norm(cfg.optim.grad_clip), optax.adam(sched, *cfg.optim.betas))
 
     actor_sched, critic_sched = lr_schedules(cfg)
     return opt(actor_sched), opt(critic_sched)
@@ -214,7 +214,7 @@ def make_trainer(cfg: QPGConfig):
 
     Cached per (hashable, frozen) config, ``RUN_ONLY`` fields aside, so repeated ``train`` calls (a resumed run, the
     phases of ``train_phases`` at one weight, runs that differ in their seed) reuse the compiled functions."""
-    return _make_trainer(dataclasses.replace(cfg, **RUN_ONLY))
+    return _make_trainer(replace(cfg, **RUN_ONLY))
 
 
 @functools.lru_cache(maxsize=8)
@@ -346,7 +346,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
 
     def actor_gradient(actor_params, ts: TrainState, eps):
         """((loss, aux), gradient) of rollout_loss with respect to the actor's parameters."""
-        if not (actor.visual and cfg.visual_encoder_grad == "batched"):
+        if not (actor.visual and cfg.net.visual_encoder_grad == "batched"):
             return jax.value_and_grad(rollout_loss, has_aux=True)(actor_params, ts, eps)
         n_feat = jax.eval_shape(lambda m: encode_masks(actor.net, actor_params, m), jnp.zeros(actor.mask_shape))
         offsets = jnp.zeros((h, e, *n_feat.shape), n_feat.dtype)
@@ -498,7 +498,7 @@ def train(cfg: QPGConfig, out_dir: str, resume: bool = True, log=print, stop_at:
     """Train with progress output, CSV metrics, periodic evaluation and resumable checkpoints.
 
     ``stop_at`` ends this call after that iteration (with a checkpoint); running again resumes exactly."""
-    return _train_runs(cfg, [out_dir], [cfg.seed], resume, log, stop_at)[0]
+    return _train_runs(cfg, [out_dir], [cfg.run.seed], resume, log, stop_at)[0]
 
 
 def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=print) -> str | None:
@@ -509,7 +509,7 @@ def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=
     critic, target critic and normaliser with fresh optimisers (``init_from``), the first from ``cfg.init_from`` or
     random initialisation. The result is the last phase's ``best`` (its best periodic evaluation), or its last
     policy where no evaluation succeeded; its config.json and policy.msgpack are copied to ``out_dir``, which then
-    evaluates like any run. ``cfg.max_minutes`` (if set) bounds the whole call: a phase stopped by it ends the call
+    evaluates like any run. ``cfg.run.max_minutes`` (if set) bounds the whole call: a phase stopped by it ends the call
     (None is returned), and running again resumes the phase that was under way. Returns the result's directory."""
     phases = [(float(w), int(n)) for w, n in phases]
     if not phases or any(n < 1 or n > cfg.iterations or w < 0 for w, n in phases):
@@ -517,13 +517,13 @@ def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=
     prev, t0 = cfg.init_from, time.time()
     for k, (w, n) in enumerate(phases, 1):
         d = os.path.join(out_dir, f"phase{k}")
-        left = cfg.max_minutes - (time.time() - t0) / 60  # a phase begun past the limit trains one iteration
+        left = cfg.run.max_minutes - (time.time() - t0) / 60  # a phase begun past the limit trains one iteration
         log(f"phase {k}/{len(phases)}: w_clear {w:g}, {n} iterations -> {d}")
-        phase = dataclasses.replace(
+        phase = replace(
             cfg,
             env=dataclasses.replace(cfg.env, w_clear=w),
             init_from=prev,
-            max_minutes=max(left, 1e-6) if cfg.max_minutes > 0 else 0.0,
+            max_minutes=max(left, 1e-6) if cfg.run.max_minutes > 0 else 0.0,
         )
         if int(train(phase, d, resume=resume, log=log, stop_at=n).iteration) < n:
             return None  # stopped by the time limit: the same call again goes on from here
@@ -581,10 +581,10 @@ def _start_run(cfg: QPGConfig, out_dir: str, init, resume: bool, log) -> tuple[T
     seconds it already has."""
     os.makedirs(out_dir, exist_ok=True)
     ckpt = os.path.join(out_dir, "checkpoint.msgpack")
-    ts = init(jax.random.PRNGKey(cfg.seed))
+    ts = init(jax.random.PRNGKey(cfg.run.seed))
     if resume and os.path.exists(ckpt):
         saved = load_config(out_dir)
-        if dataclasses.replace(saved, max_minutes=cfg.max_minutes) != cfg:  # a time limit may change per call
+        if replace(saved, max_minutes=cfg.run.max_minutes) != cfg:  # a time limit may change per call
             raise ValueError(f"{out_dir} holds a run with a different config; use another --out or --no-resume")
         with open(ckpt, "rb") as f:
             ts = flax.serialization.from_bytes(ts, f.read())
@@ -607,8 +607,8 @@ def _start_run(cfg: QPGConfig, out_dir: str, init, resume: bool, log) -> tuple[T
 def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: bool, log, stop_at) -> list:
     """The training loop of ``train`` (one run) and ``train_seeds`` (several, vmapped)."""
     n = len(out_dirs)
-    cfgs = [dataclasses.replace(cfg, seed=s) for s in seeds]
-    init, iteration = make_trainer(cfgs[0]) if n == 1 else make_seeds_trainer(dataclasses.replace(cfg, seed=0))
+    cfgs = [replace(cfg, seed=s) for s in seeds]
+    init, iteration = make_trainer(cfgs[0]) if n == 1 else make_seeds_trainer(replace(cfg, seed=0))
     t_start = time.time()
     started = [_start_run(c, d, init, resume, log) for c, d in zip(cfgs, out_dirs)]
     train_seconds = [e for _, e in started]
@@ -629,7 +629,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
         log(f"already at iteration {start_it} (iterations {cfg.iterations}, stop at {stop_at})")
         return [run_ts(k) for k in range(n)]
     rolls = [float(run_ts(k).gate_roll_max) for k in range(n)]
-    tbs = [tensorboard_writer(d, log) if cfg.tensorboard else None for d in out_dirs]
+    tbs = [tensorboard_writer(d, log) if cfg.run.tensorboard else None for d in out_dirs]
     for d in out_dirs:  # rows written after the checkpoint a killed process last wrote are done again now
         for name in ("metrics.csv", "eval.csv", "curriculum.csv"):
             drop_rows_after(os.path.join(d, name), start_it)
@@ -654,7 +654,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                 tb_scalars(tbs[k], "train", row, it + 1)
             t_last = now
             rate = (now - t_start) / (it + 1 - start_it)
-            if (it + 1) % max(1, min(10, cfg.eval_every or 10)) == 0 or it == start_it:
+            if (it + 1) % max(1, min(10, cfg.run.eval_every or 10)) == 0 or it == start_it:
                 eta = _fmt_time(rate * (cfg.iterations - it - 1))
                 if n == 1:
                     log(
@@ -669,10 +669,10 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                         f"succ(train) {per('train_success')} coll {per('train_collision')}  {rate:.2f}s/it ETA {eta}"
                     )
             last = it + 1 == cfg.iterations
-            over = (cfg.max_minutes > 0 and (now - t_start) / 60 > cfg.max_minutes) or (
+            over = (cfg.run.max_minutes > 0 and (now - t_start) / 60 > cfg.run.max_minutes) or (
                 stop_at is not None and it + 1 >= stop_at
             )
-            if cfg.eval_every and ((it + 1) % cfg.eval_every == 0 or last or over):
+            if cfg.run.eval_every and ((it + 1) % cfg.run.eval_every == 0 or last or over):
                 for k in range(n):
                     new_roll = _evaluate_run(
                         cfgs[k],
@@ -690,7 +690,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                         roll = jnp.asarray(new_roll, jnp.float32)
                         ts = ts.replace(gate_roll_max=roll if n == 1 else ts.gate_roll_max.at[k].set(roll))
                 t_last = time.time()
-            if (it + 1) % cfg.checkpoint_every == 0 or last or over:
+            if (it + 1) % cfg.run.checkpoint_every == 0 or last or over:
                 for k in range(n):
                     files[k].flush()
                     save_checkpoint(out_dirs[k], cfgs[k], run_ts(k), dict(train_seconds=train_seconds[k]))
@@ -715,8 +715,8 @@ def _evaluate_run(
     policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
     new_roll = roll
     if cfg.roll_curriculum and roll < cfg.env.gate_roll_max - 1e-6:
-        stage_env = limit_gate_roll(full_distribution(cfg.env) if cfg.eval_full else cfg.env, roll)
-        sev = evaluate(stage_env, policy, jax.random.PRNGKey(20_000 + it), cfg.eval_envs, batch=cfg.eval_envs)
+        stage_env = limit_gate_roll(full_distribution(cfg.env) if cfg.run.eval_full else cfg.env, roll)
+        sev = evaluate(stage_env, policy, jax.random.PRNGKey(20_000 + it), cfg.run.eval_envs, batch=cfg.run.eval_envs)
         new_roll = widen_roll(cfg, roll, sev["success"])
         log(
             f"  {prefix}curriculum @ {it + 1}: success {sev['success']:.3f} on roll ±{math.degrees(roll):.0f}°"
@@ -743,7 +743,11 @@ def _evaluate_run(
     # always on the full reset distribution, whatever curriculum trains
     key = jax.random.PRNGKey(10_000 + it)
     ev = evaluate(
-        full_distribution(cfg.env) if cfg.eval_full else cfg.env, policy, key, cfg.eval_envs, batch=cfg.eval_envs
+        full_distribution(cfg.env) if cfg.run.eval_full else cfg.env,
+        policy,
+        key,
+        cfg.run.eval_envs,
+        batch=cfg.run.eval_envs,
     )
     erow = dict(
         iteration=it + 1, minutes=train_seconds / 60, **{k: v for k, v in ev.items() if not isinstance(v, dict)}
@@ -765,6 +769,6 @@ def _evaluate_run(
         f"  {prefix}eval @ {it + 1}: success {ev['success']:.3f} clean {ev['clean']:.3f} traversed {ev['traversed']:.3f} "
         f"collision {ev['collision']:.3f} floor {ev['floor']:.3f} out {ev['out_of_bounds']:.3f} "
         f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m return {ev['mean_return']:.0f} "
-        f"({cfg.eval_envs} episodes)"
+        f"({cfg.run.eval_envs} episodes)"
     )
     return new_roll
