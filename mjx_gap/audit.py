@@ -24,7 +24,6 @@ task (touches terminate) it must also put every failed sequence below ``hover_st
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 
 import jax
@@ -32,8 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_gap import math as qm
-from mjx_gap.env import FIRST_TASK, EnvConfig, GapEnv
+from mjx_gap.env import FIRST_TASK, EnvConfig, GapEnv, RewardConfig, make_env
 from mjx_gap.geometry import Gate, box_gate_collision, point_in_opening
+from mjx_gap.groups import replace
 from mjx_gap.physics import QuadState
 
 GAMMA = 0.99
@@ -112,7 +112,7 @@ def sequence_return(
         cross = int(np.argmax(passed))
         miss[cross] = not bool(inside[cross])
     ends = (hit & config.collision_terminates) | (miss & config.miss_terminates)
-    r = r - config.w_collision * (hit | (miss & config.miss_terminates))  # as the env charges it, step by step
+    r = r - config.reward.w_collision * (hit | (miss & config.miss_terminates))  # as the env charges it, step by step
     steps = n if not ends.any() else int(np.argmax(ends)) + 1
     return float(np.sum(gamma ** np.arange(steps) * r[:steps])), bool(hit.any() | miss.any())
 
@@ -175,8 +175,8 @@ def _threshold(lo: dict, hi: dict, a: str, b: str) -> float:
 
 def clear_threshold(config: EnvConfig, speeds=SPEEDS) -> float:
     """The smallest ``w_clear`` for which the audit's verdict (without its first-task part) holds; inf if none."""
-    lo = audit(dataclasses.replace(config, w_clear=0.0), speeds)
-    hi = audit(dataclasses.replace(config, w_clear=1.0), speeds)
+    lo = audit(replace(config, w_clear=0.0), speeds)
+    hi = audit(replace(config, w_clear=1.0), speeds)
     need = max(_threshold(lo, hi, a, b) for a, b in _pairs(lo))
     cleans = [k for k in lo if k.startswith("clean")]
     for b in (k for k in lo if k.startswith(FAILING) and lo[k][1]):
@@ -189,20 +189,20 @@ def main():
 
     ap = argparse.ArgumentParser(description="Reward audit of SPEC §6.")
     ap.add_argument("--margin", default="speed", choices=("speed", "paper"))
-    ap.add_argument("--w-hover", type=float, default=EnvConfig.w_hover)
-    ap.add_argument("--w-clear", type=float, default=EnvConfig.w_clear)
+    ap.add_argument("--w-hover", type=float, default=RewardConfig.w_hover)
+    ap.add_argument("--w-clear", type=float, default=RewardConfig.w_clear)
     ap.add_argument("--first-task", action="store_true", help="SPEC's first task (env.FIRST_TASK; --w-clear ignored)")
     ap.add_argument("--w-collision", type=float, default=None, help="override the collision penalty")
     a = ap.parse_args()
-    cfg = EnvConfig(physics="jax", margin=a.margin, w_hover=a.w_hover, w_clear=a.w_clear)
+    cfg = make_env(physics="jax", margin=a.margin, w_hover=a.w_hover, w_clear=a.w_clear)
     if a.first_task:
-        cfg = dataclasses.replace(cfg, **FIRST_TASK)
+        cfg = replace(cfg, **FIRST_TASK)
     if a.w_collision is not None:
-        cfg = dataclasses.replace(cfg, w_collision=a.w_collision)
+        cfg = replace(cfg, w_collision=a.w_collision)
     res = audit(cfg)
     print(
-        f"reward audit: margin={cfg.margin}, w_hover={cfg.w_hover:g}, w_clear={cfg.w_clear:g}, "
-        f"w_collision={cfg.w_collision:g}, collisions end episodes: {cfg.collision_terminates}, gamma={GAMMA}"
+        f"reward audit: margin={cfg.reward.margin}, w_hover={cfg.reward.w_hover:g}, w_clear={cfg.reward.w_clear:g}, "
+        f"w_collision={cfg.reward.w_collision:g}, collisions end episodes: {cfg.collision_terminates}, gamma={GAMMA}"
     )
     print(f"{'sequence':<16}{'return':>12}  touched or missed")
     for k, (r, c) in res.items():

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 
+from mjx_gap import groups
 from mjx_gap.env import EnvConfig
+from mjx_gap.groups import replace
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,35 +174,13 @@ class QPGConfig:
             raise ValueError(f"visual_encoder_grad must be 'scan' or 'batched', got {self.net.visual_encoder_grad!r}")
 
 
-GROUPS = {"net": NetworkConfig, "optim": OptimConfig, "run": RunConfig}
-"""QPGConfig's sub-configs by field name. Their field names are unique across QPGConfig, so a flat name finds its
-group (``seed`` is ``run.seed``)."""
+QPGConfig.GROUPS = {"net": NetworkConfig, "optim": OptimConfig, "run": RunConfig}
+GROUPS = QPGConfig.GROUPS
 
 
 def group_of(name: str) -> str | None:
-    """The sub-config holding the field ``name`` ("net", "optim" or "run"), or None for QPGConfig's own fields."""
-    for group, cls in GROUPS.items():
-        if name in cls.__dataclass_fields__:
-            return group
-    return None
-
-
-def replace(cfg: QPGConfig, **changes) -> QPGConfig:
-    """``dataclasses.replace`` that also takes a QPGConfig's sub-config fields by their own names:
-    ``replace(cfg, seed=1, hidden=(64, 64))`` sets ``cfg.run.seed`` and ``cfg.net.hidden`` (any other dataclass is
-    replaced as ``dataclasses.replace`` does)."""
-    if not isinstance(cfg, QPGConfig):
-        return dataclasses.replace(cfg, **changes)
-    top, nested = {}, {}
-    for name, value in changes.items():
-        group = group_of(name)
-        if group is None:
-            top[name] = value
-        else:
-            nested.setdefault(group, {})[name] = value
-    for group, fields in nested.items():
-        top[group] = dataclasses.replace(top.get(group, getattr(cfg, group)), **fields)
-    return dataclasses.replace(cfg, **top)
+    """The sub-config of QPGConfig holding the field ``name`` ("net", "optim" or "run"), or None."""
+    return groups.group_of(QPGConfig, name)
 
 
 def make_config(**fields) -> QPGConfig:

@@ -17,6 +17,7 @@ from flax import struct
 
 from mjx_gap import math as qm
 from mjx_gap.geometry import SHAPES, Gate, obb_corners, point_in_opening
+from mjx_gap.groups import replace
 from mjx_gap.physics import (
     BACKENDS,
     QuadState,
@@ -37,6 +38,56 @@ MARGIN_MODES = ("speed", "paper")
 
 
 @dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """The reward (SPEC §6): the terms' weights and widths, the margin's form and the one-time penalties of the
+    first task."""
+
+    w_prog: float = 1.0
+    """Weight of r_prog, the velocity towards the target (SPEC §6)."""
+    w_align: float = 8.0
+    """Weight of r_align, the attitude alignment near the gate (SPEC §6)."""
+    w_margin: float = 12.0
+    """Weight of r_margin, the corners' clearance margin (SPEC §6)."""
+    w_hover: float = 10.0
+    """Weight of r_hover, holding at the goal after P (SPEC §6)."""
+    w_action: float = 0.01
+    """Weight of r_action, the action and action-change cost (SPEC §6)."""
+    w_collision: float = 0.0
+    """Penalty of a collision (or a terminating miss): once, at the termination, with ``collision_terminates``;
+    otherwise at every control step in contact. 0 by SPEC's revision (no jumps in the reward)."""
+    w_crash: float = 0.0
+    """One-time penalty for the other terminations (floor, out of bounds, non-finite); 0 by SPEC's revision."""
+    w_clear: float = 10.0
+    """Weight of the continuous clearance cost r_clear = −Σ_j d·tanh(max(−m_j, 0)/d) · exp(−(c^g_{j,x}/σ_clear)²)
+    · max(‖v‖, 1 m/s), m_j the clearance of OBB corner j to the opening's edges (negative: protruding), d the bar
+    width 0.1 m (a corner further out passes beside the frame: a miss, charged as a deep touch). It is the
+    depth by which the box sticks out of the opening, summed over corners, per metre flown near the gate plane, so
+    a touch costs the same at any speed; its gradient is in the gate plane (align and centre, not back off). The audit
+    ranks every clean pass above every touching one at 1-8 m/s already without it, so side-by-side QPG runs set the
+    weight (docs/DEVIATIONS.md, R2)."""
+    sigma_clear: float = 0.1
+    """Width of r_clear's window about the gate plane [m] (the slab is ±0.025 m; the box's half length 0.18 m)."""
+    margin: str = "speed"
+    """"speed": paper margin × clip(v^g_x / v_ref, 0, 1) × sg(1 - P) (default); "paper": as written."""
+    v_ref: float = 5.0
+    """Forward speed at which the speed-weighted margin pays in full [m/s]."""
+    w_center: float = 0.0
+    """Weight of the optional centring term r_center = −‖p^g_yz‖² · exp(−(p^g_x/σ_c)²) · sg(1 − P) (0: off)."""
+    sigma_center: float = 1.0
+    """σ_c of the centring term [m]."""
+    sigma_x: float = 0.6
+    """σ_x of the gate-plane window of r_align and r_margin [m] (SPEC §6)."""
+    sigma_p: float = 0.25
+    """σ_p of r_hover's distance term [m] (SPEC §6)."""
+    sigma_v: float = 0.5
+    """σ_v of r_hover's speed term [m/s] (SPEC §6)."""
+
+    def __post_init__(self):
+        if self.margin not in MARGIN_MODES:
+            raise ValueError(f"margin must be one of {MARGIN_MODES}, got {self.margin!r}")
+
+
+@dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Task configuration; every default is SPEC's value (§4-§8) or a recorded deviation (docs/DEVIATIONS.md)."""
 
@@ -44,6 +95,8 @@ class EnvConfig:
     """Full-model backend: "mjx" (MuJoCo MJX contacts) or "jax" (paper equations, analytic OBB test)."""
     params: PlantParams = PlantParams()
     """Plant parameters (nominal by default; PlantParams.revised() for the plant revision)."""
+    reward: RewardConfig = RewardConfig()
+    """The reward's weights and shapes (SPEC §6)."""
     episode_steps: int = 500
     """Control steps per episode (5 s at 100 Hz)."""
     dt: float = 0.01
@@ -96,54 +149,13 @@ class EnvConfig:
     """Training curriculum: probability that an episode starts already past the gate (0.3-2.0 m beyond it,
     lateral and vertical offsets as above, P = 1, counted as a clean crossing), so the critic sees the
     value of the hover phase before the policy reaches it. Evaluation uses 0 (``full_distribution``)."""
-    # reward (SPEC §6)
-    w_prog: float = 1.0
-    """Weight of r_prog, the velocity towards the target (SPEC §6)."""
-    w_align: float = 8.0
-    """Weight of r_align, the attitude alignment near the gate (SPEC §6)."""
-    w_margin: float = 12.0
-    """Weight of r_margin, the corners' clearance margin (SPEC §6)."""
-    w_hover: float = 10.0
-    """Weight of r_hover, holding at the goal after P (SPEC §6)."""
-    w_action: float = 0.01
-    """Weight of r_action, the action and action-change cost (SPEC §6)."""
     collision_terminates: bool = False
     """A collision ends the episode (SPEC's first version). False (SPEC's revision): ``collided`` latches and the
     flight goes on through the frame, whose contacts only detect; success is decided as before."""
-    w_collision: float = 0.0
-    """Penalty of a collision (or a terminating miss): once, at the termination, with ``collision_terminates``;
-    otherwise at every control step in contact. 0 by SPEC's revision (no jumps in the reward)."""
     miss_terminates: bool = False
     """Crossing the gate plane with the centroid outside the opening (flying around the frame) ends the episode
     with the collision penalty, as a collision would. Off by SPEC's revision: ``w_clear`` charges a flight around
     the frame continuously (its corners pass the gate plane far outside the opening)."""
-    w_crash: float = 0.0
-    """One-time penalty for the other terminations (floor, out of bounds, non-finite); 0 by SPEC's revision."""
-    w_clear: float = 10.0
-    """Weight of the continuous clearance cost r_clear = −Σ_j d·tanh(max(−m_j, 0)/d) · exp(−(c^g_{j,x}/σ_clear)²)
-    · max(‖v‖, 1 m/s), m_j the clearance of OBB corner j to the opening's edges (negative: protruding), d the bar
-    width 0.1 m (a corner further out passes beside the frame: a miss, charged as a deep touch). It is the
-    depth by which the box sticks out of the opening, summed over corners, per metre flown near the gate plane, so
-    a touch costs the same at any speed; its gradient is in the gate plane (align and centre, not back off). The audit
-    ranks every clean pass above every touching one at 1-8 m/s already without it, so side-by-side QPG runs set the
-    weight: 10 beat 0 on level gates in 4 of 5 seeds, while 100 and 1,000 kept the drones from trying."""
-    sigma_clear: float = 0.1
-    """Width of r_clear's window about the gate plane [m] (the slab is ±0.025 m; the box's half length 0.18 m)."""
-    margin: str = "speed"
-    """"speed": paper margin × clip(v^g_x / v_ref, 0, 1) × sg(1 - P) (default); "paper": as written."""
-    v_ref: float = 5.0
-    """Forward speed at which the speed-weighted margin pays in full [m/s]."""
-    w_center: float = 0.0
-    """Weight of the optional centring term r_center = −‖p^g_yz‖² · exp(−(p^g_x/σ_c)²) · sg(1 − P) (0: off)."""
-    sigma_center: float = 1.0
-    """σ_c of the centring term [m]."""
-    sigma_x: float = 0.6
-    """σ_x of the gate-plane window of r_align and r_margin [m] (SPEC §6)."""
-    sigma_p: float = 0.25
-    """σ_p of r_hover's distance term [m] (SPEC §6)."""
-    sigma_v: float = 0.5
-    """σ_v of r_hover's speed term [m/s] (SPEC §6)."""
-    # termination / success (SPEC §5)
     z_min: float = 0.05
     """Termination below this height [m] (SPEC §5)."""
     max_distance: float = 4.0
@@ -169,7 +181,6 @@ class EnvConfig:
     tested; if more are near, all are tested. The flags equal those of 0 (test every world, per-world ``step``);
     only the work differs: most worlds are far from their gates at any step, and the contact test dominates a
     step's cost."""
-
     grad_model: str = "surrogate"
     """What the gradient of a step goes through: "surrogate" (the paper's simplified model, joined to the full model's
     state by alignment) or "full" (an ablation: the pure-JAX full model itself, every substep). "full" takes effect
@@ -183,8 +194,6 @@ class EnvConfig:
             raise ValueError(f"physics must be one of {BACKENDS}, got {self.physics!r}")
         if self.gate_shape not in SHAPES:
             raise ValueError(f"gate_shape must be one of {SHAPES}, got {self.gate_shape!r}")
-        if self.margin not in MARGIN_MODES:
-            raise ValueError(f"margin must be one of {MARGIN_MODES}, got {self.margin!r}")
         if self.cameras not in ("two", "forward"):
             raise ValueError(f"cameras must be 'two' or 'forward', got {self.cameras!r}")
         if self.episode_steps < self.goal_hold_steps:
@@ -195,6 +204,15 @@ class EnvConfig:
     @property
     def rig(self):
         return TWO_CAMERAS if self.cameras == "two" else FORWARD_CAMERA
+
+
+EnvConfig.GROUPS = {"reward": RewardConfig}
+
+
+def make_env(**fields) -> EnvConfig:
+    """An EnvConfig from SPEC's defaults with ``fields`` changed, the reward's fields by their own names
+    (``make_env(physics="jax", w_clear=0.0)``)."""
+    return replace(EnvConfig(), **fields)
 
 
 # SPEC's first version of the task, for the runs made with it and side-by-side comparisons: a collision or a miss
@@ -401,22 +419,24 @@ class GapEnv:
         to_target = qm.normalize(target - quad.pos)
         r_prog = jnp.dot(quad.vel, jax.lax.stop_gradient(to_target))
         p_g = gate.to_gate_frame(quad.pos)
-        gauss_x = jnp.exp(-((p_g[0] / c.sigma_x) ** 2))
+        gauss_x = jnp.exp(-((p_g[0] / c.reward.sigma_x) ** 2))
         z_g = gate.rot().T @ qm.quat_to_rot(quad.quat)[:, 2]
         r_align = -(z_g[0] ** 2 + z_g[1] ** 2) * gauss_x * p_before
         corners_g = gate.to_gate_frame(obb_corners(quad.pos, quad.quat))  # (8, 3)
         half_w, half_h = _half_extent(gate)
         m = jnp.minimum(half_w - jnp.abs(corners_g[:, 1]), half_h - jnp.abs(corners_g[:, 2]))
         sigma_m = 0.5 * half_h
-        margin = jnp.sum(jnp.tanh(m / sigma_m) * jnp.exp(-((corners_g[:, 0] / c.sigma_x) ** 2)))
-        if c.margin == "speed":
+        margin = jnp.sum(jnp.tanh(m / sigma_m) * jnp.exp(-((corners_g[:, 0] / c.reward.sigma_x) ** 2)))
+        if c.reward.margin == "speed":
             v_gx = jnp.dot(gate.rot()[:, 0], quad.vel)
-            margin = margin * jnp.clip(v_gx / c.v_ref, 0.0, 1.0) * p_before
+            margin = margin * jnp.clip(v_gx / c.reward.v_ref, 0.0, 1.0) * p_before
         d_goal = qm.safe_norm(goal - quad.pos)
-        r_hover = jnp.exp(-((d_goal / c.sigma_p) ** 2) - (qm.safe_norm(quad.vel) / c.sigma_v) ** 2) * p_after
+        r_hover = (
+            jnp.exp(-((d_goal / c.reward.sigma_p) ** 2) - (qm.safe_norm(quad.vel) / c.reward.sigma_v) ** 2) * p_after
+        )
         r_action = -jnp.sum(action**2) - jnp.sum((action - prev_action) ** 2)
-        r_center = -jnp.sum(p_g[1:] ** 2) * jnp.exp(-((p_g[0] / c.sigma_center) ** 2)) * p_before
-        window = jnp.exp(-((corners_g[:, 0] / c.sigma_clear) ** 2))
+        r_center = -jnp.sum(p_g[1:] ** 2) * jnp.exp(-((p_g[0] / c.reward.sigma_center) ** 2)) * p_before
+        window = jnp.exp(-((corners_g[:, 0] / c.reward.sigma_clear) ** 2))
         protrusion = CLEAR_DEPTH * jnp.tanh(jnp.maximum(-m, 0.0) / CLEAR_DEPTH)  # saturates past the frame's bars
         r_clear = -jnp.sum(protrusion * window) * jnp.maximum(qm.safe_norm(quad.vel), 1.0)
         return {
@@ -433,17 +453,17 @@ class GapEnv:
         """Weighted sum of the terms, minus the one-time penalties of a collision or another crash."""
         c = self.config
         r = (
-            c.w_prog * terms["r_prog"]
-            + c.w_align * terms["r_align"]
-            + c.w_margin * terms["r_margin"]
-            + c.w_hover * terms["r_hover"]
-            + c.w_action * terms["r_action"]
-            + c.w_center * terms["r_center"]
-            + c.w_clear * terms["r_clear"]
+            c.reward.w_prog * terms["r_prog"]
+            + c.reward.w_align * terms["r_align"]
+            + c.reward.w_margin * terms["r_margin"]
+            + c.reward.w_hover * terms["r_hover"]
+            + c.reward.w_action * terms["r_action"]
+            + c.reward.w_center * terms["r_center"]
+            + c.reward.w_clear * terms["r_clear"]
         )
-        r = r - c.w_collision * collided.astype(r.dtype)
+        r = r - c.reward.w_collision * collided.astype(r.dtype)
         if crashed is not None:
-            r = r - c.w_crash * (crashed & ~collided).astype(r.dtype)
+            r = r - c.reward.w_crash * (crashed & ~collided).astype(r.dtype)
         return r
 
     # ------------------------------------------------------------------- step
@@ -499,7 +519,7 @@ class GapEnv:
         terminated = (hit & c.collision_terminates) | (missed & c.miss_terminates) | crashed
         terms = self.reward_terms(x_new, gate, state.goal, passed, action, state.prev_action)
         reward = self.total_reward(terms, penalised, crashed)
-        reward = jnp.where(finite, reward, -c.w_crash)
+        reward = jnp.where(finite, reward, -c.reward.w_crash)
 
         step = state.step + 1
         truncated = (step >= c.episode_steps) & ~terminated
@@ -510,8 +530,8 @@ class GapEnv:
 
         metrics = dict(terms)
         metrics.update(
-            r_collision=-c.w_collision * penalised.astype(jnp.float32),
-            r_crash=-c.w_crash * (crashed & ~penalised).astype(jnp.float32),
+            r_collision=-c.reward.w_collision * penalised.astype(jnp.float32),
+            r_crash=-c.reward.w_crash * (crashed & ~penalised).astype(jnp.float32),
             speed=qm.safe_norm(sg(x_new.vel)),
             traversed=passed,
             clean=clean,

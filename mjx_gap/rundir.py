@@ -14,8 +14,9 @@ import flax.serialization
 import jax
 import jax.numpy as jnp
 
-from mjx_gap.config import GROUPS, QPGConfig, group_of
-from mjx_gap.env import FIRST_TASK, EnvConfig
+from mjx_gap import groups
+from mjx_gap.config import GROUPS, QPGConfig
+from mjx_gap.env import FIRST_TASK, EnvConfig, RewardConfig
 from mjx_gap.plant import PlantParams
 
 
@@ -23,30 +24,35 @@ def config_to_dict(cfg) -> dict:
     return dataclasses.asdict(cfg)
 
 
+def _tuples(d: dict) -> dict:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+
 def env_config_from_dict(d: dict) -> EnvConfig:
-    """The EnvConfig of a config.json (lists back to tuples)."""
-    env = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    """The EnvConfig of a config.json (lists back to tuples; the reward's fields may be written flat)."""
+    env = _tuples(groups.nest(EnvConfig, d))
     env["params"] = PlantParams(**env["params"])
     env.setdefault("miss_terminates", False)  # written before the option existed: those runs trained without it
-    for k in ("collision_terminates", "w_clear"):  # written before SPEC's revision: the first task
-        env.setdefault(k, FIRST_TASK[k])
-    return EnvConfig(**env)
+    # written before SPEC's revision: the first task
+    env.setdefault("collision_terminates", FIRST_TASK["collision_terminates"])
+    reward = _tuples(env.pop("reward", {}))
+    reward.setdefault("w_clear", FIRST_TASK["w_clear"])
+    return EnvConfig(reward=RewardConfig(**reward), **env)
 
 
 def nest(d: dict) -> dict:
     """A config dict with the sub-configs' fields written flat (config.json before the sub-configs existed) moved
-    into their groups; a nested dict comes back unchanged."""
-    d = dict(d)
-    for name in [k for k in d if group_of(k) is not None]:
-        d.setdefault(group_of(name), {})[name] = d.pop(name)
+    into their groups, the environment's too; a nested dict comes back unchanged."""
+    d = groups.nest(QPGConfig, d)
+    if "env" in d:
+        d["env"] = groups.nest(EnvConfig, d["env"])
     return d
 
 
 def config_from_dict(d: dict) -> QPGConfig:
     d = nest(d)
-    tuples = lambda x: {k: tuple(v) if isinstance(v, list) else v for k, v in x.items()}  # noqa: E731
-    groups = {g: cls(**tuples(d.pop(g, {}))) for g, cls in GROUPS.items()}
-    return QPGConfig(env=env_config_from_dict(d.pop("env")), **groups, **tuples(d))
+    subs = {g: cls(**_tuples(d.pop(g, {}))) for g, cls in GROUPS.items()}
+    return QPGConfig(env=env_config_from_dict(d.pop("env")), **subs, **_tuples(d))
 
 
 def atomic_write(path: str, data: bytes):
@@ -132,7 +138,9 @@ def load_config(ckpt_dir: str) -> QPGConfig:
     unknown = sorted(set(d) - {f.name for f in dataclasses.fields(QPGConfig)})
     for group, cls in GROUPS.items():
         unknown += sorted(f"{group}.{k}" for k in set(d.get(group, {})) - set(cls.__dataclass_fields__))
-    unknown += sorted(f"env.{k}" for k in set(d.get("env", {})) - {f.name for f in dataclasses.fields(EnvConfig)})
+    env = d.get("env", {})
+    unknown += sorted(f"env.{k}" for k in set(env) - {f.name for f in dataclasses.fields(EnvConfig)})
+    unknown += sorted(f"env.reward.{k}" for k in set(env.get("reward", {})) - set(RewardConfig.__dataclass_fields__))
     if unknown:
         raise ValueError(
             f"{path} has fields this version does not know ({', '.join(unknown)}): written by another "

@@ -43,10 +43,10 @@ def test_expert_overrides_build_a_config():
     ns = make_parser().parse_args(argv)
     cfg = build_config(ns)
     assert (cfg.num_envs, cfg.horizon, cfg.iterations, cfg.run.seed, cfg.critic) == (16, 8, 3, 2, False)
-    assert cfg.env.physics == "mjx" and cfg.env.w_crash == 0.0 and cfg.env.margin == "paper"
+    assert cfg.env.physics == "mjx" and cfg.env.reward.w_crash == 0.0 and cfg.env.reward.margin == "paper"
     assert cfg.env.gate_roll_max == pytest.approx(math.radians(30.0))
-    assert cfg.critic_epochs == 2 and cfg.env.w_center == 4.0 and cfg.env.gate_z == (1.3, 1.5)
-    assert cfg.run.eval_full is False and cfg.env.margin == "paper"
+    assert cfg.critic_epochs == 2 and cfg.env.reward.w_center == 4.0 and cfg.env.gate_z == (1.3, 1.5)
+    assert cfg.run.eval_full is False and cfg.env.reward.margin == "paper"
     for bad in (["nope=1"], ["env.w_center=abc"], ["eval_full=maybe"]):
         with pytest.raises(SystemExit, match="--set"):
             build_config(make_parser().parse_args(["--preset", "cpu", "--set", *bad]))
@@ -58,8 +58,8 @@ def test_qpg_roll_preset_is_qpg_with_clearance_and_curriculum():
 
     cfg = build_config(make_parser().parse_args(["--preset", "qpg_roll"]))
     base = build_config(make_parser().parse_args(["--preset", "qpg"]))
-    assert cfg.roll_curriculum and cfg.env.w_clear == 300.0 and not base.roll_curriculum
-    same = replace(cfg, env=replace(cfg.env, w_clear=base.env.w_clear), roll_curriculum=False)
+    assert cfg.roll_curriculum and cfg.env.reward.w_clear == 300.0 and not base.roll_curriculum
+    same = replace(cfg, env=replace(cfg.env, w_clear=base.env.reward.w_clear), roll_curriculum=False)
     assert same == base
 
 

@@ -7,7 +7,8 @@ import json
 import pytest
 
 from mjx_gap.config import GROUPS, NetworkConfig, QPGConfig, RunConfig, group_of, make_config, replace
-from mjx_gap.env import EnvConfig
+from mjx_gap.env import EnvConfig, RewardConfig, make_env
+from mjx_gap.plant import PlantParams
 from mjx_gap.rundir import config_from_dict, config_to_dict, load_config, nest
 
 
@@ -24,8 +25,12 @@ def test_replace_routes_flat_names_and_leaves_the_rest():
     assert cfg.run == RunConfig(seed=3) and cfg.net == NetworkConfig(hidden=(8,)) and cfg.horizon == 4
     assert cfg.optim.critic_lr == 1e-3 and cfg.optim.actor_lr == QPGConfig().optim.actor_lr
     assert make_config(seed=3, hidden=(8,), horizon=4, critic_lr=1e-3) == cfg
-    env = replace(EnvConfig(), w_clear=5.0)  # any other dataclass: dataclasses.replace
-    assert env == dataclasses.replace(EnvConfig(), w_clear=5.0)
+    env = replace(EnvConfig(), w_clear=5.0, physics="jax")  # EnvConfig's reward group likewise
+    assert (
+        env.reward == RewardConfig(w_clear=5.0) and env.physics == "jax" and make_env(w_clear=5.0, physics="jax") == env
+    )
+    plant = replace(PlantParams(), mass=2.0)  # a dataclass without groups: dataclasses.replace
+    assert plant == dataclasses.replace(PlantParams(), mass=2.0)
     with pytest.raises(ValueError, match="needs EnvConfig"):  # validation sees the whole new config
         make_config(actor="visual")
     assert make_config(actor="visual", env=EnvConfig(visual=True)).net.actor == "visual"
@@ -40,8 +45,10 @@ def test_flat_config_json_loads_as_nested(tmp_path):
     cfg = load_config("pretrained/expert")
     assert cfg.net.hidden == tuple(flat["hidden"]) and cfg.run.seed == flat["seed"]
     assert cfg.optim.actor_lr == flat["actor_lr"] and cfg.net.layer_norm == flat["layer_norm"]
+    assert "w_clear" in flat["env"] and cfg.env.reward.w_clear == flat["env"]["w_clear"] == 300.0
+    assert cfg.env.reward.w_hover == flat["env"]["w_hover"] and cfg.env.physics == flat["env"]["physics"]
     d = json.loads(json.dumps(config_to_dict(cfg)))
-    assert set(GROUPS) <= set(d) and "hidden" not in d
+    assert set(GROUPS) <= set(d) and "hidden" not in d and "w_clear" in d["env"]["reward"]
     assert config_from_dict(d) == cfg and nest(d) == d
 
 
@@ -53,5 +60,17 @@ def test_set_takes_a_field_by_its_name_or_its_group():
     b = parse("--set", "net.hidden=8,8", "--set", "run.seed=4", "--set", "optim.actor_lr=1e-4")
     assert a == b and a.net.hidden == (8, 8) and a.run.seed == 4 and a.optim.actor_lr == 1e-4
     for bad, why in (("net.nope=1", "no settable field"), ("net.seed=1", "no settable field"), ("x.seed=1", "group")):
+        with pytest.raises(SystemExit, match=why):
+            parse("--set", bad)
+
+
+def test_set_takes_an_env_field_and_the_rewards_by_name_or_group():
+    from mjx_gap.train.expert import build_config, make_parser
+
+    parse = lambda *s: build_config(make_parser().parse_args(["--preset", "qpg", *s]))  # noqa: E731
+    a = parse("--set", "env.w_clear=7", "--set", "env.episode_steps=300")
+    assert a == parse("--set", "env.reward.w_clear=7", "--set", "env.episode_steps=300")
+    assert a.env.reward.w_clear == 7.0 and a.env.episode_steps == 300
+    for bad, why in (("env.reward.physics=jax", "no settable field"), ("env.task.w_clear=1", "no group")):
         with pytest.raises(SystemExit, match=why):
             parse("--set", bad)

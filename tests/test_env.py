@@ -8,8 +8,9 @@ import pytest
 
 from mjx_gap import math as qm
 from mjx_gap.audit import audit, clear_threshold, verdict
-from mjx_gap.env import FIRST_TASK, EnvConfig, GapEnv, VecEnv, step_batch, step_frozen
+from mjx_gap.env import FIRST_TASK, EnvConfig, GapEnv, VecEnv, make_env, step_batch, step_frozen
 from mjx_gap.geometry import Gate
+from mjx_gap.groups import replace
 from mjx_gap.physics import QuadState
 
 GATE = Gate.rectangle(jnp.array([0.0, 0.0, 1.4]), 0.0, 0.0)
@@ -40,7 +41,7 @@ def test_reward_terms_hand_worked():
     t = env.reward_terms(quad([-0.3, 0.0, 1.4], [2.0, 0.0, 0.0]), GATE, GOAL, jnp.array(False), u, up)
     paper = 4 * math.tanh(0.06 / 0.0625) * (math.exp(-((0.48 / 0.6) ** 2)) + math.exp(-((0.12 / 0.6) ** 2)))
     assert float(t["r_margin"]) == pytest.approx(paper * 2.0 / 5.0, rel=1e-5)  # speed-weighted
-    env_p = GapEnv(EnvConfig(physics="jax", margin="paper"))
+    env_p = GapEnv(make_env(physics="jax", margin="paper"))
     tp = env_p.reward_terms(quad([-0.3, 0.0, 1.4], [2.0, 0.0, 0.0]), GATE, GOAL, jnp.array(False), u, up)
     assert float(tp["r_margin"]) == pytest.approx(paper, rel=1e-5)
     # after passing: margin and alignment off, hover on, progress towards the goal
@@ -50,7 +51,7 @@ def test_reward_terms_hand_worked():
     assert float(t["r_prog"]) == pytest.approx(0.1, rel=1e-5)
     total = env.total_reward(t, jnp.array(True))
     expect = 1.0 * 0.1 + 10.0 * float(t["r_hover"]) + 0.01 * float(t["r_action"])  # no penalty (SPEC's revision)
-    first = GapEnv(EnvConfig(physics="jax", **FIRST_TASK)).total_reward(t, jnp.array(True))
+    first = GapEnv(make_env(physics="jax", **FIRST_TASK)).total_reward(t, jnp.array(True))
     assert float(first) == pytest.approx(expect - 1000.0, rel=1e-5)
     assert float(total) == pytest.approx(expect, rel=1e-5)
 
@@ -58,7 +59,7 @@ def test_reward_terms_hand_worked():
 def test_optional_reward_terms_hand_worked():
     """The centring term (an EnvConfig option, off by default)."""
     u = up = jnp.zeros(4)
-    env = GapEnv(EnvConfig(physics="jax", w_center=2.0, sigma_center=1.0))
+    env = GapEnv(make_env(physics="jax", w_center=2.0, sigma_center=1.0))
     t = env.reward_terms(quad([-0.5, 0.3, 1.6], [0.0, 0.0, 0.0]), GATE, GOAL, jnp.array(False), u, up)
     assert float(t["r_center"]) == pytest.approx(-(0.3**2 + 0.2**2) * math.exp(-0.25), rel=1e-5)
     t_after = env.reward_terms(quad([0.5, 0.3, 1.6], [0.0, 0.0, 0.0]), GATE, GOAL, jnp.array(True), u, up)
@@ -167,12 +168,12 @@ def test_reward_audit():
     at the start, through its one-time penalty), and fails that form without the penalty (ramming beats not trying)."""
     cfg = EnvConfig(physics="jax")
     assert verdict(audit(cfg)) == (True, True)
-    assert clear_threshold(cfg) <= cfg.w_clear
-    assert verdict(audit(dataclasses.replace(cfg, w_hover=40.0))) == (True, True)
-    assert verdict(audit(dataclasses.replace(cfg, margin="paper"), speeds=(2.0,)))[0] is False
-    first = dataclasses.replace(cfg, **FIRST_TASK)
+    assert clear_threshold(cfg) <= cfg.reward.w_clear
+    assert verdict(audit(replace(cfg, w_hover=40.0))) == (True, True)
+    assert verdict(audit(replace(cfg, margin="paper"), speeds=(2.0,)))[0] is False
+    first = replace(cfg, **FIRST_TASK)
     assert verdict(audit(first, speeds=(1.0, 2.0, 4.0)), terminating=True) == (True, True)
-    no_penalty = dataclasses.replace(first, w_collision=0.0)
+    no_penalty = replace(first, w_collision=0.0)
     assert verdict(audit(no_penalty, speeds=(2.0,)), terminating=True)[1] is False
 
 
@@ -246,10 +247,10 @@ def test_clean_traversal_and_collision(physics):
     s = scripted(env, *clip, 30)
     assert not bool(s.terminated) and bool(s.metrics["collision"]) and bool(s.metrics["traversed"])
     assert not bool(s.metrics["clean"]) and float(s.metrics["r_collision"]) == 0.0
-    first = GapEnv(EnvConfig(physics=physics, **FIRST_TASK))
+    first = GapEnv(make_env(physics=physics, **FIRST_TASK))
     s = scripted(first, *clip, 30)
     assert bool(s.terminated) and bool(s.metrics["collision"]) and not bool(s.metrics["clean"])
-    assert float(s.metrics["r_collision"]) == -first.config.w_collision
+    assert float(s.metrics["r_collision"]) == -first.config.reward.w_collision
 
 
 def test_flying_around_the_frame_is_a_miss():
@@ -260,10 +261,10 @@ def test_flying_around_the_frame_is_a_miss():
     s = scripted(env, *beside, 30)
     assert not bool(s.terminated) and bool(s.metrics["traversed"]) and not bool(s.metrics["clean"])
     assert not bool(s.metrics["collision"])
-    first = GapEnv(EnvConfig(physics="jax", **FIRST_TASK))
+    first = GapEnv(make_env(physics="jax", **FIRST_TASK))
     s = scripted(first, *beside, 30)
     assert bool(s.terminated) and bool(s.metrics["missed"]) and not bool(s.metrics["collision"])
-    assert float(s.metrics["r_collision"]) == -first.config.w_collision and not bool(s.metrics["clean"])
+    assert float(s.metrics["r_collision"]) == -first.config.reward.w_collision and not bool(s.metrics["clean"])
     s = scripted(first, [-0.5, 0.0, 1.4], [3.0, 0.0, 0.0], 30)  # through the opening: no miss
     assert not bool(s.metrics["missed"]) and bool(s.metrics["clean"]) and not bool(s.terminated)
 

@@ -2,15 +2,15 @@ import jax
 import pytest
 
 from mjx_gap.algos.qpg.train import trainer_parts
-from mjx_gap.config import QPGConfig, make_config, replace  # noqa: F401
-from mjx_gap.env import EnvConfig
+from mjx_gap.config import make_config
+from mjx_gap.env import make_env
 from mjx_gap.rundir import save_policy_run
 from mjx_gap.tools.gradcheck import diagnose, main
 
 
 def _run(tmp_path, **over):
     """A run directory of an untrained small expert (the tool reads any checkpoint)."""
-    env = EnvConfig(physics="jax", episode_steps=60, goal_hold_steps=10, **over.pop("env", {}))
+    env = make_env(physics="jax", episode_steps=60, goal_hold_steps=10, **over.pop("env", {}))
     cfg = make_config(env=env, num_envs=8, horizon=8, hidden=(16, 16), layer_norm=False, critic_minibatches=1, **over)
     ts = jax.jit(trainer_parts(cfg)["init"])(jax.random.PRNGKey(1))
     save_policy_run(str(tmp_path), cfg, ts.actor_params, ts.obs_stats, ts.critic_params, ts.target_params)

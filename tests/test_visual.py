@@ -218,7 +218,7 @@ def test_visual_cli_inherits_the_stage1_recipe(tmp_path):
     assert cold.init_critic and cfg("--set", "init_from=runs/d").init_critic  # (only with init_from, below)
     assert not cfg("--cold-start", "--set", "init_from=runs/d").init_critic  # the fine-tuned actor alone
     assert cfg("--frozen-critic", "--set", "init_from=runs/d").init_critic
-    assert cfg("--set", "env.w_hover=40", "--gate-roll-max-deg", "0").env.w_hover == 40.0
+    assert cfg("--set", "env.w_hover=40", "--gate-roll-max-deg", "0").env.reward.w_hover == 40.0
     assert cfg("--single-camera").env.cameras == "forward"
 
 

@@ -21,6 +21,7 @@ import json
 import os
 import sys
 
+from mjx_gap import groups
 from mjx_gap.algos.qpg.train import PRESETS, train
 from mjx_gap.config import GROUPS, QPGConfig, group_of, replace
 from mjx_gap.env import EnvConfig
@@ -67,7 +68,7 @@ def build_config(a) -> QPGConfig:
         env_over["gate_roll_max"] = math.radians(a.gate_roll_max_deg)
     apply_sets(a.set, over, env_over)
     if env_over:
-        over["env"] = dataclasses.replace(over.get("env", cfg.env), **env_over)
+        over["env"] = replace(over.get("env", cfg.env), **env_over)
     return replace(cfg, **over)
 
 
@@ -77,8 +78,14 @@ def apply_sets(items, over: dict, env_over: dict):
     place)."""
     for item in items or ():
         key, _, value = item.partition("=")
-        if key.startswith("env."):
-            env_over[key[4:]] = parse_field(EnvConfig, key[4:], value)
+        if key.startswith("env."):  # an EnvConfig field, the reward's by its own name or as env.reward.FIELD
+            prefix, _, name = key[4:].rpartition(".")
+            group = prefix or groups.group_of(EnvConfig, name)
+            if group and group not in EnvConfig.GROUPS:
+                raise SystemExit(
+                    f"--set {key}: EnvConfig has no group {group!r} (groups: {', '.join(EnvConfig.GROUPS)})"
+                )
+            env_over[name] = parse_field(EnvConfig.GROUPS[group] if group else EnvConfig, name, value)
         else:
             prefix, _, name = key.rpartition(".")  # a sub-config's field by its own name or as GROUP.FIELD
             group = prefix or group_of(name)
@@ -90,7 +97,7 @@ def apply_sets(items, over: dict, env_over: dict):
 def parse_field(cls, name: str, value: str):
     """Parse ``value`` for the dataclass field ``cls.name`` by the type of its default."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    if name not in fields or name in ("env", "params", *GROUPS):
+    if name not in fields or name in ("env", "params", "reward", *GROUPS):
         raise SystemExit(f"--set: {cls.__name__} has no settable field {name!r} (fields: {', '.join(fields)})")
     default = fields[name].default
     try:

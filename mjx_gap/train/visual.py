@@ -20,7 +20,7 @@ import os
 import sys
 
 from mjx_gap.algos.qpg.train import train
-from mjx_gap.config import QPGConfig, group_of, make_config
+from mjx_gap.config import QPGConfig, group_of, make_config, replace
 from mjx_gap.rundir import load_config
 from mjx_gap.train.expert import apply_sets
 
@@ -68,7 +68,7 @@ def build_config(a) -> QPGConfig:
     apply_sets(a.set, over, env_over)
     if not warm and not a.bptt and over.get("init_from"):  # a cold start that fine-tunes a run takes its actor alone
         over["init_critic"] = False
-    return make_config(env=dataclasses.replace(env, **env_over), **over)
+    return make_config(env=replace(env, **env_over), **over)
 
 
 def make_parser() -> argparse.ArgumentParser:

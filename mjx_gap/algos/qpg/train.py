@@ -12,7 +12,6 @@ stop-gradients the terminal value (≡ h-step BPTT with a critic-valued but grad
 from __future__ import annotations
 
 import csv
-import dataclasses
 import functools
 import json
 import math
@@ -37,6 +36,7 @@ from mjx_gap.env import (
     VecEnv,
     full_distribution,
     limit_gate_roll,
+    make_env,
 )
 from mjx_gap.evaluation import evaluate
 from mjx_gap.networks import RunningStats, encode_masks
@@ -62,8 +62,8 @@ STATE_FEATURES = np.array([True] * 7 + [False] * 3 + [True] * 15 + [False] * 4)
 # gates with near-gate / past-gate starts, a centring term and log σ = -2 (every other reset field is SPEC's). The miss
 # termination stays off: with it the short run learns to hover short of the gate.
 _CPU = make_config(
-    env=dataclasses.replace(
-        EnvConfig(**FIRST_TASK),
+    env=replace(
+        make_env(**FIRST_TASK),
         physics="jax",
         gate_roll_max=0.0,
         start_near_gate=0.3,
@@ -88,9 +88,7 @@ _CPU = make_config(
 # Resumable: repeat the command with the same --out and --max-minutes per call.
 _GPU = replace(
     _CPU,
-    env=dataclasses.replace(
-        _CPU.env, physics="mjx", gate_roll_max=EnvConfig().gate_roll_max, w_hover=40.0, miss_terminates=True
-    ),
+    env=replace(_CPU.env, physics="mjx", gate_roll_max=EnvConfig().gate_roll_max, w_hover=40.0, miss_terminates=True),
     num_envs=1024,
     iterations=6000,
     eval_envs=256,
@@ -116,7 +114,7 @@ PRESETS = {
     # the paper's configuration with the clearance cost at 300 and the automatic roll curriculum from level gates: a
     # level pass needs no bank, so the drones learn to fly through before a rolled gate's margin can hold them at the
     # start, and the roll range widens only once passes on it are clean
-    "qpg_roll": dataclasses.replace(_QPG, env=dataclasses.replace(_QPG.env, w_clear=300.0), roll_curriculum=True),
+    "qpg_roll": replace(_QPG, env=replace(_QPG.env, w_clear=300.0), roll_curriculum=True),
     "cpu": _CPU,
     "gpu": _GPU,
     # the second phase of pretrained/expert_first: fine-tune a `gpu` run (init_from: train.expert's --init-from)
@@ -521,7 +519,7 @@ def train_phases(cfg: QPGConfig, out_dir: str, phases, resume: bool = True, log=
         log(f"phase {k}/{len(phases)}: w_clear {w:g}, {n} iterations -> {d}")
         phase = replace(
             cfg,
-            env=dataclasses.replace(cfg.env, w_clear=w),
+            env=replace(cfg.env, w_clear=w),
             init_from=prev,
             max_minutes=max(left, 1e-6) if cfg.run.max_minutes > 0 else 0.0,
         )
