@@ -374,12 +374,12 @@ def test_expert_phases_chain_the_runs_and_copy_the_result(tmp_path, capsys):
     assert len(rows(1)) == 1 and not (out / "phase2").exists() and not (out / "policy.msgpack").exists()
     assert main(argv) == 0  # the same command goes on
     cfgs = [json.loads((out / f"phase{k}" / "config.json").read_text())["config"] for k in (1, 2)]
-    assert [c["env"]["w_clear"] for c in cfgs] == [0.0, 10.0]
+    assert [c["env"]["reward"]["w_clear"] for c in cfgs] == [0.0, 10.0]
     assert cfgs[0]["init_from"] == "" and cfgs[1]["init_from"] == str(out / "phase1")
     assert [len(rows(1)), len(rows(2))] == [2, 3]
     assert not (out / "phase2" / "best").exists()  # no periodic evaluation: the result is the last policy
     assert (out / "policy.msgpack").read_bytes() == (out / "phase2" / "policy.msgpack").read_bytes()
-    assert json.loads((out / "config.json").read_text())["config"]["env"]["w_clear"] == 10.0
+    assert json.loads((out / "config.json").read_text())["config"]["env"]["reward"]["w_clear"] == 10.0
     assert main(argv) == 0 and [len(rows(1)), len(rows(2))] == [2, 3]  # resumed: already there
     for bad, why in (
         (["--phases", "10"], "expected W:N"),

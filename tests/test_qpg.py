@@ -449,6 +449,6 @@ def test_runs_that_differ_in_host_fields_share_one_compiled_iteration():
     base = make_config(num_envs=4, horizon=2, hidden=(8,))
     same = replace(base, seed=7, init_from="runs/x", eval_every=3, max_minutes=2.0, tensorboard=False)
     assert make_trainer(same) is make_trainer(base)
-    other = replace(base, env=replace(base.env, w_clear=base.env.w_clear + 1.0))
+    other = replace(base, env=replace(base.env, w_clear=base.env.reward.w_clear + 1.0))
     assert make_trainer(other) is not make_trainer(base)
     assert make_trainer(replace(base, gamma=0.9)) is not make_trainer(base)
