@@ -56,6 +56,31 @@ def test_reward_terms_hand_worked():
     assert float(total) == pytest.approx(expect, rel=1e-5)
 
 
+def test_reward_widths_weights_and_reference_speed_hand_worked():
+    """The same states as above with every width, the margin's reference speed and the weights off SPEC's values."""
+    cfg = make_env(physics="jax", sigma_x=0.3, v_ref=4.0, sigma_p=0.5, sigma_v=0.25, sigma_clear=0.2)
+    cfg = replace(cfg, w_align=2.0, w_margin=3.0, w_action=0.5, w_hover=7.0, w_prog=1.5)
+    env = GapEnv(cfg)
+    u, up = jnp.array([0.1, 0.2, 0.0, -0.1]), jnp.zeros(4)
+    alpha = 0.3
+    tilted = quad([-0.3, 0.0, 1.4], [2.0, 0.0, 0.0], qm.euler_quat(alpha, 0.0, 0.0))
+    t = env.reward_terms(tilted, GATE, GOAL, jnp.array(False), u, up)
+    assert float(t["r_align"]) == pytest.approx(-(math.sin(alpha) ** 2) * math.exp(-1.0), rel=1e-5)
+    t = env.reward_terms(quad([-0.3, 0.0, 1.4], [2.0, 0.0, 0.0]), GATE, GOAL, jnp.array(False), u, up)
+    paper = 4 * math.tanh(0.06 / 0.0625) * (math.exp(-((0.48 / 0.3) ** 2)) + math.exp(-((0.12 / 0.3) ** 2)))
+    assert float(t["r_margin"]) == pytest.approx(paper * 2.0 / 4.0, rel=1e-5)
+    total = env.total_reward(t, jnp.array(False))
+    expect = 1.5 * float(t["r_prog"]) + 2.0 * float(t["r_align"]) + 3.0 * float(t["r_margin"])
+    expect += 0.5 * float(t["r_action"]) + 10.0 * float(t["r_clear"])
+    assert float(total) == pytest.approx(expect, rel=1e-5)
+    t = env.reward_terms(quad([1.4, 0.0, 1.4], [0.1, 0.0, 0.0]), GATE, GOAL, jnp.array(True), u, up)
+    assert float(t["r_hover"]) == pytest.approx(math.exp(-((0.1 / 0.5) ** 2) - (0.1 / 0.25) ** 2), rel=1e-5)
+    # in the gate plane 0.2 m to the side, at rest: the four corners at |y| = 0.38 stick out 0.14 m (saturating at
+    # the bar width 0.1), all at x = ±0.18 from the plane
+    t = env.reward_terms(quad([0.0, 0.2, 1.4], [0.0, 0.0, 0.0]), GATE, GOAL, jnp.array(False), u, up)
+    assert float(t["r_clear"]) == pytest.approx(-4 * 0.1 * math.tanh(1.4) * math.exp(-((0.18 / 0.2) ** 2)), rel=1e-5)
+
+
 def test_optional_reward_terms_hand_worked():
     """The centring term (an EnvConfig option, off by default)."""
     u = up = jnp.zeros(4)
@@ -224,6 +249,34 @@ def test_reset_bounds():
     assert s.obs["privileged"].shape == (512, 29)
 
 
+def test_reset_ranges_off_their_defaults():
+    """Every range of SPEC §5's reset, narrowed: the starts stay inside them and the goal sits goal_offset past the gate."""
+    cfg = EnvConfig(
+        physics="jax",
+        gate_z=(1.3, 1.4),
+        gate_yaw_max=math.radians(5.0),
+        start_distance=(1.0, 1.2),
+        start_lateral=0.1,
+        start_vertical=0.05,
+        start_speed=0.05,
+        start_yaw_dev=math.radians(3.0),
+        start_tilt=math.radians(2.0),
+        goal_offset=1.0,
+    )
+    s = jax.jit(jax.vmap(GapEnv(cfg).reset))(jax.random.split(jax.random.PRNGKey(1), 512))
+    g, p = np.asarray(s.gate.center), np.asarray(s.quad.pos)
+    assert g[:, 2].min() >= 1.3 and g[:, 2].max() <= 1.4
+    gate_yaw, yaw = np.asarray(jax.vmap(qm.yaw)(s.gate.quat)), np.asarray(jax.vmap(qm.yaw)(s.quad.quat))
+    assert np.abs(gate_yaw).max() <= math.radians(5.0) + 1e-5
+    d = np.linalg.norm((p - g)[:, :2], axis=1)
+    assert d.min() >= 1.0 - 1e-5 and d.max() <= math.hypot(1.2, 0.1) + 1e-5
+    assert np.abs(p[:, 2] - g[:, 2]).max() <= 0.05 + 1e-5 and np.abs(np.asarray(s.quad.vel)).max() <= 0.05
+    assert np.abs(yaw - gate_yaw).max() <= math.radians(3.0) + 1e-3
+    z_body = np.asarray(jax.vmap(qm.quat_to_rot)(s.quad.quat))[:, :, 2]  # tilt from roll and pitch within ±2° each
+    assert np.arccos(np.clip(z_body[:, 2], -1, 1)).max() <= math.hypot(math.radians(2.0), math.radians(2.0)) + 1e-4
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(s.goal) - g, axis=1), 1.0, rtol=1e-5)
+
+
 def scripted(env, pos, vel, steps):
     s = env.reset(jax.random.PRNGKey(0))
     s = s.replace(gate=GATE, goal=GOAL, quad=quad(pos, vel))
@@ -251,6 +304,30 @@ def test_clean_traversal_and_collision(physics):
     s = scripted(first, *clip, 30)
     assert bool(s.terminated) and bool(s.metrics["collision"]) and not bool(s.metrics["clean"])
     assert float(s.metrics["r_collision"]) == -first.config.reward.w_collision
+
+
+def test_accelerometer_noise():
+    """accel_noise adds zero-mean Gaussian noise of that σ to the accelerometer's three values (privileged 7-9),
+    and nothing else (SPEC §4.4)."""
+    s = GapEnv(EnvConfig(physics="jax")).reset(jax.random.PRNGKey(0))
+    noisy = GapEnv(EnvConfig(physics="jax", accel_noise=0.5))
+    keys = jax.random.split(jax.random.PRNGKey(1), 4000)
+    obs = np.asarray(jax.jit(jax.vmap(lambda k: noisy.observe(s, k)["privileged"]))(keys))
+    clean = np.asarray(GapEnv(EnvConfig(physics="jax")).observe(s, keys[0])["privileged"])
+    diff = obs - clean
+    np.testing.assert_allclose(diff[:, :7], 0.0, atol=1e-6)
+    np.testing.assert_allclose(diff[:, 10:], 0.0, atol=1e-6)
+    assert np.abs(diff[:, 7:10].mean(axis=0)).max() < 0.05 and np.allclose(diff[:, 7:10].std(axis=0), 0.5, rtol=0.06)
+
+
+def test_termination_thresholds_off_their_defaults():
+    """z_min and max_distance end the episode where they are set, not at SPEC's 0.05 m and 4 m."""
+    low = scripted(GapEnv(EnvConfig(physics="jax", z_min=1.3)), [-1.5, 0.0, 1.25], [0.0, 0.0, 0.0], 3)
+    assert bool(low.terminated) and bool(low.metrics["crashed_floor"]) and not bool(low.metrics["out_of_bounds"])
+    near = scripted(GapEnv(EnvConfig(physics="jax", max_distance=1.0)), [-1.5, 0.0, 1.4], [0.0, 0.0, 0.0], 3)
+    assert bool(near.terminated) and bool(near.metrics["out_of_bounds"]) and not bool(near.metrics["crashed_floor"])
+    ok = scripted(GapEnv(EnvConfig(physics="jax")), [-1.5, 0.0, 1.25], [0.0, 0.0, 0.0], 3)
+    assert not bool(ok.terminated)
 
 
 def test_flying_around_the_frame_is_a_miss():
