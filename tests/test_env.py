@@ -409,14 +409,17 @@ def test_step_frozen_holds_finished_worlds():
     assert np.all(np.asarray(s.done))  # world 2 is truncated at step 40 and then held too
 
 
-def test_success_bookkeeping_and_truncation():
-    cfg = EnvConfig(physics="jax", episode_steps=120, goal_hold_steps=100)
+@pytest.mark.parametrize("offset, tolerance, success", [(0.0, 0.3, True), (0.1, 0.3, True), (0.1, 0.05, False)])
+def test_success_bookkeeping_and_truncation(offset, tolerance, success):
+    """A clean crossing, then a hover ``offset`` beside the goal for the whole hold: a success exactly when the
+    offset lies within goal_tolerance."""
+    cfg = EnvConfig(physics="jax", episode_steps=120, goal_hold_steps=100, goal_tolerance=tolerance)
     env = GapEnv(cfg)
     s = env.reset(jax.random.PRNGKey(0))
     s = s.replace(
         gate=GATE,
         goal=GOAL,
-        quad=quad([1.5, 0.0, 1.4], [0.0, 0.0, 0.0]),
+        quad=quad([1.5, offset, 1.4], [0.0, 0.0, 0.0]),
         passed=jnp.array(True),
         clean_cross=jnp.array(True),
     )
@@ -424,7 +427,7 @@ def test_success_bookkeeping_and_truncation():
     hover = jnp.asarray(cfg.params.hover_action)
     for _ in range(120):
         s = step(s, hover)
-    assert bool(s.truncated) and not bool(s.terminated) and bool(s.metrics["success"])
+    assert bool(s.truncated) and not bool(s.terminated) and bool(s.metrics["success"]) is success
 
 
 def test_lowdim_holds_the_previous_action_unless_ablated():

@@ -199,6 +199,41 @@ def test_state_features_mask_the_action_channels_of_the_observation():
     assert changed.any() and not np.any(changed & ~STATE_FEATURES)
 
 
+def test_optimisers_clip_then_adam_with_the_configs_betas_hand_worked():
+    """Two updates of the actor's optimiser against a hand-worked reference: the global-norm clip (grad_clip), then
+    Adam with the config's betas, bias-corrected, at the linearly decaying learning rate."""
+    from mjx_gap.algos.qpg.train import _optimizers
+
+    cfg = make_config(iterations=100, betas=(0.5, 0.8), grad_clip=1.0, actor_lr=1e-2)
+    opt, _ = _optimizers(cfg)
+    x = {"w": jnp.zeros(2)}
+    state = opt.init(x)
+    grads = [np.array([3.0, 4.0]), np.array([0.0, 2.0])]  # norms 5 and 2: both clipped to 1
+    b1, b2, eps = 0.5, 0.8, 1e-8
+    m = v = np.zeros(2)
+    for k, g in enumerate(grads):
+        got, state = opt.update({"w": jnp.asarray(g)}, state, x)
+        g = g / max(1.0, np.linalg.norm(g))
+        m, v = b1 * m + (1 - b1) * g, b2 * v + (1 - b2) * g**2
+        mhat, vhat = m / (1 - b1 ** (k + 1)), v / (1 - b2 ** (k + 1))
+        lr = 1e-2 * (1 - k / 100)
+        np.testing.assert_allclose(np.asarray(got["w"]), -lr * mhat / (np.sqrt(vhat) + eps), rtol=1e-5, atol=1e-9)
+
+
+def test_target_critic_moves_by_target_alpha():
+    """After one iteration the target critic is target_alpha x its old value + (1 - target_alpha) x the critic."""
+    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
+
+    env = replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4)
+    cfg = replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(8, 8), critic_epochs=1, target_alpha=0.5)
+    init, iteration = make_trainer(cfg)
+    ts = init(jax.random.PRNGKey(0))
+    old = ts.target_params
+    ts, _ = iteration(ts)
+    for t0, c, t in zip(*(jax.tree.leaves(p) for p in (old, ts.critic_params, ts.target_params))):
+        np.testing.assert_allclose(np.asarray(t), 0.5 * np.asarray(t0) + 0.5 * np.asarray(c), rtol=1e-5, atol=1e-6)
+
+
 def test_evaluation_compiles_once_per_architecture():
     """New weights of the same configuration reuse the compiled evaluation (no re-jit per evaluation)."""
     from mjx_gap.algos.qpg.train import PRESETS, make_trainer

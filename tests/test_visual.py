@@ -138,6 +138,10 @@ def test_visual_actor_feature_projection_sizes():
     spec, small = size(0), size(32)
     assert spec > 12_000_000 and small < 1_000_000
     assert spec - small == gru_in(flat + 12) - gru_in(32 + 12) - (flat * 32 + 32)
+    from mjx_gap.policy import ActorSpec  # the config's field builds that network
+
+    for n in (0, 32):
+        assert ActorSpec(make_config(actor="visual", visual_features=n, env=EnvConfig(visual=True))).net.features == n
 
 
 def test_masks_encoded_in_one_batch_give_the_per_step_outputs():
