@@ -23,7 +23,7 @@ import sys
 
 from mjx_gap import groups
 from mjx_gap.algos.qpg.train import PRESETS, train
-from mjx_gap.config import GROUPS, QPGConfig, group_of, replace
+from mjx_gap.config import QPGConfig, replace
 from mjx_gap.env import EnvConfig
 from mjx_gap.evaluation import evaluate
 from mjx_gap.policy import make_policy
@@ -78,26 +78,30 @@ def apply_sets(items, over: dict, env_over: dict):
     place)."""
     for item in items or ():
         key, _, value = item.partition("=")
-        if key.startswith("env."):  # an EnvConfig field, the reward's by its own name or as env.reward.FIELD
-            prefix, _, name = key[4:].rpartition(".")
-            group = prefix or groups.group_of(EnvConfig, name)
-            if group and group not in EnvConfig.GROUPS:
-                raise SystemExit(
-                    f"--set {key}: EnvConfig has no group {group!r} (groups: {', '.join(EnvConfig.GROUPS)})"
-                )
-            env_over[name] = parse_field(EnvConfig.GROUPS[group] if group else EnvConfig, name, value)
+        if key.startswith("env."):
+            name, parsed = parse_grouped(EnvConfig, key, key[4:], value)
+            env_over[name] = parsed
         else:
-            prefix, _, name = key.rpartition(".")  # a sub-config's field by its own name or as GROUP.FIELD
-            group = prefix or group_of(name)
-            if group and group not in GROUPS:
-                raise SystemExit(f"--set {key}: no config group {group!r} (groups: env, {', '.join(GROUPS)})")
-            over[name] = parse_field(GROUPS[group] if group else QPGConfig, name, value)
+            name, parsed = parse_grouped(QPGConfig, key, key, value)
+            over[name] = parsed
+
+
+def parse_grouped(cls, key: str, path: str, value: str):
+    """(field name, parsed value) of ``path`` in ``cls``: a field of its own or of one of its sub-configs, by the
+    field's own name or as GROUP.FIELD (``key`` is the item as given, for the message)."""
+    prefix, _, name = path.rpartition(".")
+    group = prefix or groups.group_of(cls, name)
+    if group and group not in groups.groups(cls):
+        raise SystemExit(
+            f"--set {key}: {cls.__name__} has no group {group!r} (groups: {', '.join(groups.groups(cls))})"
+        )
+    return name, parse_field(groups.groups(cls)[group] if group else cls, name, value)
 
 
 def parse_field(cls, name: str, value: str):
     """Parse ``value`` for the dataclass field ``cls.name`` by the type of its default."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    if name not in fields or name in ("env", "params", "reward", *GROUPS):
+    if name not in fields or dataclasses.is_dataclass(fields[name].default):  # a sub-config, not a value
         raise SystemExit(f"--set: {cls.__name__} has no settable field {name!r} (fields: {', '.join(fields)})")
     default = fields[name].default
     try:
