@@ -487,3 +487,64 @@ def test_runs_that_differ_in_host_fields_share_one_compiled_iteration():
     other = replace(base, env=replace(base.env, w_clear=base.env.reward.w_clear + 1.0))
     assert make_trainer(other) is not make_trainer(base)
     assert make_trainer(replace(base, gamma=0.9)) is not make_trainer(base)
+
+
+def test_reward_scale_scales_the_actor_loss():
+    """The rollout does not depend on reward_scale (same actor, same noise), so without a critic the actor loss, a
+    discounted sum of scaled rewards, scales by the ratio of the scales exactly, and the raw reward does not."""
+    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
+
+    env = replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4)
+    base = replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(8, 8), critic_epochs=1, critic=False)
+    out = {}
+    for scale in (0.1, 0.3):
+        init, iteration = make_trainer(replace(base, reward_scale=scale))
+        out[scale] = iteration(init(jax.random.PRNGKey(0)))[1]
+    assert float(out[0.3]["actor_loss"]) == pytest.approx(3.0 * float(out[0.1]["actor_loss"]), rel=1e-5)
+    assert float(out[0.3]["reward"]) == pytest.approx(float(out[0.1]["reward"]), rel=1e-6)
+    assert abs(float(out[0.1]["actor_loss"])) > 1e-3
+
+
+def test_roll_restart_restarts_the_optimisers_at_a_widening(tmp_path):
+    """With a threshold of 0 the curriculum widens at the first evaluation (iteration 2 of 4, to the env's 10°).
+    roll_restart then gives fresh optimisers: the actor's update count, which drives the learning-rate decay and
+    the value-gradient warm-up, counts the 2 iterations since; without it, all 4. ``restart_optimisers`` on a
+    stacked state touches its own run only."""
+    import math
+
+    import optax
+
+    from mjx_gap.algos.qpg.train import PRESETS, actor_updates, restart_optimisers, stack_runs, train
+
+    env = replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4, gate_roll_max=math.radians(10))
+    cfg = replace(
+        PRESETS["cpu"],
+        env=env,
+        num_envs=4,
+        horizon=2,
+        hidden=(8,),
+        critic_epochs=1,
+        critic_minibatches=1,
+        iterations=4,
+        eval_every=2,
+        eval_envs=4,
+        checkpoint_every=100,
+        tensorboard=False,
+        roll_curriculum=True,
+        roll_start_deg=0.0,
+        roll_step_deg=10.0,
+        roll_threshold=0.0,
+    )
+    out = {}
+    for restart in (True, False):
+        ts = train(replace(cfg, roll_restart=restart), str(tmp_path / str(restart)), log=lambda *_: None)
+        assert int(ts.iteration) == 4 and float(ts.gate_roll_max) == pytest.approx(math.radians(10))
+        out[restart] = ts
+    assert int(actor_updates(out[True])) == 2 and int(actor_updates(out[False])) == 4
+    stacked = restart_optimisers(cfg, stack_runs([out[False], out[False]]), k=1)
+    np.testing.assert_array_equal(np.asarray(actor_updates(stacked)), [4, 0])
+    mus = [optax.tree_utils.tree_get_all_with_path(t.actor_opt, "mu")[0][1] for t in (stacked, out[False])]
+    for stacked_mu, old_mu in zip(*(jax.tree.leaves(m) for m in mus)):
+        np.testing.assert_array_equal(np.asarray(stacked_mu[0]), np.asarray(old_mu))
+        assert not np.any(np.asarray(stacked_mu[1]))
+    assert any(np.any(np.asarray(m)) for m in jax.tree.leaves(mus[1]))
