@@ -40,6 +40,32 @@ inner-loop rate derivative (3) and rate (3), roll, pitch, thrust [N] (these nine
 (ψ, φ): ψψ, ψφ, φφ]."""
 LOWDIM_SIZE = 12
 _FAR = 10.0  # [px] the distance given to points whose camera sees no edge of the predicted outline
+# The tracker's tuning, fixed: the committed tracker and pose-reader baselines use these values.
+MIN_POINTS = 8
+"""Fewer lit pixels than this over all views: the fit is skipped and the prediction kept."""
+HUBER_PX = 1.5
+"""Distances beyond this many pixels are down-weighted (Huber), so stray assignments pull little."""
+SEARCH_STEP_DEG = (5.0, 10.0)
+"""Grid spacing of the coarse search in ψ and φ [deg]."""
+SEARCH_STRIDE = 8
+"""The coarse search scores every this-many-th of the lit pixels used."""
+YAW_SEARCH_DEG = 30.0
+"""The coarse search when the gate first comes into view spans ψ within ± this [deg] (at a reset ψ is the start's yaw
+deviation from the gate's, within ±15°: SPEC §5)."""
+PIXEL_STD = 0.45
+"""Standard deviation of a lit pixel's distance to the outline [px] (uniform within half the 1.5-px line)."""
+YAW_RATE_STD = 0.002
+"""Random walk of ψ's prediction [rad/s] (plant mismatch: the inner loop's rates are predicted, not measured). The dead
+reckoning is exact to well below it with MJX as with pure-JAX physics, and a small walk holds ψ where the gate shows
+a few pixels of one edge."""
+ROLL_RATE_STD = 0.001
+"""Random walk of the gate roll [rad/s] (the gate is fixed; numerical slack)."""
+YAW_STD0 = 0.5
+"""Standard deviation of ψ before the gate is first seen [rad] (ψ = 0 assumed: the start faces the gate)."""
+ACCEL_STD = 0.5
+"""Kalman filter: standard deviation of the unmodelled acceleration [m/s²] (drag, contacts, thrust lag)."""
+VEL_STD0 = 1.0
+"""Kalman filter: prior standard deviation of the initial velocity [m/s]."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,48 +78,21 @@ class TrackerConfig:
     """Goal beyond the gate's centre along its yawed normal [m] (EnvConfig.goal_offset)."""
     dt: float = 0.01
     """Control interval [s] (EnvConfig.dt)."""
-    lowdim_gain: float = LOWDIM_GAIN
-    """Scale of ``obs["lowdim"]`` (env.LOWDIM_GAIN)."""
     params: PlantParams = PlantParams()
     """The plant the prediction step assumes (EnvConfig.params)."""
     substeps: int = 10
     """Substeps of the prediction step (EnvConfig.substeps)."""
     points: int = 256
     """Lit pixels used per camera view (a uniform subsample of them where more are lit)."""
-    min_points: int = 8
-    """Fewer lit pixels than this over all views: the fit is skipped and the prediction kept."""
     iters: int = 4
     """Gauss-Newton steps per control step."""
-    huber_px: float = 1.5
-    """Distances beyond this many pixels are down-weighted (Huber), so stray assignments pull little."""
-    search_step_deg: tuple[float, float] = (5.0, 10.0)
-    """Grid spacing of the coarse search in ψ and φ [deg]."""
-    search_stride: int = 8
-    """The coarse search scores every this-many-th of the lit pixels used."""
-    yaw_search_deg: float = 30.0
-    """The coarse search when the gate first comes into view spans ψ within ± this [deg] (at a reset ψ is the start's
-    yaw deviation from the gate's, within ±15°: SPEC §5)."""
-    pixel_std: float = 0.45
-    """Standard deviation of a lit pixel's distance to the outline [px] (uniform within half the 1.5-px line)."""
-    yaw_rate_std: float = 0.002
-    """Random walk of ψ's prediction [rad/s] (plant mismatch: the inner loop's rates are predicted, not measured).
-    The dead reckoning is exact to well below it with MJX as with pure-JAX physics, and a small walk holds ψ where
-    the gate shows a few pixels of one edge."""
-    roll_rate_std: float = 0.001
-    """Random walk of the gate roll [rad/s] (the gate is fixed; numerical slack)."""
-    yaw_std0: float = 0.5
-    """Standard deviation of ψ before the gate is first seen [rad] (ψ = 0 assumed: the start faces the gate)."""
     pos_std: float = 2e-4
     """Kalman filter: floor of the position measurement's standard deviation [m] (to which, unless
     ``relative_yaw``, ψ's standard deviation times the horizontal range to the goal is added)."""
-    accel_std: float = 0.5
-    """Kalman filter: standard deviation of the unmodelled acceleration [m/s²] (drag, contacts, thrust lag)."""
-    vel_std0: float = 1.0
-    """Kalman filter: prior standard deviation of the initial velocity [m/s]."""
     pose_std: tuple[float, float] = (0.0, 0.0)
     """``track_pose``: standard deviations of the given pose's errors (ψ, φ) [rad]. (0, 0): the pose is taken as
     given; otherwise it is a measurement, fused with the prediction (ψ dead-reckoned, φ kept; their random walks
-    ``yaw_rate_std``, ``roll_rate_std``) by a Kalman update, which averages a reading's step-to-step noise."""
+    ``YAW_RATE_STD``, ``ROLL_RATE_STD``) by a Kalman update, which averages a reading's step-to-step noise."""
     relative_yaw: bool = True
     """Kalman filter: measure the position with the dead-reckoned ψ, then turn the estimate by the fit's correction
     of ψ. The error of ψ then moves the whole track as one rotation instead of entering every step's measurement as
@@ -111,7 +110,6 @@ class TrackerConfig:
             shape=env_config.gate_shape,
             goal_offset=env_config.goal_offset,
             dt=env_config.dt,
-            lowdim_gain=LOWDIM_GAIN,
             params=env_config.params,
             substeps=env_config.substeps,
             **kw,
@@ -127,7 +125,7 @@ def split_lowdim(lowdim, cfg: TrackerConfig):
     """(12,) low-dim observation -> roll, pitch, acc_b (3,), goal_b (3,), prev_action (4,)."""
     if jnp.shape(lowdim) != (LOWDIM_SIZE,):
         raise ValueError(f"lowdim must have shape ({LOWDIM_SIZE},), got {jnp.shape(lowdim)}")
-    x = lowdim / cfg.lowdim_gain
+    x = lowdim / LOWDIM_GAIN
     return x[0], x[1], x[2:5], x[5:8], x[8:12]
 
 
@@ -191,7 +189,7 @@ def point_distances(theta, uv, valid, roll, pitch, goal_b, cfg: TrackerConfig):
 
 def fit_pose(theta, uv, valid, roll, pitch, goal_b, cfg: TrackerConfig, iters: int | None = None, prior=None):
     """Gauss-Newton (Huber-weighted) from theta (2,) = (ψ, φ) on the lit pixels' distances to the outline, each
-    distance of standard deviation cfg.pixel_std; prior = (mean (2,), information (2, 2)) adds a Gaussian prior
+    distance of standard deviation PIXEL_STD; prior = (mean (2,), information (2, 2)) adds a Gaussian prior
     (the step's prediction; φ's difference taken modulo its period). Returns the refined theta (2,) and its
     covariance (2, 2) (the inverse of the final information)."""
 
@@ -205,7 +203,7 @@ def fit_pose(theta, uv, valid, roll, pitch, goal_b, cfg: TrackerConfig, iters: i
     def gn_step(_, theta):
         r, jvp = jax.linearize(res, theta)
         jac = jax.vmap(jvp, out_axes=-1)(jnp.eye(2))  # (n k, 2)
-        w = w_valid * jnp.minimum(1.0, cfg.huber_px / jnp.maximum(r, 1e-6)) / cfg.pixel_std**2
+        w = w_valid * jnp.minimum(1.0, HUBER_PX / jnp.maximum(r, 1e-6)) / PIXEL_STD**2
         d = theta - mean
         d = d.at[1].set(wrap_roll(d[1], cfg))
         h = jac.T @ (w[:, None] * jac) + info
@@ -215,24 +213,24 @@ def fit_pose(theta, uv, valid, roll, pitch, goal_b, cfg: TrackerConfig, iters: i
 
     theta = jax.lax.fori_loop(0, cfg.iters if iters is None else iters, gn_step, theta)  # a loop: small programs
     jac = jax.jacfwd(res)(theta)
-    h = jac.T @ (w_valid[:, None] * jac) / cfg.pixel_std**2 + info + damp
+    h = jac.T @ (w_valid[:, None] * jac) / PIXEL_STD**2 + info + damp
     return theta, jnp.linalg.inv(h)
 
 
 def _cost(theta, uv, valid, roll, pitch, goal_b, cfg):
     d = point_distances(theta, uv, valid, roll, pitch, goal_b, cfg)
-    return jnp.sum(jnp.minimum(d, 3.0 * cfg.huber_px))
+    return jnp.sum(jnp.minimum(d, 3.0 * HUBER_PX))
 
 
 def search_pose(uv, valid, roll, pitch, goal_b, cfg: TrackerConfig):
-    """Coarse search for (ψ, φ) over a joint grid (ψ within ±yaw_search_deg, cfg.search_step_deg[0] apart; φ over its
-    period, cfg.search_step_deg[1] apart) on every cfg.search_stride-th lit pixel; the best node is then refined by
+    """Coarse search for (ψ, φ) over a joint grid (ψ within ±YAW_SEARCH_DEG, SEARCH_STEP_DEG[0] apart; φ over its
+    period, SEARCH_STEP_DEG[1] apart) on every SEARCH_STRIDE-th lit pixel; the best node is then refined by
     ``fit_pose`` (8 steps). ``track`` runs it through ``search_pose_where``, only when a gate first comes into
     view."""
-    sub_uv, sub_valid = uv[:, :: cfg.search_stride], valid[:, :: cfg.search_stride]
-    n_psi = int(round(2 * cfg.yaw_search_deg / cfg.search_step_deg[0])) + 1
-    n_phi = int(round(math.degrees(cfg.roll_period) / cfg.search_step_deg[1]))
-    psis = jnp.radians(jnp.linspace(-cfg.yaw_search_deg, cfg.yaw_search_deg, n_psi))
+    sub_uv, sub_valid = uv[:, ::SEARCH_STRIDE], valid[:, ::SEARCH_STRIDE]
+    n_psi = int(round(2 * YAW_SEARCH_DEG / SEARCH_STEP_DEG[0])) + 1
+    n_phi = int(round(math.degrees(cfg.roll_period) / SEARCH_STEP_DEG[1]))
+    psis = jnp.radians(jnp.linspace(-YAW_SEARCH_DEG, YAW_SEARCH_DEG, n_psi))
     phis = jnp.arange(n_phi) * (cfg.roll_period / n_phi) - cfg.roll_period / 2
     grid = jnp.stack(jnp.meshgrid(psis, phis, indexing="ij"), -1).reshape(-1, 2)
     costs = jax.vmap(lambda t: _cost(t, sub_uv, sub_valid, roll, pitch, goal_b, cfg))(grid)
@@ -290,7 +288,7 @@ def _dead_reckon(state, prev_action, cfg: TrackerConfig):
 def _pose_cov_pred(state, cfg: TrackerConfig):
     """The covariance (2, 2) of the predicted pose (ψ, φ): the state's last one grown by the random walks."""
     tc = state[22:25]
-    walk = jnp.array([cfg.yaw_rate_std, cfg.roll_rate_std]) ** 2 * cfg.dt
+    walk = jnp.array([YAW_RATE_STD, ROLL_RATE_STD]) ** 2 * cfg.dt
     return jnp.array([[tc[0], tc[1]], [tc[1], tc[2]]]) + jnp.diag(walk)
 
 
@@ -314,7 +312,7 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     The last estimate is carried over the step by the known plant under the last action (``_dead_reckon``: the
     drone's yaw change, and the position and velocity the Kalman filter predicts). The pose (ψ, φ) is then searched
     for when the gate is first seen, refined from the prediction after, and the prediction kept while fewer than
-    cfg.min_points pixels are lit. The position relative to the goal that the lowdim goal and ψ give is the
+    MIN_POINTS pixels are lit. The position relative to the goal that the lowdim goal and ψ give is the
     filter's measurement: with cfg.relative_yaw (default) ψ dead-reckoned, the filtered track then turned by the fit's
     correction of ψ; otherwise the fitted ψ."""
     if jnp.shape(state) != (STATE_SIZE,):
@@ -324,7 +322,7 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     psi_pred, p_pred, v_pred, rate_dot, rate = _dead_reckon(state, prev_action, cfg)
     psi_pred = jnp.where(first, state[2], psi_pred)
     uv, valid = outline_points(mask, cfg)
-    has = valid.sum() >= cfg.min_points
+    has = valid.sum() >= MIN_POINTS
     # (ψ, φ): the prediction as prior, its covariance grown by the random walks; a search when first seen
     t_cov = _pose_cov_pred(state, cfg)
     prior = jnp.stack([psi_pred, phi_prev])
@@ -334,7 +332,7 @@ def track(state, mask, lowdim, cfg: TrackerConfig):
     theta_fit, cov_fit = fit_pose(start, uv, valid, roll, pitch, goal_b, cfg, prior=(prior, prior_info))
     theta = jnp.where(has, theta_fit, prior)
     t_cov = jnp.where(has, cov_fit, t_cov)
-    t_cov = jnp.where(seen | has, t_cov, jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
+    t_cov = jnp.where(seen | has, t_cov, jnp.diag(jnp.array([YAW_STD0, 1.0]) ** 2))
     theta = theta.at[1].set(wrap_roll(theta[1], cfg))
     return _filter(state, theta, t_cov, seen | has, lowdim, (psi_pred, p_pred, v_pred, rate_dot, rate), cfg)
 
@@ -355,11 +353,11 @@ def pose_of(privileged, cfg: TrackerConfig):
 
 
 def lit_enough(mask, cfg: TrackerConfig):
-    """Whether a (H, W * n) mask lights at least cfg.min_points pixels over all views (else the tracker keeps its
+    """Whether a (H, W * n) mask lights at least MIN_POINTS pixels over all views (else the tracker keeps its
     prediction of the pose)."""
     if jnp.shape(mask) != cfg.rig.shape:
         raise ValueError(f"mask must have shape {cfg.rig.shape} for this rig, got {jnp.shape(mask)}")
-    return jnp.asarray(mask).astype(jnp.int32).sum() >= cfg.min_points
+    return jnp.asarray(mask).astype(jnp.int32).sum() >= MIN_POINTS
 
 
 def track_pose(state, pose, has, lowdim, cfg: TrackerConfig):
@@ -385,7 +383,7 @@ def track_pose(state, pose, has, lowdim, cfg: TrackerConfig):
     if cfg.pose_std == (0.0, 0.0):
         theta, t_cov = jnp.where(has, pose, prior), jnp.zeros((2, 2))
     else:
-        t_cov = jnp.where(seen_before, _pose_cov_pred(state, cfg), jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
+        t_cov = jnp.where(seen_before, _pose_cov_pred(state, cfg), jnp.diag(jnp.array([YAW_STD0, 1.0]) ** 2))
         updated, t_upd = _fuse_pose(prior, t_cov, pose, seen_before, cfg)
         theta, t_cov = jnp.where(has, updated, prior), jnp.where(has, t_upd, t_cov)
     theta = theta.at[1].set(wrap_roll(theta[1], cfg))
@@ -400,7 +398,7 @@ def track_refine(state, pose, mask, lowdim, cfg: TrackerConfig):
     fused with the prediction by a Kalman update (taken as the start where the gate is first seen, in place of the
     coarse search), and that fused pose is both the start and the Gaussian prior of the pixel fit (``fit_pose``).
     The pixels sharpen a reading that is right to a degree or so; the reading keeps the fit in the right basin where
-    few pixels are lit. Where fewer than cfg.min_points pixels are lit the prediction is kept and the given pose is
+    few pixels are lit. Where fewer than MIN_POINTS pixels are lit the prediction is kept and the given pose is
     not used (``track_pose`` reads it there too only where ``has``, which ``lit_enough`` computes the same way)."""
     if jnp.shape(state) != (STATE_SIZE,):
         raise ValueError(f"tracker state must have shape ({STATE_SIZE},), got {jnp.shape(state)}")
@@ -413,7 +411,7 @@ def track_refine(state, pose, mask, lowdim, cfg: TrackerConfig):
     psi_pred, p_pred, v_pred, rate_dot, rate = _dead_reckon(state, prev_action, cfg)
     psi_pred = jnp.where(state[0] < 0.5, state[2], psi_pred)
     uv, valid = outline_points(mask, cfg)
-    has = valid.sum() >= cfg.min_points
+    has = valid.sum() >= MIN_POINTS
     prior = jnp.stack([psi_pred, state[3]])
     t_cov = _pose_cov_pred(state, cfg)
     fused, f_cov = _fuse_pose(prior, t_cov, jnp.asarray(pose, jnp.float32), seen, cfg)
@@ -421,7 +419,7 @@ def track_refine(state, pose, mask, lowdim, cfg: TrackerConfig):
     theta_fit, cov_fit = fit_pose(fused, uv, valid, roll, pitch, goal_b, cfg, prior=(fused, jnp.linalg.inv(f_cov)))
     theta = jnp.where(has, theta_fit, prior)
     t_cov = jnp.where(has, cov_fit, t_cov)
-    t_cov = jnp.where(seen | has, t_cov, jnp.diag(jnp.array([cfg.yaw_std0, 1.0]) ** 2))
+    t_cov = jnp.where(seen | has, t_cov, jnp.diag(jnp.array([YAW_STD0, 1.0]) ** 2))
     theta = theta.at[1].set(wrap_roll(theta[1], cfg))
     return _filter(state, theta, t_cov, seen | has, lowdim, (psi_pred, p_pred, v_pred, rate_dot, rate), cfg)
 
@@ -441,13 +439,13 @@ def _filter(state, theta, t_cov, seen, lowdim, pred, cfg: TrackerConfig):
     f = jnp.array([[1.0, dt], [0.0, 1.0]])
     c = jnp.array([[cov[0], cov[1]], [cov[1], cov[2]]])
     gq = jnp.array([0.5 * dt**2, dt])
-    c_pred = f @ c @ f.T + cfg.accel_std**2 * jnp.outer(gq, gq)
+    c_pred = f @ c @ f.T + ACCEL_STD**2 * jnp.outer(gq, gq)
     # ψ's error: with relative_yaw one rotation of the whole track (below), else range² × its variance every step
     z_var = cfg.pos_std**2 + (0.0 if cfg.relative_yaw else jnp.sum(z[:2] ** 2) * t_cov[0, 0])
     gain = c_pred[:, 0] / (c_pred[0, 0] + z_var)
     e = z - p_pred
     c_new = c_pred - jnp.outer(gain, c_pred[0])
-    c0 = jnp.array([[cfg.pos_std**2, 0.0], [0.0, cfg.vel_std0**2]])
+    c0 = jnp.array([[cfg.pos_std**2, 0.0], [0.0, VEL_STD0**2]])
     pos = jnp.where(first, z, p_pred + gain[0] * e)
     vel = jnp.where(first, jnp.zeros(3), v_pred + gain[1] * e)
     c_out = jnp.where(first, c0, c_new)

@@ -195,6 +195,13 @@ def test_fit_with_other_layer_sizes_starts_fresh_networks(tmp_path):
     cfg2, actor2, _, critic2, _ = load_policy(str(tmp_path / "r"))  # loads with the new sizes
     assert cfg2.net.hidden == (16, 16)
     assert {x.shape for x in jax.tree.leaves(actor2)} >= {(29, 16), (16, 16), (16, 4)}
+    # refit_normaliser=False keeps init_from's normaliser as it was
+    keep = bt.BCConfig(init_from=EXPERT, updates=2, batch_size=64, val_fraction=0.0, refit_normaliser=False)
+    stats_keep = bt.fit(keep, d, log=None)[2]
+    expert_stats = load_policy(EXPERT)[2]
+    for a, b in zip(jax.tree.leaves(stats_keep), jax.tree.leaves(expert_stats), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(stats.count) == cfg.normaliser_count != float(expert_stats.count)
 
 
 def test_record_with_a_policy_tail_and_rerecord_from_the_key():

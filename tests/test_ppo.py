@@ -49,6 +49,10 @@ def test_ppo_loss_hand_worked():
     )
     assert float(pg) == pytest.approx(-2.4) and float(vf) == pytest.approx(4.0)
     assert float(loss) == pytest.approx(-2.4 + 2.0)
+    # PPOConfig.vf_coef 2 and ent_coef 0.1 with entropy 3: the value term doubles, the bonus is subtracted
+    args = (jnp.array([0.5]), jnp.array([0.0]), jnp.array([2.0]), jnp.array([1.0]), jnp.array([3.0]), 0.2)
+    loss = ppo_loss(*args, 2.0, jnp.array(3.0), 0.1)[0]
+    assert float(loss) == pytest.approx(-2.4 + 2.0 * 4.0 - 0.1 * 3.0)
 
 
 @pytest.mark.slow

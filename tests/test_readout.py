@@ -278,3 +278,22 @@ def test_fit_draws_the_same_batches_from_host_or_device_memory(tmp_path, monkeyp
     for a, b in zip(*weights, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert sum("stay in host memory" in line for line in logs) == 1
+
+
+def test_fitted_steps_and_rate_follow_their_options():
+    """fit_after_crossing=False drops the steps past the crossing; read="pose" also the unseen ones; lr_decay=False
+    keeps the rate constant, otherwise it falls linearly to 0 over a round's updates."""
+    from mjx_gap.algos.readout.train import fit_rate, fitted_steps
+
+    alive = np.array([[1, 1, 1, 0]], bool)
+    ahead = np.array([[1, 1, 0, 0]], bool)
+    seen = np.array([[0, 1, 1, 1]], bool)
+    cfg = ReadoutConfig(read="corners")
+    np.testing.assert_array_equal(fitted_steps(cfg, alive, ahead), [[1, 1, 1, 0]])
+    cut = dataclasses.replace(cfg, fit_after_crossing=False)
+    np.testing.assert_array_equal(fitted_steps(cut, alive, ahead), [[1, 1, 0, 0]])
+    pose = dataclasses.replace(cut, read="pose")
+    np.testing.assert_array_equal(fitted_steps(pose, alive, ahead, seen), [[0, 1, 0, 0]])
+    decay = fit_rate(ReadoutConfig(lr=2e-3, updates=100))
+    assert float(decay(0)) == pytest.approx(2e-3) and float(decay(50)) == pytest.approx(1e-3)
+    assert fit_rate(ReadoutConfig(lr=2e-3, updates=100, lr_decay=False)) == 2e-3

@@ -68,6 +68,15 @@ def test_hover_target_is_an_equilibrium_with_a_stabilising_gain():
     # the quaternion's norm direction is neutral (normalised every substep); every other mode decays
     rho = np.sort(np.abs(np.linalg.eigvals(closed)))
     assert rho[-1] <= 1.0 + 1e-4 and rho[-2] < 0.999, rho[-3:]
+    # the weights fill Q's diagonal block by block; one Riccati iteration from P = Q gives K = (R + BᵀQB)⁻¹ BᵀQA
+    one = tk.TrackingConfig(w_pos=1, w_vel=2, w_quat=3, w_rate_dot=4, w_rate=5, w_thrust=6, w_action=0.5, hover_iters=1)
+    q = np.repeat([1.0, 2, 3, 4, 5, 6], [3, 3, 4, 3, 3, 1])
+    np.testing.assert_array_equal(np.asarray(one.q_diag()), q)
+    tr1 = tk.build(one, P, _far_gate(), QuadState.at_rest(goal, x_h[6:10], P), goal, jnp.tile(u_h, (4, 1)))
+    a, b, qm_ = np.asarray(a, float), np.asarray(b, float), np.diag(q)
+    k1 = np.linalg.solve(0.5 * np.eye(4) + b.T @ qm_ @ b, b.T @ qm_ @ a)
+    np.testing.assert_allclose(np.asarray(tr1.gain_hover), k1, rtol=2e-3, atol=1e-4)
+    assert np.abs(k1 - np.asarray(tr.gain_hover)).max() > 1e-2
 
 
 def test_the_teacher_brings_a_displaced_drone_back_where_the_open_loop_plan_does_not():

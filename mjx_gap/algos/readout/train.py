@@ -543,6 +543,19 @@ def _fits_device(arrays: dict, fraction: float = 0.5, device=None) -> bool:
     return _gib(arrays) * 2**30 <= fraction * free
 
 
+def fitted_steps(cfg: ReadoutConfig, alive, ahead, seen=None):
+    """The steps (episodes, steps) bool that the fit counts: those alive, before the crossing unless
+    ``fit_after_crossing``, and for read="pose" only those whose mask shows the gate (``seen``; elsewhere the tracker
+    predicts the pose)."""
+    valid = alive if cfg.fit_after_crossing else alive & ahead
+    return valid & seen if cfg.read == "pose" else valid
+
+
+def fit_rate(cfg: ReadoutConfig):
+    """The fit's learning rate: a linear decay to 0 over a round's updates (``lr_decay``), else constant."""
+    return optax.linear_schedule(cfg.lr, 0.0, cfg.updates) if cfg.lr_decay and cfg.updates else cfg.lr
+
+
 def _fit(
     cfg: ReadoutConfig,
     net: ReadoutNet,
@@ -558,9 +571,7 @@ def _fit(
     """Adam over every round's fitting episodes; the held-out errors before and after. Returns (params, report)."""
     keys = ("mask", "lowdim", "target", "alive", "ahead") + (("seen",) if cfg.read == "pose" else ())
     fitted = {k: np.concatenate([d[k] for d in data]) for k in keys}
-    fitted["valid"] = fitted["alive"] if cfg.fit_after_crossing else fitted["alive"] & fitted["ahead"]
-    if cfg.read == "pose":  # the pose is read only where the mask shows the gate (else the tracker predicts it)
-        fitted["valid"] = fitted["valid"] & fitted["seen"]
+    fitted["valid"] = fitted_steps(cfg, fitted["alive"], fitted["ahead"], fitted.get("seen"))
     n_fit = int(fitted["valid"].sum())
     fitted = {k: fitted[k] for k in ("mask", "lowdim", "target", "valid")}
     on_device = _fits_device(fitted)
@@ -570,8 +581,7 @@ def _fit(
         log(f"  the fitting data ({_gib(fitted):.1f} GiB) stay in host memory: the device reports too little free")
     held = {k: np.concatenate([d[k] for d in val]) for k in keys}
     n = fitted["valid"].shape[0]
-    lr = optax.linear_schedule(cfg.lr, 0.0, cfg.updates) if cfg.lr_decay and cfg.updates else cfg.lr
-    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(lr))
+    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(fit_rate(cfg)))
     opt_state = opt.init(params)
 
     def loss_fn(p, b):
