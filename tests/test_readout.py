@@ -135,7 +135,9 @@ def test_run_resumes_exactly_after_a_round_and_evaluates(tmp_path, capsys):
     h_full = fit_readout(cfg, str(tmp_path / "full"), log=logs.append)
     fit_readout(cfg, str(tmp_path / "split"), log=logs.append, stop_after=1)
     assert len(load_readout(str(tmp_path / "split"))[4]["rounds"]) == 1
-    h_split = fit_readout(cfg, str(tmp_path / "split"), log=logs.append)
+    h_split = fit_readout(dataclasses.replace(cfg, eval_episodes=2), str(tmp_path / "split"), log=logs.append)
+    assert 0.0 <= h_split["rounds"][1]["eval_success"] <= 1.0 and "eval_success" not in h_split["rounds"][0]
+    assert any("round 1: alone on 2 train-suite episodes" in line for line in logs)
     assert any("resuming" in line for line in logs)
     assert [r["fraction_flown_by_readout"] for r in h_full["rounds"]] == [0.0, 0.5]
     assert "held_out_this_round" in h_full["rounds"][1] and "held_out_this_round" not in h_full["rounds"][0]
@@ -148,7 +150,9 @@ def test_run_resumes_exactly_after_a_round_and_evaluates(tmp_path, capsys):
         strict=True,
     ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    same = lambda h: json.dumps({k: v for k, v in h["rounds"][1].items() if k != "seconds"})  # noqa: E731 (NaN-safe)
+    same = lambda h: json.dumps(  # noqa: E731 (NaN-safe)
+        {k: v for k, v in h["rounds"][1].items() if k != "seconds" and not k.startswith("eval_")}
+    )
     assert same(h_full) == same(h_split)
     r0 = h_full["rounds"][0]
     assert r0["held_out"]["corners_cm_before"] < r0["held_out_before"]["corners_cm_before"]
