@@ -135,9 +135,6 @@ class QPGConfig:
     """Roll curriculum: the widening step [deg]."""
     roll_threshold: float = 0.6
     """Roll curriculum: the success on the current range at which it widens."""
-    roll_restart: bool = False
-    """Roll curriculum: at each widening, restart both optimisers (fresh Adam moments, learning rates back to their
-    initial values) and with them the value-gradient warm-up, as a run initialised from the last policy starts."""
     train_critic: bool = True
     """False freezes the critic (the frozen-critic ablation)."""
     obs_gradient: bool = False

@@ -505,16 +505,13 @@ def test_reward_scale_scales_the_actor_loss():
     assert abs(float(out[0.1]["actor_loss"])) > 1e-3
 
 
-def test_roll_restart_restarts_the_optimisers_at_a_widening(tmp_path):
-    """With a threshold of 0 the curriculum widens at the first evaluation (iteration 2 of 4, to the env's 10°).
-    roll_restart then gives fresh optimisers: the actor's update count, which drives the learning-rate decay and
-    the value-gradient warm-up, counts the 2 iterations since; without it, all 4. ``restart_optimisers`` on a
-    stacked state touches its own run only."""
+def test_the_curriculum_widens_inside_the_training_loop(tmp_path):
+    """With a threshold of 0 the curriculum widens at the first evaluation (iteration 2 of 4) to the env's 10°,
+    the range the rest of the run trains on and its checkpoint keeps; curriculum.csv records the check."""
+    import csv
     import math
 
-    import optax
-
-    from mjx_gap.algos.qpg.train import PRESETS, actor_updates, restart_optimisers, stack_runs, train
+    from mjx_gap.algos.qpg.train import PRESETS, train
 
     env = replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4, gate_roll_max=math.radians(10))
     cfg = replace(
@@ -535,16 +532,8 @@ def test_roll_restart_restarts_the_optimisers_at_a_widening(tmp_path):
         roll_step_deg=10.0,
         roll_threshold=0.0,
     )
-    out = {}
-    for restart in (True, False):
-        ts = train(replace(cfg, roll_restart=restart), str(tmp_path / str(restart)), log=lambda *_: None)
-        assert int(ts.iteration) == 4 and float(ts.gate_roll_max) == pytest.approx(math.radians(10))
-        out[restart] = ts
-    assert int(actor_updates(out[True])) == 2 and int(actor_updates(out[False])) == 4
-    stacked = restart_optimisers(cfg, stack_runs([out[False], out[False]]), k=1)
-    np.testing.assert_array_equal(np.asarray(actor_updates(stacked)), [4, 0])
-    mus = [optax.tree_utils.tree_get_all_with_path(t.actor_opt, "mu")[0][1] for t in (stacked, out[False])]
-    for stacked_mu, old_mu in zip(*(jax.tree.leaves(m) for m in mus)):
-        np.testing.assert_array_equal(np.asarray(stacked_mu[0]), np.asarray(old_mu))
-        assert not np.any(np.asarray(stacked_mu[1]))
-    assert any(np.any(np.asarray(m)) for m in jax.tree.leaves(mus[1]))
+    ts = train(cfg, str(tmp_path / "run"), log=lambda *_: None)
+    assert int(ts.iteration) == 4 and float(ts.gate_roll_max) == pytest.approx(math.radians(10))
+    with open(tmp_path / "run" / "curriculum.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["iteration"], float(r["roll_deg"]), float(r["next_roll_deg"])) for r in rows] == [("2", 0.0, 10.0)]

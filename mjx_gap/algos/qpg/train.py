@@ -165,8 +165,8 @@ def widen_roll(cfg: QPGConfig, current: float, success: float) -> float:
 
 
 def value_grad_weight(cfg: QPGConfig, iteration):
-    """Weight of the terminal value's gradient at ``iteration`` (0-based; the trainer passes the actor optimiser's
-    update count, which ``restart_optimisers`` sets back to 0): 0 during the warm-up, then a linear ramp to 1."""
+    """Weight of the terminal value's gradient at ``iteration`` (0-based): 0 during the warm-up, then a
+    linear ramp to 1."""
     ramp = jnp.clip((iteration - cfg.value_grad_warmup + 1) / max(cfg.value_grad_ramp, 1), 0.0, 1.0)
     return jnp.where(iteration < cfg.value_grad_warmup, 0.0, ramp)
 
@@ -180,23 +180,6 @@ def lr_schedules(cfg: QPGConfig):
         optax.linear_schedule(cfg.optim.actor_lr, 0.0, actor_updates),
         optax.linear_schedule(cfg.optim.critic_lr, 0.0, critic_updates),
     )
-
-
-def actor_updates(ts: TrainState) -> jax.Array:
-    """The actor optimiser's update count (), the iteration since it was created: the learning-rate schedule's and
-    the value-gradient warm-up's clock."""
-    return optax.tree_utils.tree_get_all_with_path(ts.actor_opt, "count")[0][1]  # Adam's and the schedule's agree
-
-
-def restart_optimisers(cfg: QPGConfig, ts: TrainState, k: int | None = None) -> TrainState:
-    """``ts`` with fresh optimiser states (run ``k`` of a stacked state when given): zero Adam moments, the
-    learning rates at their initial values and the value-gradient warm-up to run again."""
-    actor_opt, critic_opt = _optimizers(cfg)
-    run = ts if k is None else _take(ts, k)
-    fresh = dict(actor_opt=actor_opt.init(run.actor_params), critic_opt=critic_opt.init(run.critic_params))
-    if k is not None:
-        fresh = {n: jax.tree.map(lambda a, b: a.at[k].set(b), getattr(ts, n), v) for n, v in fresh.items()}
-    return ts.replace(**fresh)
 
 
 def _optimizers(cfg: QPGConfig):
@@ -221,7 +204,6 @@ RUN_ONLY = dict(
     tensorboard=False,
     roll_step_deg=10.0,
     roll_threshold=0.6,
-    roll_restart=False,
 )
 
 
@@ -278,7 +260,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         """``offsets`` (h, E, features), zeros, for visual_encoder_grad="batched": the GRU reads the encoder's
         features (its parameters stopped) plus them, so their gradient is ∂L/∂f_t; the masks go into the trajectory."""
         stats = ts.obs_stats
-        w_value = value_grad_weight(cfg, actor_updates(ts))
+        w_value = value_grad_weight(cfg, ts.iteration)
 
         def body(carry, xs):
             eps_k, off_k = xs
@@ -705,9 +687,6 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                         rolls[k] = new_roll
                         roll = jnp.asarray(new_roll, jnp.float32)
                         ts = ts.replace(gate_roll_max=roll if n == 1 else ts.gate_roll_max.at[k].set(roll))
-                        if cfg.roll_restart:
-                            ts = restart_optimisers(cfg, ts, None if n == 1 else k)
-                            log(f"  {'' if n == 1 else f'seed {seeds[k]} '}optimisers restarted")
                 t_last = time.time()
             if (it + 1) % cfg.run.checkpoint_every == 0 or last or over:
                 for k in range(n):
