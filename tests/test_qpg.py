@@ -490,19 +490,27 @@ def test_runs_that_differ_in_host_fields_share_one_compiled_iteration():
 
 
 def test_reward_scale_scales_the_actor_loss():
-    """The rollout does not depend on reward_scale (same actor, same noise), so without a critic the actor loss, a
-    discounted sum of scaled rewards, scales by the ratio of the scales exactly, and the raw reward does not."""
-    from mjx_gap.algos.qpg.train import PRESETS, make_trainer
+    """The rollout's rewards are the environment's times reward_scale, and without a critic the actor loss is
+    -(1/h) x the mean of their discounted sums (SPEC §10's loss, the bootstrap 0, the discount restarting at a
+    reset inside the horizon)."""
+    from mjx_gap.algos.qpg.train import PRESETS, trainer_parts
 
     env = replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4)
-    base = replace(PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(8, 8), critic_epochs=1, critic=False)
-    out = {}
-    for scale in (0.1, 0.3):
-        init, iteration = make_trainer(replace(base, reward_scale=scale))
-        out[scale] = iteration(init(jax.random.PRNGKey(0)))[1]
-    assert float(out[0.3]["actor_loss"]) == pytest.approx(3.0 * float(out[0.1]["actor_loss"]), rel=1e-5)
-    assert float(out[0.3]["reward"]) == pytest.approx(float(out[0.1]["reward"]), rel=1e-6)
-    assert abs(float(out[0.1]["actor_loss"])) > 1e-3
+    cfg = replace(
+        PRESETS["cpu"], env=env, num_envs=4, horizon=4, hidden=(8, 8), critic=False, reward_scale=0.3, gamma=0.9
+    )
+    parts = trainer_parts(cfg)
+    ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
+    eps = jax.random.normal(jax.random.PRNGKey(1), (4, 4, 4))
+    loss, (_, traj) = jax.jit(parts["rollout_loss"])(ts.actor_params, ts, eps)
+    np.testing.assert_allclose(np.asarray(traj["r"]), 0.3 * np.asarray(traj["raw_reward"]), rtol=1e-6)
+    assert not np.any(np.asarray(traj["v"])) and np.abs(np.asarray(traj["raw_reward"])).max() > 1e-3
+    r, done = np.asarray(traj["r"], float), np.asarray(traj["done"])
+    total, disc = np.zeros(4), np.ones(4)
+    for k in range(4):  # after an episode ends inside the horizon, the next one's discount starts again at 1
+        total += disc * r[k]
+        disc = np.where(done[k], 1.0, disc * 0.9)
+    assert float(loss) == pytest.approx(-total.mean() / 4, rel=1e-5)
 
 
 def test_the_curriculum_widens_inside_the_training_loop(tmp_path):
