@@ -476,21 +476,19 @@ def test_substeps_set_the_physics_interval(substeps):
     p = env.config.params
     s = env.reset(jax.random.PRNGKey(0)).replace(gate=GATE, goal=GOAL, quad=quad([-1.0, 0.0, 1.4], [0.0, 0.0, 0.0]))
     s = jax.jit(env.step)(s, jnp.array([1.0, 0.0, 0.0, 0.0]))
-    h, thrust, v, z = env.config.dt / substeps, p.hover_thrust, 0.0, 1.4
-    for _ in range(substeps):
+    v, rise, thrust = _full_thrust_step(p, env.config.dt, substeps)
+    assert float(s.quad.vel[2]) == pytest.approx(v, rel=1e-4)
+    assert float(s.quad.pos[2]) == pytest.approx(1.4 + rise, abs=1e-6)
+    assert float(s.quad.thrust) == pytest.approx(thrust, rel=1e-5)
+    other = 15 - substeps  # the climb speed of the other substep count differs by more than the tolerance
+    assert abs(v - _full_thrust_step(p, env.config.dt, other)[0]) > 1e-3
+
+
+def _full_thrust_step(p, dt, n):
+    """(climb speed, height gained, thrust) after one control step of n substeps at full thrust from hover."""
+    h, thrust, v, z = dt / n, p.hover_thrust, 0.0, 0.0
+    for _ in range(n):
         thrust = p.thrust_max + (thrust - p.thrust_max) * math.exp(-h / p.tau_thrust)
         a = thrust / p.mass - 9.81
         z, v = z + v * h + 0.5 * a * h * h, v + a * h
-    assert float(s.quad.vel[2]) == pytest.approx(v, rel=1e-4)
-    assert float(s.quad.pos[2]) == pytest.approx(z, abs=1e-6)
-    assert float(s.quad.thrust) == pytest.approx(thrust, rel=1e-5)
-    other = 15 - substeps  # the climb speed of the other substep count differs by more than the tolerance
-    assert abs(v - _climb_speed(p, env.config.dt, other)) > 1e-3
-
-
-def _climb_speed(p, dt, n):
-    h, thrust, v = dt / n, p.hover_thrust, 0.0
-    for _ in range(n):
-        thrust = p.thrust_max + (thrust - p.thrust_max) * math.exp(-h / p.tau_thrust)
-        v += (thrust / p.mass - 9.81) * h
-    return v
+    return v, z, thrust
