@@ -158,10 +158,6 @@ class EnvConfig:
     the frame continuously (its corners pass the gate plane far outside the opening)."""
     z_min: float = 0.05
     """Termination below this height [m] (SPEC §5)."""
-    floor_terminates: bool = True
-    """A drone below ``z_min`` ends the episode (SPEC §5). False, a training option: it flies on, paying the reward
-    terms of wherever it goes (falling away from the target costs r_prog), so the floor is not a value cliff of 0
-    beneath a drone whose other prospects are negative. Evaluation always terminates there (``full_distribution``)."""
     max_distance: float = 4.0
     """Termination beyond this distance from the gate centre [m] (SPEC §5)."""
     goal_tolerance: float = 0.3
@@ -244,15 +240,11 @@ RESET_FIELDS = (
 )
 
 
-# training options that evaluation undoes, besides the reset fields
-TRAINING_ONLY_FIELDS = ("floor_terminates",)
-
-
 def full_distribution(config: EnvConfig) -> EnvConfig:
-    """The config with SPEC §5's full reset distribution and terminations (any training curriculum removed): every
-    reset field and training-only option back to its default, the rest (physics, reward, plant, shape) kept."""
+    """The config with SPEC §5's full reset distribution (any training curriculum removed): every reset
+    field back to its default, the rest (physics, reward, plant, shape) kept."""
     default = EnvConfig()
-    return dataclasses.replace(config, **{k: getattr(default, k) for k in RESET_FIELDS + TRAINING_ONLY_FIELDS})
+    return dataclasses.replace(config, **{k: getattr(default, k) for k in RESET_FIELDS})
 
 
 def limit_gate_roll(config: EnvConfig, roll: float) -> EnvConfig:
@@ -521,7 +513,7 @@ class GapEnv:
         dist_gate = qm.safe_norm(sg(x_new.pos) - gate.center)
         floor = x_new.pos[2] < c.z_min
         oob = dist_gate > c.max_distance
-        crashed = (floor & c.floor_terminates) | oob | ~finite
+        crashed = floor | oob | ~finite
         missed = crossing & ~inside  # the centroid crossed the gate plane outside the opening
         penalised = hit | (missed & c.miss_terminates)
         terminated = (hit & c.collision_terminates) | (missed & c.miss_terminates) | crashed

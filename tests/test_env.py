@@ -8,17 +8,7 @@ import pytest
 
 from mjx_gap import math as qm
 from mjx_gap.audit import audit, clear_threshold, verdict
-from mjx_gap.env import (
-    FIRST_TASK,
-    EnvConfig,
-    GapEnv,
-    RewardConfig,
-    VecEnv,
-    full_distribution,
-    make_env,
-    step_batch,
-    step_frozen,
-)
+from mjx_gap.env import FIRST_TASK, EnvConfig, GapEnv, VecEnv, make_env, step_batch, step_frozen
 from mjx_gap.geometry import Gate
 from mjx_gap.groups import replace
 from mjx_gap.physics import QuadState
@@ -338,18 +328,6 @@ def test_termination_thresholds_off_their_defaults():
     assert bool(near.terminated) and bool(near.metrics["out_of_bounds"]) and not bool(near.metrics["crashed_floor"])
     ok = scripted(GapEnv(EnvConfig(physics="jax")), [-1.5, 0.0, 1.25], [0.0, 0.0, 0.0], 3)
     assert not bool(ok.terminated)
-
-
-def test_floor_terminates_off_lets_the_drone_fly_on_in_training_only():
-    """With floor_terminates=False a drone below z_min flies on (flagged, not terminated, its reward the terms'
-    sum with no crash penalty); out of bounds still ends the episode; evaluation's config restores the floor."""
-    cfg = EnvConfig(physics="jax", z_min=1.3, floor_terminates=False, reward=RewardConfig(w_crash=1000.0))
-    low = scripted(GapEnv(cfg), [-1.5, 0.0, 1.25], [0.0, 0.0, 0.0], 3)
-    assert bool(low.metrics["crashed_floor"]) and not bool(low.terminated) and not bool(low.done)
-    assert float(low.metrics["r_crash"]) == 0.0
-    far = scripted(GapEnv(replace(cfg, max_distance=1.0)), [-1.5, 0.0, 1.25], [0.0, 0.0, 0.0], 3)
-    assert bool(far.terminated) and bool(far.metrics["out_of_bounds"])
-    assert full_distribution(cfg).floor_terminates and full_distribution(cfg).z_min == 1.3
 
 
 def test_flying_around_the_frame_is_a_miss():
