@@ -305,16 +305,18 @@ class GapEnv:
         yaw = jax.random.uniform(ky, (), minval=-c.gate_yaw_max, maxval=c.gate_yaw_max)
         return Gate.shape(c.gate_shape, jnp.array([0.0, 0.0, 1.0]) * z, roll, yaw), yaw
 
-    def reset(self, key, gate_roll_max=None) -> State:
-        """A fresh world. ``gate_roll_max``: optional traced roll range [rad], capped at the config's."""
+    def reset(self, key, gate_roll_max=None, past_gate=None) -> State:
+        """A fresh world. ``gate_roll_max``: optional traced roll range [rad], capped at the config's. ``past_gate``:
+        optional traced probability of a past-gate start, in place of the config's ``start_past_gate``."""
         c = self.config
         key, kg, kd, ky, kz, kv, ka, kn, kp = jax.random.split(key, 9)
         gate, yaw_g = self.sample_gate(kg, gate_roll_max)
         u = lambda k, lo, hi, shape=(): jax.random.uniform(k, shape, minval=lo, maxval=hi)  # noqa: E731
         kp, kn2 = jax.random.split(kp)
         r_start = jax.random.uniform(kp)
-        past = r_start < c.start_past_gate
-        near = (r_start >= c.start_past_gate) & (r_start < c.start_past_gate + c.start_near_gate)
+        p_past = c.start_past_gate if past_gate is None else past_gate
+        past = r_start < p_past
+        near = (r_start >= p_past) & (r_start < p_past + c.start_near_gate)
         d = jnp.where(past, -u(kd, 0.3, 2.0), u(kd, *c.start_distance))
         offset = jnp.stack([-d, u(ky, -c.start_lateral, c.start_lateral), u(kz, -c.start_vertical, c.start_vertical)])
         rz = qm.quat_to_rot(qm.axis_angle_quat(jnp.array([0.0, 0.0, 1.0]), yaw_g))
@@ -597,26 +599,29 @@ class VecEnv:
         self.env = env
         self.num_envs = num_envs
 
-    def reset(self, key, desync: bool = False, gate_roll_max=None) -> State:
+    def reset(self, key, desync: bool = False, gate_roll_max=None, past_gate=None) -> State:
         """Reset all worlds. ``desync`` draws each world's step counter uniformly in [0, episode_steps), so
         the first episodes end at different times and the batch covers every phase of an episode at every
         iteration (otherwise all worlds start together and a short-horizon learner sees only the approach
         for the first iterations, then only the hover, and so on: highly correlated batches)."""
         k_reset, k_step = jax.random.split(key)
-        state = jax.vmap(lambda k: self.env.reset(k, gate_roll_max))(jax.random.split(k_reset, self.num_envs))
+        state = jax.vmap(lambda k: self.env.reset(k, gate_roll_max, past_gate))(
+            jax.random.split(k_reset, self.num_envs)
+        )
         if desync:
             steps = jax.random.randint(k_step, (self.num_envs,), 0, self.env.config.episode_steps)
             state = state.replace(step=steps.astype(jnp.int32))
         return state
 
-    def step(self, state: State, action, gate_roll_max=None):
+    def step(self, state: State, action, gate_roll_max=None, past_gate=None):
         """action: (E, 4). Returns (next, stepped): ``stepped`` holds the reward, done flags, metrics and the
         pre-reset observation of this step; ``next`` is ``stepped`` with done worlds reset (their gate roll drawn in
-        ±``gate_roll_max`` when given: the curriculum's traced range)."""
+        ±``gate_roll_max`` and their past-gate starts with probability ``past_gate`` when given: a curriculum's
+        traced values)."""
         if jnp.shape(action) != (self.num_envs, 4):
             raise ValueError(f"action must have shape ({self.num_envs}, 4), got {jnp.shape(action)}")
         stepped = step_batch(self.env, state, action)
-        return auto_reset(self.env, stepped, gate_roll_max), stepped
+        return auto_reset(self.env, stepped, gate_roll_max, past_gate), stepped
 
 
 def step_batch(env: GapEnv, state: State, action, active=None) -> State:
@@ -646,10 +651,10 @@ def step_frozen(env: GapEnv, state: State, action) -> State:
     )
 
 
-def auto_reset(env: GapEnv, stepped: State, gate_roll_max=None) -> State:
+def auto_reset(env: GapEnv, stepped: State, gate_roll_max=None, past_gate=None) -> State:
     """Replace worlds whose episode ended by fresh resets (batched). Gradients do not cross a reset."""
     keys = jax.vmap(lambda k: jax.random.split(k)[1])(stepped.key)
-    fresh = jax.vmap(lambda k: env.reset(k, gate_roll_max))(keys)
+    fresh = jax.vmap(lambda k: env.reset(k, gate_roll_max, past_gate))(keys)
     done = stepped.done
 
     def pick(a, b):

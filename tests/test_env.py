@@ -127,6 +127,23 @@ def test_start_past_gate_curriculum_and_full_distribution():
     assert not bool(s.passed) and float(s.gate.to_gate_frame(s.quad.pos)[0]) < 0
 
 
+def test_past_gate_override_replaces_the_config_probability_in_resets():
+    """A traced ``past_gate`` decides past-gate starts in place of ``start_past_gate``, in reset and in the resets
+    of VecEnv.step."""
+    env = GapEnv(EnvConfig(physics="jax", episode_steps=3, goal_hold_steps=1))
+    venv = VecEnv(env, 16)
+    assert not np.any(np.asarray(venv.reset(jax.random.PRNGKey(0)).passed))
+    assert np.all(np.asarray(venv.reset(jax.random.PRNGKey(0), past_gate=jnp.float32(1.0)).passed))
+    assert not np.any(
+        np.asarray(GapEnv(replace(env.config, start_past_gate=1.0)).reset(jax.random.PRNGKey(1), past_gate=0.0).passed)
+    )
+    s = venv.reset(jax.random.PRNGKey(2))
+    hover = jnp.tile(jnp.asarray(env.config.params.hover_action), (16, 1))
+    for _ in range(3):  # the episodes end at step 3; the worlds that replace them start past the gate
+        s, stepped = venv.step(s, hover, past_gate=jnp.float32(1.0))
+    assert np.all(np.asarray(stepped.done)) and np.all(np.asarray(s.passed)) and np.all(np.asarray(s.step) == 0)
+
+
 def test_start_near_gate_curriculum_coasts_through_cleanly():
     """Near starts lie on the opening's axis, aligned with the gate and moving through it: with a level gate
     the hover action alone then passes cleanly."""

@@ -8,6 +8,7 @@ import pytest
 
 from mjx_gap.algos.qpg.losses import actor_objective, td_lambda
 from mjx_gap.config import make_config, replace
+from mjx_gap.env import make_env
 
 
 def td_lambda_reference(r, d, v, gamma, lam):
@@ -545,3 +546,58 @@ def test_the_curriculum_widens_inside_the_training_loop(tmp_path):
     with open(tmp_path / "run" / "curriculum.csv") as f:
         rows = list(csv.DictReader(f))
     assert [(r["iteration"], float(r["roll_deg"]), float(r["next_roll_deg"])) for r in rows] == [("2", 0.0, 10.0)]
+
+
+def test_past_gate_on_traversal_latches_at_the_trigger():
+    from mjx_gap.algos.qpg.train import PAST_GATE_TRIGGER, initial_past_gate, next_past_gate
+
+    on = make_config(past_gate_on_traversal=0.2)
+    assert initial_past_gate(on) == 0.0 and PAST_GATE_TRIGGER == 0.5
+    assert next_past_gate(on, 0.0, 0.49) == 0.0 and next_past_gate(on, 0.0, 0.5) == 0.2
+    assert next_past_gate(on, 0.2, 0.0) == 0.2  # latched: a later evaluation that passes less keeps it on
+    off = make_config(env=make_env(start_past_gate=0.3))
+    assert initial_past_gate(off) == 0.3 and next_past_gate(off, 0.3, 1.0) == 0.3
+    with pytest.raises(ValueError, match="set one of them"):
+        make_config(past_gate_on_traversal=0.2, env=make_env(start_past_gate=0.3))
+    with pytest.raises(ValueError, match="past_gate_on_traversal must lie"):
+        make_config(past_gate_on_traversal=1.0)
+
+
+def test_past_gate_curriculum_switches_on_inside_the_training_loop(tmp_path, monkeypatch):
+    """With the trigger at 0 the past-gate starts switch on at the first evaluation (iteration 2 of 4): the state,
+    its checkpoint and metrics.csv carry the probability from then on. A checkpoint written before the field
+    existed resumes with the config's initial probability."""
+    import csv
+
+    import flax.serialization
+
+    import mjx_gap.algos.qpg.train as qt
+
+    monkeypatch.setattr(qt, "PAST_GATE_TRIGGER", 0.0)
+    env = replace(qt.PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4, start_past_gate=0.0)
+    cfg = replace(
+        qt.PRESETS["cpu"],
+        env=env,
+        num_envs=4,
+        horizon=2,
+        hidden=(8,),
+        critic_epochs=1,
+        critic_minibatches=1,
+        iterations=4,
+        eval_every=2,
+        eval_envs=4,
+        checkpoint_every=100,
+        tensorboard=False,
+        past_gate_on_traversal=0.3,
+    )
+    out = tmp_path / "run"
+    ts = qt.train(cfg, str(out), log=lambda *_: None)
+    assert float(ts.past_gate) == pytest.approx(0.3)
+    with open(out / "metrics.csv") as f:
+        assert [float(r["past_gate"]) for r in csv.DictReader(f)] == pytest.approx([0.0, 0.0, 0.3, 0.3])
+    ckpt = out / "checkpoint.msgpack"
+    state = flax.serialization.msgpack_restore(ckpt.read_bytes())
+    assert float(state.pop("past_gate")) == pytest.approx(0.3)
+    ckpt.write_bytes(flax.serialization.msgpack_serialize(state))
+    old = qt.train(cfg, str(out), log=lambda *_: None)  # at its last iteration already: restored, not trained
+    assert int(old.iteration) == 4 and float(old.past_gate) == 0.0

@@ -8,7 +8,10 @@ Variants (every one exact: the flags are checked equal to the current function's
 - ``capacity``: the switch over none, the capacity or every world alone, as the MJX backend uses;
 - ``nonzero``: the current sizes, the near worlds gathered by ``jnp.nonzero(size=...)`` instead of an argsort;
 - ``capacity_nonzero``: both changes;
-- ``no_switch``: always the capacity's gathered batch (nonzero), every world only when more are near (one cond)."""
+- ``no_switch``: always the capacity's gathered batch (nonzero), every world only when more are near (one cond);
+- ``no_cond``: always the capacity's gathered batch (nonzero) and nothing else: no conditional at all, exact only while
+  no more worlds than the capacity are near (so on these rows, at most 20% near against a capacity of 25%);
+- ``broad_only``: the broad phase alone, no narrow phase (flags all False: a measurement of the bound, not checked)."""
 
 import argparse
 import json
@@ -45,6 +48,8 @@ def variant(sizes_mode: str, gather: str, switch: bool = True):
 
         if k >= e:
             return every(None)
+        if switch is None:
+            return gated(k)(None)
         count = jnp.sum(near)
         if not switch:
             return jax.lax.cond(count > k, every, gated(k), None)
@@ -76,7 +81,10 @@ VARIANTS = {
     "nonzero": variant("all", "nonzero"),
     "capacity_nonzero": variant("capacity", "nonzero"),
     "no_switch": variant("capacity", "nonzero", switch=False),
+    "no_cond": variant("capacity", "nonzero", switch=None),
+    "broad_only": lambda pos, quat, gates, near, capacity, backend, params, dt: jnp.zeros_like(near),
 }
+UNCHECKED = {"broad_only"}  # variants whose flags are not the library's by design
 
 
 def main(argv=None):
@@ -100,7 +108,7 @@ def main(argv=None):
                 runs[name] = jax.jit(with_narrow(bench.env_step_runner(n, a.steps, "jax", near, a.capacity)[0], fn))
                 flags[name] = runs[name](state).metrics["collision"]
             for name, f in flags.items():
-                if not bool(jnp.all(f == flags["current"])):
+                if name not in UNCHECKED and not bool(jnp.all(f == flags["current"])):
                     sys.exit(f"variant {name} flags differ from the current function's at {n} worlds, {near:.0%} near")
             timed = bench.time_alternating(runs, state, a.rounds)
             base = timed["no collision"][0]

@@ -147,6 +147,7 @@ class TrainState:
     key: jax.Array
     iteration: jax.Array
     gate_roll_max: jax.Array  # () current training roll range [rad] (the curriculum's; env.gate_roll_max without)
+    past_gate: jax.Array  # () current probability of a past-gate start (past_gate_on_traversal's; else the env's)
 
 
 def initial_roll(cfg: QPGConfig) -> float:
@@ -162,6 +163,23 @@ def widen_roll(cfg: QPGConfig, current: float, success: float) -> float:
         return current
     nxt = current + math.radians(cfg.roll_step_deg)
     return cfg.env.gate_roll_max if nxt >= cfg.env.gate_roll_max - 1e-6 else nxt
+
+
+# past_gate_on_traversal switches on at the first full-distribution evaluation with at least this traversal rate
+PAST_GATE_TRIGGER = 0.5
+
+
+def initial_past_gate(cfg: QPGConfig) -> float:
+    """The probability of a past-gate start at iteration 0."""
+    return 0.0 if cfg.past_gate_on_traversal > 0 else cfg.env.start_past_gate
+
+
+def next_past_gate(cfg: QPGConfig, current: float, traversed: float) -> float:
+    """The past-gate probability after a full-distribution evaluation in which ``traversed`` of the episodes passed
+    the gate: ``past_gate_on_traversal`` from the first that reaches PAST_GATE_TRIGGER on (it latches)."""
+    if cfg.past_gate_on_traversal > 0 and traversed >= PAST_GATE_TRIGGER:
+        return cfg.past_gate_on_traversal
+    return current
 
 
 def value_grad_weight(cfg: QPGConfig, iteration):
@@ -239,7 +257,13 @@ def trainer_parts(cfg: QPGConfig) -> dict:
         ap = actor.init(ka)
         cp = critic.init(kc, jnp.zeros((PRIVILEGED_DIM,)))
         roll = jnp.float32(initial_roll(cfg))
-        env_state = venv.reset(ke, desync=cfg.desync, gate_roll_max=roll if cfg.roll_curriculum else None)
+        past = jnp.float32(initial_past_gate(cfg))
+        env_state = venv.reset(
+            ke,
+            desync=cfg.desync,
+            gate_roll_max=roll if cfg.roll_curriculum else None,
+            past_gate=past if cfg.past_gate_on_traversal > 0 else None,
+        )
         stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
         carry = jnp.zeros((e, actor.carry_dim))
         return TrainState(
@@ -254,6 +278,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             key,
             jnp.zeros((), jnp.int32),
             roll,
+            past,
         )
 
     def rollout_loss(actor_params, ts: TrainState, eps, offsets=None):
@@ -274,7 +299,12 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                 feats = encode_masks(actor.net, jax.lax.stop_gradient(actor_params), obs_all["mask"]) + off_k
                 mu, log_std, hc = actor.apply_features(actor_params, obs_all["lowdim"], hc, feats)
             a = jnp.tanh(mu + eps_k * jnp.exp(log_std))
-            nxt, stepped = venv.step(env_state, a, ts.gate_roll_max if cfg.roll_curriculum else None)
+            nxt, stepped = venv.step(
+                env_state,
+                a,
+                ts.gate_roll_max if cfg.roll_curriculum else None,
+                ts.past_gate if cfg.past_gate_on_traversal > 0 else None,
+            )
             hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
             # the terminal adjoint flows through the critic's kinematic inputs only (velocity, attitude, gate
             # corners, goal): u_{k-1} and the accelerometer enter stop-gradiented, so that the actor cannot raise V
@@ -395,6 +425,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             key,
             ts.iteration + 1,
             ts.gate_roll_max,
+            ts.past_gate,
         )
         return new, metrics
 
@@ -585,7 +616,10 @@ def _start_run(cfg: QPGConfig, out_dir: str, init, resume: bool, log) -> tuple[T
         if replace(saved, max_minutes=cfg.run.max_minutes) != cfg:  # a time limit may change per call
             raise ValueError(f"{out_dir} holds a run with a different config; use another --out or --no-resume")
         with open(ckpt, "rb") as f:
-            ts = flax.serialization.from_bytes(ts, f.read())
+            saved_state = flax.serialization.msgpack_restore(f.read())
+        # checkpoints written before the past-gate curriculum existed resume with the config's probability
+        saved_state.setdefault("past_gate", np.asarray(initial_past_gate(cfg), np.float32))
+        ts = flax.serialization.from_state_dict(ts, saved_state)
         with open(os.path.join(out_dir, "config.json")) as f:
             elapsed = json.load(f).get("train_seconds", 0.0)
         log(f"resumed from {ckpt} at iteration {int(ts.iteration)}")
@@ -627,6 +661,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
         log(f"already at iteration {start_it} (iterations {cfg.iterations}, stop at {stop_at})")
         return [run_ts(k) for k in range(n)]
     rolls = [float(run_ts(k).gate_roll_max) for k in range(n)]
+    pasts = [float(run_ts(k).past_gate) for k in range(n)]
     tbs = [tensorboard_writer(d, log) if cfg.run.tensorboard else None for d in out_dirs]
     for d in out_dirs:  # rows written after the checkpoint a killed process last wrote are done again now
         for name in ("metrics.csv", "eval.csv", "curriculum.csv"):
@@ -644,7 +679,11 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                     train_seconds[k] += now - t_last
                 mk = {key: float(v if n == 1 else v[k]) for key, v in m.items()}
                 row = dict(
-                    iteration=it + 1, minutes=train_seconds[k] / 60, gate_roll_max_deg=math.degrees(rolls[k]), **mk
+                    iteration=it + 1,
+                    minutes=train_seconds[k] / 60,
+                    gate_roll_max_deg=math.degrees(rolls[k]),
+                    past_gate=pasts[k],
+                    **mk,
                 )
                 if writers[k] is None:  # a resumed run keeps the columns of its metrics.csv
                     writers[k] = csv_writer(files[k], os.path.join(out_dirs[k], "metrics.csv"), row)
@@ -672,7 +711,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
             )
             if cfg.run.eval_every and ((it + 1) % cfg.run.eval_every == 0 or last or over):
                 for k in range(n):
-                    new_roll = _evaluate_run(
+                    new_roll, traversed = _evaluate_run(
                         cfgs[k],
                         out_dirs[k],
                         run_ts(k),
@@ -687,6 +726,14 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                         rolls[k] = new_roll
                         roll = jnp.asarray(new_roll, jnp.float32)
                         ts = ts.replace(gate_roll_max=roll if n == 1 else ts.gate_roll_max.at[k].set(roll))
+                    new_past = next_past_gate(cfgs[k], pasts[k], traversed)
+                    if new_past != pasts[k]:
+                        log(
+                            f"  {f'seed {seeds[k]} ' if n > 1 else ''}past-gate starts on: {new_past:.2f} of the resets"
+                        )
+                        pasts[k] = new_past
+                        past = jnp.asarray(new_past, jnp.float32)
+                        ts = ts.replace(past_gate=past if n == 1 else ts.past_gate.at[k].set(past))
                 t_last = time.time()
             if (it + 1) % cfg.run.checkpoint_every == 0 or last or over:
                 for k in range(n):
@@ -709,7 +756,8 @@ def _evaluate_run(
     cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: float, train_seconds: float, tb, log, prefix: str = ""
 ) -> float:
     """The periodic evaluation of one run after iteration ``it`` (0-based): the curriculum's stage (when on) and SPEC's
-    full distribution; writes curriculum.csv / eval.csv. Returns the next training roll range [rad]."""
+    full distribution; writes curriculum.csv / eval.csv. Returns the next training roll range [rad] and the full
+    distribution's traversal rate."""
     policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
     new_roll = roll
     if cfg.roll_curriculum and roll < cfg.env.gate_roll_max - 1e-6:
@@ -769,4 +817,4 @@ def _evaluate_run(
         f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m return {ev['mean_return']:.0f} "
         f"({cfg.run.eval_envs} episodes)"
     )
-    return new_roll
+    return new_roll, float(ev["traversed"])
