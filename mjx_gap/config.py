@@ -135,10 +135,10 @@ class QPGConfig:
     """Roll curriculum: the widening step [deg]."""
     roll_threshold: float = 0.6
     """Roll curriculum: the success on the current range at which it widens."""
-    past_gate_on_traversal: float = 0.0
+    past_gate_on_clean: float = 0.0
     """Training curriculum: 0 (off), or the fraction of episodes that start past the gate (``env.start_past_gate``'s
-    starts) from the first periodic evaluation in which at least half of the full-distribution episodes traverse,
-    for the rest of the run. From iteration 0 such starts let seeds learn to hover where they start; from a policy
+    starts) from the first periodic evaluation of the training range (the roll curriculum's, else the full
+    distribution) in which at least half of the episodes pass the opening cleanly, for the rest of the run. From iteration 0 such starts let seeds learn to hover where they start; from a policy
     that already passes, they show the critic the hover at the goal that it has not found
     (docs/results/stage1/revised/floor)."""
     train_critic: bool = True
@@ -165,12 +165,12 @@ class QPGConfig:
                 f"target_alpha must lie in [0, 1] and reward_scale be positive, got {self.target_alpha}, "
                 f"{self.reward_scale}"
             )
-        if not 0.0 <= self.past_gate_on_traversal < 1.0:
-            raise ValueError(f"past_gate_on_traversal must lie in [0, 1), got {self.past_gate_on_traversal}")
-        if self.past_gate_on_traversal > 0 and self.env.start_past_gate > 0:
+        if not 0.0 <= self.past_gate_on_clean < 1.0:
+            raise ValueError(f"past_gate_on_clean must lie in [0, 1), got {self.past_gate_on_clean}")
+        if self.past_gate_on_clean > 0 and self.env.start_past_gate > 0:
             raise ValueError(
-                "past_gate_on_traversal and env.start_past_gate both set past-gate starts: set one of them "
-                f"(got {self.past_gate_on_traversal} and {self.env.start_past_gate})"
+                "past_gate_on_clean and env.start_past_gate both set past-gate starts: set one of them "
+                f"(got {self.past_gate_on_clean} and {self.env.start_past_gate})"
             )
         if self.net.actor not in ("mlp", "visual"):
             raise ValueError(f"actor must be 'mlp' or 'visual', got {self.net.actor!r}")

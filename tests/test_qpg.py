@@ -548,33 +548,43 @@ def test_the_curriculum_widens_inside_the_training_loop(tmp_path):
     assert [(r["iteration"], float(r["roll_deg"]), float(r["next_roll_deg"])) for r in rows] == [("2", 0.0, 10.0)]
 
 
-def test_past_gate_on_traversal_latches_at_the_trigger():
+def test_past_gate_on_clean_latches_at_the_trigger():
     from mjx_gap.algos.qpg.train import PAST_GATE_TRIGGER, initial_past_gate, next_past_gate
 
-    on = make_config(past_gate_on_traversal=0.2)
+    on = make_config(past_gate_on_clean=0.2)
     assert initial_past_gate(on) == 0.0 and PAST_GATE_TRIGGER == 0.5
     assert next_past_gate(on, 0.0, 0.49) == 0.0 and next_past_gate(on, 0.0, 0.5) == 0.2
     assert next_past_gate(on, 0.2, 0.0) == 0.2  # latched: a later evaluation that passes less keeps it on
     off = make_config(env=make_env(start_past_gate=0.3))
     assert initial_past_gate(off) == 0.3 and next_past_gate(off, 0.3, 1.0) == 0.3
     with pytest.raises(ValueError, match="set one of them"):
-        make_config(past_gate_on_traversal=0.2, env=make_env(start_past_gate=0.3))
-    with pytest.raises(ValueError, match="past_gate_on_traversal must lie"):
-        make_config(past_gate_on_traversal=1.0)
+        make_config(past_gate_on_clean=0.2, env=make_env(start_past_gate=0.3))
+    with pytest.raises(ValueError, match="past_gate_on_clean must lie"):
+        make_config(past_gate_on_clean=1.0)
 
 
 def test_past_gate_curriculum_switches_on_inside_the_training_loop(tmp_path, monkeypatch):
-    """With the trigger at 0 the past-gate starts switch on at the first evaluation (iteration 2 of 4): the state,
-    its checkpoint and metrics.csv carry the probability from then on. A checkpoint written before the field
-    existed resumes with the config's initial probability."""
+    """The past-gate starts switch on at the first evaluation (iteration 2 of 4) because the roll curriculum's
+    evaluation of the training range (level gates) is clean, while the full distribution's is not (the evaluations'
+    clean rates are set to 1 and 0 here): the state, its checkpoint and metrics.csv carry the probability from then
+    on. A checkpoint written before the field existed resumes with the config's initial probability."""
     import csv
+    import math
 
     import flax.serialization
 
     import mjx_gap.algos.qpg.train as qt
 
-    monkeypatch.setattr(qt, "PAST_GATE_TRIGGER", 0.0)
-    env = replace(qt.PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4, start_past_gate=0.0)
+    real = qt.evaluate
+
+    def evaluate(env_cfg, *args, **kwargs):  # the real evaluation, its clean rate replaced
+        ev = real(env_cfg, *args, **kwargs)
+        return dict(ev, clean=1.0 if env_cfg.gate_roll_max < math.radians(10) else 0.0)
+
+    monkeypatch.setattr(qt, "evaluate", evaluate)
+    env = replace(
+        qt.PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4, start_past_gate=0.0, gate_roll_max=math.radians(10)
+    )
     cfg = replace(
         qt.PRESETS["cpu"],
         env=env,
@@ -588,7 +598,10 @@ def test_past_gate_curriculum_switches_on_inside_the_training_loop(tmp_path, mon
         eval_envs=4,
         checkpoint_every=100,
         tensorboard=False,
-        past_gate_on_traversal=0.3,
+        roll_curriculum=True,
+        roll_start_deg=0.0,
+        roll_threshold=1.0,  # the range stays level: success on it is below 1
+        past_gate_on_clean=0.3,
     )
     out = tmp_path / "run"
     ts = qt.train(cfg, str(out), log=lambda *_: None)

@@ -147,7 +147,7 @@ class TrainState:
     key: jax.Array
     iteration: jax.Array
     gate_roll_max: jax.Array  # () current training roll range [rad] (the curriculum's; env.gate_roll_max without)
-    past_gate: jax.Array  # () current probability of a past-gate start (past_gate_on_traversal's; else the env's)
+    past_gate: jax.Array  # () current probability of a past-gate start (past_gate_on_clean's; else the env's)
 
 
 def initial_roll(cfg: QPGConfig) -> float:
@@ -165,20 +165,21 @@ def widen_roll(cfg: QPGConfig, current: float, success: float) -> float:
     return cfg.env.gate_roll_max if nxt >= cfg.env.gate_roll_max - 1e-6 else nxt
 
 
-# past_gate_on_traversal switches on at the first full-distribution evaluation with at least this traversal rate
+# past_gate_on_clean switches on at the first periodic evaluation of the training range (the roll curriculum's, else
+# the full distribution) in which at least this share of the episodes passes the opening without touching the frame
 PAST_GATE_TRIGGER = 0.5
 
 
 def initial_past_gate(cfg: QPGConfig) -> float:
     """The probability of a past-gate start at iteration 0."""
-    return 0.0 if cfg.past_gate_on_traversal > 0 else cfg.env.start_past_gate
+    return 0.0 if cfg.past_gate_on_clean > 0 else cfg.env.start_past_gate
 
 
-def next_past_gate(cfg: QPGConfig, current: float, traversed: float) -> float:
-    """The past-gate probability after a full-distribution evaluation in which ``traversed`` of the episodes passed
-    the gate: ``past_gate_on_traversal`` from the first that reaches PAST_GATE_TRIGGER on (it latches)."""
-    if cfg.past_gate_on_traversal > 0 and traversed >= PAST_GATE_TRIGGER:
-        return cfg.past_gate_on_traversal
+def next_past_gate(cfg: QPGConfig, current: float, clean: float) -> float:
+    """The past-gate probability after an evaluation of the training range in which ``clean`` of the episodes passed
+    the opening cleanly: ``past_gate_on_clean`` from the first that reaches PAST_GATE_TRIGGER on (it latches)."""
+    if cfg.past_gate_on_clean > 0 and clean >= PAST_GATE_TRIGGER:
+        return cfg.past_gate_on_clean
     return current
 
 
@@ -262,7 +263,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             ke,
             desync=cfg.desync,
             gate_roll_max=roll if cfg.roll_curriculum else None,
-            past_gate=past if cfg.past_gate_on_traversal > 0 else None,
+            past_gate=past if cfg.past_gate_on_clean > 0 else None,
         )
         stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
         carry = jnp.zeros((e, actor.carry_dim))
@@ -303,7 +304,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                 env_state,
                 a,
                 ts.gate_roll_max if cfg.roll_curriculum else None,
-                ts.past_gate if cfg.past_gate_on_traversal > 0 else None,
+                ts.past_gate if cfg.past_gate_on_clean > 0 else None,
             )
             hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
             # the terminal adjoint flows through the critic's kinematic inputs only (velocity, attitude, gate
@@ -711,7 +712,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
             )
             if cfg.run.eval_every and ((it + 1) % cfg.run.eval_every == 0 or last or over):
                 for k in range(n):
-                    new_roll, traversed = _evaluate_run(
+                    new_roll, clean = _evaluate_run(
                         cfgs[k],
                         out_dirs[k],
                         run_ts(k),
@@ -726,7 +727,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
                         rolls[k] = new_roll
                         roll = jnp.asarray(new_roll, jnp.float32)
                         ts = ts.replace(gate_roll_max=roll if n == 1 else ts.gate_roll_max.at[k].set(roll))
-                    new_past = next_past_gate(cfgs[k], pasts[k], traversed)
+                    new_past = next_past_gate(cfgs[k], pasts[k], clean)
                     if new_past != pasts[k]:
                         log(
                             f"  {f'seed {seeds[k]} ' if n > 1 else ''}past-gate starts on: {new_past:.2f} of the resets"
@@ -756,10 +757,10 @@ def _evaluate_run(
     cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: float, train_seconds: float, tb, log, prefix: str = ""
 ) -> float:
     """The periodic evaluation of one run after iteration ``it`` (0-based): the curriculum's stage (when on) and SPEC's
-    full distribution; writes curriculum.csv / eval.csv. Returns the next training roll range [rad] and the full
-    distribution's traversal rate."""
+    full distribution; writes curriculum.csv / eval.csv. Returns the next training roll range [rad] and the clean
+    traversal rate on the training range (the curriculum's evaluation when it ran, else the full distribution's)."""
     policy = make_policy(cfg, ts.actor_params, ts.obs_stats)
-    new_roll = roll
+    new_roll, sev = roll, None
     if cfg.roll_curriculum and roll < cfg.env.gate_roll_max - 1e-6:
         stage_env = limit_gate_roll(full_distribution(cfg.env) if cfg.run.eval_full else cfg.env, roll)
         sev = evaluate(stage_env, policy, jax.random.PRNGKey(20_000 + it), cfg.run.eval_envs, batch=cfg.run.eval_envs)
@@ -817,4 +818,4 @@ def _evaluate_run(
         f"stalled {ev['stalled']:.3f} d_goal {ev['median_d_goal_end']:.2f} m return {ev['mean_return']:.0f} "
         f"({cfg.run.eval_envs} episodes)"
     )
-    return new_roll, float(ev["traversed"])
+    return new_roll, float(sev["clean"] if sev is not None else ev["clean"])
