@@ -514,33 +514,29 @@ def test_reward_scale_scales_the_actor_loss():
     assert float(loss) == pytest.approx(-total.mean() / 4, rel=1e-5)
 
 
+def _tiny_curriculum_run(env=None, **fields):
+    """The `cpu` preset cut to 4 iterations of 4 worlds and 2 steps, evaluated at 2 and 4, with the roll curriculum
+    from level gates up to 10°; ``env`` and ``fields`` change the env's and the config's fields."""
+    import math
+
+    from mjx_gap.algos.qpg.train import PRESETS
+
+    base = PRESETS["cpu"]
+    env = replace(base.env, episode_steps=12, goal_hold_steps=4, gate_roll_max=math.radians(10), **(env or {}))
+    small = dict(num_envs=4, horizon=2, hidden=(8,), critic_epochs=1, critic_minibatches=1, iterations=4)
+    run = dict(eval_every=2, eval_envs=4, checkpoint_every=100, tensorboard=False)
+    return replace(base, env=env, roll_curriculum=True, roll_start_deg=0.0, **small, **run, **fields)
+
+
 def test_the_curriculum_widens_inside_the_training_loop(tmp_path):
     """With a threshold of 0 the curriculum widens at the first evaluation (iteration 2 of 4) to the env's 10°,
     the range the rest of the run trains on and its checkpoint keeps; curriculum.csv records the check."""
     import csv
     import math
 
-    from mjx_gap.algos.qpg.train import PRESETS, train
+    from mjx_gap.algos.qpg.train import train
 
-    env = replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4, gate_roll_max=math.radians(10))
-    cfg = replace(
-        PRESETS["cpu"],
-        env=env,
-        num_envs=4,
-        horizon=2,
-        hidden=(8,),
-        critic_epochs=1,
-        critic_minibatches=1,
-        iterations=4,
-        eval_every=2,
-        eval_envs=4,
-        checkpoint_every=100,
-        tensorboard=False,
-        roll_curriculum=True,
-        roll_start_deg=0.0,
-        roll_step_deg=10.0,
-        roll_threshold=0.0,
-    )
+    cfg = _tiny_curriculum_run(roll_step_deg=10.0, roll_threshold=0.0)
     ts = train(cfg, str(tmp_path / "run"), log=lambda *_: None)
     assert int(ts.iteration) == 4 and float(ts.gate_roll_max) == pytest.approx(math.radians(10))
     with open(tmp_path / "run" / "curriculum.csv") as f:
@@ -582,27 +578,8 @@ def test_past_gate_curriculum_switches_on_inside_the_training_loop(tmp_path, mon
         return dict(ev, clean=1.0 if env_cfg.gate_roll_max < math.radians(10) else 0.0)
 
     monkeypatch.setattr(qt, "evaluate", evaluate)
-    env = replace(
-        qt.PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4, start_past_gate=0.0, gate_roll_max=math.radians(10)
-    )
-    cfg = replace(
-        qt.PRESETS["cpu"],
-        env=env,
-        num_envs=4,
-        horizon=2,
-        hidden=(8,),
-        critic_epochs=1,
-        critic_minibatches=1,
-        iterations=4,
-        eval_every=2,
-        eval_envs=4,
-        checkpoint_every=100,
-        tensorboard=False,
-        roll_curriculum=True,
-        roll_start_deg=0.0,
-        roll_threshold=1.0,  # the range stays level: success on it is below 1
-        past_gate_on_clean=0.3,
-    )
+    # the range stays level (success on it is below 1)
+    cfg = _tiny_curriculum_run(roll_threshold=1.0, past_gate_on_clean=0.3, env=dict(start_past_gate=0.0))
     out = tmp_path / "run"
     ts = qt.train(cfg, str(out), log=lambda *_: None)
     assert float(ts.past_gate) == pytest.approx(0.3)
