@@ -138,9 +138,9 @@ class QPGConfig:
     past_gate_on_clean: float = 0.0
     """Training curriculum: 0 (off), or the fraction of episodes that start past the gate (``env.start_past_gate``'s
     starts) from the first periodic evaluation of the training range (the roll curriculum's, else the full
-    distribution) in which at least half of the episodes pass the opening cleanly, for the rest of the run. From iteration 0 such starts let seeds learn to hover where they start; from a policy
-    that already passes, they show the critic the hover at the goal that it has not found
-    (docs/results/stage1/revised/floor)."""
+    distribution) in which at least half of the episodes pass the opening cleanly, for the rest of the run. From
+    iteration 0 such starts let seeds learn to hover where they start; from a policy that already passes, they show
+    the critic the hover at the goal that it has not found (docs/results/stage1/revised/floor)."""
     train_critic: bool = True
     """False freezes the critic (the frozen-critic ablation)."""
     obs_gradient: bool = False

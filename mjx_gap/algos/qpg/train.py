@@ -755,7 +755,7 @@ def _train_runs(cfg: QPGConfig, out_dirs: list[str], seeds: list[int], resume: b
 
 def _evaluate_run(
     cfg: QPGConfig, out_dir: str, ts: TrainState, it: int, roll: float, train_seconds: float, tb, log, prefix: str = ""
-) -> float:
+) -> tuple[float, float]:
     """The periodic evaluation of one run after iteration ``it`` (0-based): the curriculum's stage (when on) and SPEC's
     full distribution; writes curriculum.csv / eval.csv. Returns the next training roll range [rad] and the clean
     traversal rate on the training range (the curriculum's evaluation when it ran, else the full distribution's)."""
