@@ -147,7 +147,7 @@ class TrainState:
     key: jax.Array
     iteration: jax.Array
     gate_roll_max: jax.Array  # () current training roll range [rad] (the curriculum's; env.gate_roll_max without)
-    past_gate: jax.Array  # () current probability of a past-gate start (past_gate_on_clean's; else the env's)
+    past_gate: jax.Array  # () probability of a past-gate start at reset (past_gate_on_clean's; else the env's)
 
 
 def initial_roll(cfg: QPGConfig) -> float:
@@ -263,7 +263,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             ke,
             desync=cfg.desync,
             gate_roll_max=roll if cfg.roll_curriculum else None,
-            past_gate=past if cfg.past_gate_on_clean > 0 else None,
+            past_gate=past,
         )
         stats = RunningStats.create(PRIVILEGED_DIM).update(env_state.obs["privileged"])
         carry = jnp.zeros((e, actor.carry_dim))
@@ -304,7 +304,7 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                 env_state,
                 a,
                 ts.gate_roll_max if cfg.roll_curriculum else None,
-                ts.past_gate if cfg.past_gate_on_clean > 0 else None,
+                ts.past_gate,
             )
             hc = jnp.where(stepped.done[:, None], 0.0, hc)  # reset with the episode
             # the terminal adjoint flows through the critic's kinematic inputs only (velocity, attitude, gate

@@ -13,8 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_gap.env import GapEnv, full_distribution, limit_gate_roll, step_frozen
-from mjx_gap.networks import Critic
-from mjx_gap.policy import load_policy, make_policy
+from mjx_gap.policy import load_policy, make_policy, networks
 
 WORLDS = 64
 
@@ -23,7 +22,7 @@ def main(ckpt: str):
     cfg, actor_params, stats, _, target_params = load_policy(ckpt)
     env = GapEnv(limit_gate_roll(dataclasses.replace(full_distribution(cfg.env), physics="jax"), 0.0))
     policy = make_policy(cfg, actor_params, stats)
-    critic = Critic(cfg.net.hidden, cfg.net.layer_norm)
+    critic = networks(cfg)[1]
     value = lambda obs: critic.apply(target_params, stats.normalize(obs["privileged"]))  # noqa: E731
     start = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), WORLDS))
 
