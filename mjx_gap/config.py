@@ -141,6 +141,11 @@ class QPGConfig:
     distribution) in which at least half of the episodes pass the opening cleanly, for the rest of the run. From
     iteration 0 such starts let seeds learn to hover where they start; from a policy that already passes, they show
     the critic the hover at the goal that it has not found (docs/results/stage1/revised/floor)."""
+    absorbing_termination: bool = False
+    """True: a termination (floor, out of bounds, non-finite) bootstraps with r_T / (1 - gamma), the value of staying
+    in the final state for ever at its reward, instead of SPEC's 0 (its gradient weighted like the critic's). A fall
+    then costs what it leads to, where 0 is a value cliff above a critic's negative values after the pass
+    (docs/results/stage1/revised/floor)."""
     train_critic: bool = True
     """False freezes the critic (the frozen-critic ablation)."""
     obs_gradient: bool = False
@@ -172,6 +177,8 @@ class QPGConfig:
                 "past_gate_on_clean and env.start_past_gate both set past-gate starts: set one of them "
                 f"(got {self.past_gate_on_clean} and {self.env.start_past_gate})"
             )
+        if self.absorbing_termination and self.gamma >= 1.0:
+            raise ValueError(f"absorbing_termination needs gamma < 1 (r_T / (1 - gamma)), got gamma={self.gamma}")
         if self.net.actor not in ("mlp", "visual"):
             raise ValueError(f"actor must be 'mlp' or 'visual', got {self.net.actor!r}")
         if self.net.actor == "visual" and not self.env.visual:

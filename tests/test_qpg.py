@@ -591,3 +591,27 @@ def test_past_gate_curriculum_switches_on_inside_the_training_loop(tmp_path, mon
     ckpt.write_bytes(flax.serialization.msgpack_serialize(state))
     old = qt.train(cfg, str(out), log=lambda *_: None)  # at its last iteration already: restored, not trained
     assert int(old.iteration) == 4 and float(old.past_gate) == 0.0
+
+
+def test_absorbing_termination_bootstraps_with_the_final_reward_for_ever():
+    """With the floor above the start every step terminates: SPEC's bootstrap is 0, so the loss is -(1/h) x the mean
+    of the rewards summed over the horizon (the discount restarting at every reset); absorbing_termination
+    bootstraps r_T / (1 - gamma) instead, which makes each step's term r_T / (1 - gamma)."""
+    from mjx_gap.algos.qpg.train import PRESETS, trainer_parts
+
+    env = replace(PRESETS["cpu"].env, episode_steps=12, goal_hold_steps=4, z_min=5.0, physics="jax")
+    cfg = replace(PRESETS["cpu"], env=env, num_envs=4, horizon=3, hidden=(8, 8), critic_epochs=1, gamma=0.9)
+    out = {}
+    for flag in (False, True):
+        parts = trainer_parts(replace(cfg, absorbing_termination=flag))
+        ts = jax.jit(parts["init"])(jax.random.PRNGKey(0))
+        eps = jax.random.normal(jax.random.PRNGKey(1), (3, 4, 4))
+        out[flag] = jax.jit(parts["rollout_loss"])(ts.actor_params, ts, eps)
+    for flag, scale in ((False, 1.0), (True, 1.0 / (1.0 - 0.9))):
+        loss, (_, traj) = out[flag]
+        r, v = np.asarray(traj["r"], float), np.asarray(traj["v"], float)
+        assert np.asarray(traj["terminated"]).all() and np.abs(r).max() > 1e-3
+        np.testing.assert_allclose(v, r / 0.1 if flag else 0.0, rtol=1e-5, atol=1e-6)
+        assert float(loss) == pytest.approx(-scale * r.sum(0).mean() / 3, rel=1e-5)
+    with pytest.raises(ValueError, match="absorbing_termination needs gamma < 1"):
+        make_config(absorbing_termination=True, gamma=1.0)
