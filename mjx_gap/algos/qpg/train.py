@@ -313,8 +313,11 @@ def trainer_parts(cfg: QPGConfig) -> dict:
             c_obs = stepped.obs["privileged"]
             c_obs = jnp.where(STATE_FEATURES, c_obs, jax.lax.stop_gradient(c_obs))
             r_k = stepped.reward * cfg.reward_scale
-            v_next = critic.apply(ts.target_params, stats.normalize(c_obs))  # terminal adjoint
-            # after a termination: 0 (SPEC), or the final reward for ever (absorbing_termination)
+            if cfg.critic:
+                v_next = critic.apply(ts.target_params, stats.normalize(c_obs))  # terminal adjoint
+            else:
+                v_next = jnp.zeros_like(r_k)
+            # after a termination: 0 (SPEC), or the final reward for ever (absorbing_termination, critic or not)
             v_next = jnp.where(
                 stepped.terminated, r_k / (1.0 - cfg.gamma) if cfg.absorbing_termination else 0.0, v_next
             )
@@ -322,8 +325,6 @@ def trainer_parts(cfg: QPGConfig) -> dict:
                 v_next = jax.lax.stop_gradient(v_next)
             else:  # same value, gradient scaled by the warm-up weight
                 v_next = jax.lax.stop_gradient(v_next) + w_value * (v_next - jax.lax.stop_gradient(v_next))
-            if not cfg.critic:
-                v_next = jnp.zeros_like(v_next)
             m = stepped.metrics
             out = dict(
                 obs=obs,
